@@ -1,0 +1,1 @@
+//! Model cards: how to feed a pointing model and read its output.

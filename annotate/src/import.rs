@@ -1,0 +1,1 @@
+//! Points computed elsewhere: CSV, JSONL, and raw Molmo / Molmo2 answers.

@@ -1,0 +1,14 @@
+//! tracekit-annotate: finds the gripper's pixel in every third-view frame of a dataset (by
+//! camera projection, an ONNX pointing model, imported points, or a fitted camera) and builds
+//! each step's visual reasoning trace into the `annotations/` sidecar.
+
+pub mod error;
+pub mod method;
+pub mod projection;
+pub mod trace;
+pub mod quality;
+pub mod stage;
+pub mod pointer;
+pub mod card;
+pub mod import;
+pub mod fit;

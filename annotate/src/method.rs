@@ -1,0 +1,1 @@
+//! The interface every gripper-pixel method implements (projection, ONNX pointer, imported points, camera fit).

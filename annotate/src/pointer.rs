@@ -1,0 +1,1 @@
+//! Gripper pointing with an ONNX model through ONNX Runtime (ort, load-dynamic).

@@ -1,0 +1,1 @@
+//! Gripper pixels by projecting the end-effector tool point with the calibrated third-view camera.

@@ -1,0 +1,1 @@
+//! The annotation stage: episodes in parallel, resumable, sharded, merged.

@@ -1,0 +1,2 @@
+//! Export throughput benchmark (filled by the export stage).
+fn main() {}

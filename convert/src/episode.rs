@@ -1,0 +1,1 @@
+//! Building steps of one episode: state, delta-pose actions, no-op filter.

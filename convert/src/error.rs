@@ -1,0 +1,1 @@
+//! Typed errors of the conversion stage, each naming the file, topic and time.

@@ -1,0 +1,1 @@
+//! LIBERO / robomimic HDF5 demonstrations.

@@ -1,0 +1,1 @@
+//! Summaries of recordings: topics, types, counts, rates, and a suggested profile.

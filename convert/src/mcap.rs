@@ -1,0 +1,1 @@
+//! Reading MCAP recordings (ros2/cdr and ros1 profiles) into timestamped messages.

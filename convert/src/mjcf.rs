@@ -1,0 +1,1 @@
+//! MuJoCo XML (MJCF) camera definitions: intrinsics and extrinsics of the LIBERO/robosuite agentview camera.

@@ -1,0 +1,1 @@
+//! The conversion core: recordings in, dataset out, in parallel, resumable.

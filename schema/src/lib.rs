@@ -1,0 +1,32 @@
+//! tracekit-schema: the data model every tracekit crate shares.
+//!
+//! - [`format`]: the Arrow schemas of dataset format v1 (steps, episodes, tasks, annotation
+//!   points and traces) with column names as constants;
+//! - [`meta`]: `dataset.json` (fps, cameras with calibration, state/action names, provenance);
+//! - [`geometry`] and [`camera`]: poses, pose deltas, interpolation, pinhole cameras with
+//!   plumb-bob distortion and projection (nalgebra);
+//! - [`write`] and [`read`]: a streaming, atomic [`DatasetWriter`] and a projecting
+//!   [`DatasetReader`] that never loads a whole dataset;
+//! - [`annotations`]: the `annotations/` sidecar (gripper points and traces);
+//! - [`shards`]: splits, training-shard manifests and statistics;
+//! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
+
+pub mod annotations;
+pub mod camera;
+pub mod data;
+pub mod error;
+pub mod format;
+pub mod geometry;
+pub mod meta;
+pub mod read;
+pub mod shards;
+pub mod validate;
+pub mod write;
+
+pub use camera::{Camera, Distortion, ImageFlip, Intrinsics, Ray};
+pub use data::{EncodedImage, Episode, EpisodeRecord, Step, TaskRecord};
+pub use error::{Error, Result};
+pub use geometry::{Pose, PoseDelta, StampedPose};
+pub use meta::{CameraMeta, CameraRole, DatasetMeta, Provenance};
+pub use read::{DatasetReader, StepProjection};
+pub use write::{DatasetWriter, WriteSummary, WriterOptions};

@@ -1,0 +1,60 @@
+//! One module per subcommand; shared CLI plumbing (logging, progress bars, summaries) here.
+
+pub mod annotate;
+pub mod convert;
+pub mod demo;
+pub mod export;
+pub mod inspect;
+pub mod split;
+pub mod synth;
+pub mod train;
+pub mod validate;
+pub mod view;
+
+use std::process::ExitCode;
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Log to stderr; `-v` raises the level, `RUST_LOG` overrides it.
+pub fn init_logging(verbose: u8) {
+    let level = match verbose {
+        0 => "warn,tracekit=info",
+        1 => "debug",
+        _ => "trace",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .without_time()
+        .try_init();
+}
+
+/// A progress bar on a terminal, hidden otherwise (and when `--json` output is asked for).
+pub fn progress(len: u64, what: &str, hidden: bool) -> ProgressBar {
+    if hidden || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    if let Ok(style) =
+        ProgressStyle::with_template("{msg:>10} [{bar:30}] {pos}/{len} {per_sec} eta {eta}")
+    {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar.set_message(what.to_string());
+    bar
+}
+
+/// Print one line (or a JSON document) on stdout: the summary a command ends with.
+#[allow(clippy::print_stdout)]
+pub fn say(line: impl std::fmt::Display) {
+    println!("{line}");
+}
+
+/// Exit code and message for a subcommand that a later release implements.
+#[allow(clippy::print_stderr)]
+pub fn not_implemented(name: &str) -> anyhow::Result<ExitCode> {
+    eprintln!("tracekit {name}: not implemented yet");
+    Ok(ExitCode::from(2))
+}

@@ -1,0 +1,70 @@
+//! The `tracekit` command line: one subcommand per pipeline stage.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+/// tracekit turns robot teleoperation recordings into training data for in-context imitation
+/// learning with visual reasoning traces.
+#[derive(Parser)]
+#[command(name = "tracekit", version, about, long_about = None)]
+struct Cli {
+    /// Log more (-v: debug, -vv: trace). RUST_LOG overrides.
+    #[arg(short, long, action = clap::ArgAction::Count, global = true)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Synthetic recordings -> whole pipeline -> report.
+    Demo(cmd::demo::Args),
+    /// Synthetic teleop recordings with known calibration and ground truth.
+    Synth(cmd::synth::Args),
+    /// Topics, message types, rates and duration of a recording.
+    Inspect(cmd::inspect::Args),
+    /// Convert recordings into a tracekit dataset.
+    Convert(cmd::convert::Args),
+    /// Find the gripper pixel in every frame and build the visual reasoning traces.
+    Annotate(cmd::annotate::Args),
+    /// Check a dataset: schema, time sync, NaNs, annotations, traces.
+    Validate(cmd::validate::Args),
+    /// Group episodes into task subsets and hold out unseen tasks.
+    Split(cmd::split::Args),
+    /// Stream annotated episodes to Rerun or save them as an .rrd file.
+    View(cmd::view::Args),
+    /// Export training shards (tracekit shards, LeRobot v3.0, MolmoAct traces).
+    Export(cmd::export::Args),
+    /// Train the bundled ICLR-style policy on exported shards.
+    Train(cmd::train::Args),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    cmd::init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Demo(args) => cmd::demo::run(args),
+        Command::Synth(args) => cmd::synth::run(args),
+        Command::Inspect(args) => cmd::inspect::run(args),
+        Command::Convert(args) => cmd::convert::run(args),
+        Command::Annotate(args) => cmd::annotate::run(args),
+        Command::Validate(args) => cmd::validate::run(args),
+        Command::Split(args) => cmd::split::run(args),
+        Command::View(args) => cmd::view::run(args),
+        Command::Export(args) => cmd::export::run(args),
+        Command::Train(args) => cmd::train::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            #[allow(clippy::print_stderr)]
+            {
+                eprintln!("error: {err:#}");
+            }
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,59 @@
+//! Helpers shared by the end-to-end tests: the built binary, the shared data folder, the venv.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The `tracekit` binary cargo built for these tests.
+pub fn tracekit() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_tracekit"))
+}
+
+/// Run `tracekit ARGS...` and return its output.
+pub fn run(args: &[&str]) -> Output {
+    tracekit().args(args).output().expect("tracekit runs")
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Third-party sample recordings (`../shared/data` beside the checkout).
+pub fn shared_data() -> PathBuf {
+    let dir = repo().join("../shared/data");
+    assert!(
+        dir.is_dir(),
+        "the shared sample data is expected at {}",
+        dir.display()
+    );
+    dir
+}
+
+/// The project's virtual environment's Python (made by `scripts/setup.sh`).
+pub fn venv_python() -> PathBuf {
+    let py = repo().join(".venv/bin/python");
+    assert!(
+        py.exists(),
+        "{} is missing: run scripts/setup.sh first",
+        py.display()
+    );
+    py
+}
+
+/// Run a Python snippet with the venv's interpreter; panics with its stderr on failure.
+pub fn python(code: &str, args: &[&Path]) -> String {
+    let out = Command::new(venv_python())
+        .arg("-c")
+        .arg(code)
+        .args(args)
+        .output()
+        .expect("python runs");
+    assert!(
+        out.status.success(),
+        "python failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

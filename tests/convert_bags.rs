@@ -1,0 +1,1 @@
+//! Tests: convert_bags.

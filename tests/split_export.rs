@@ -1,0 +1,1 @@
+//! Tests: split_export.
