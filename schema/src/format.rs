@@ -1,0 +1,395 @@
+//! Dataset format version 1: file names, column names and the Arrow schemas of every table,
+//! exactly as DESIGN.md fixes them. Each field carries metadata (`unit`, `frame`,
+//! `description`) so that a reader without tracekit knows what the numbers mean.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use arrow::datatypes::{DataType, Field, Fields, Schema, SchemaRef};
+
+/// `dataset.json`'s `format` value.
+pub const FORMAT_NAME: &str = "tracekit-dataset";
+/// The dataset format version this crate reads and writes.
+pub const FORMAT_VERSION: u32 = 1;
+
+pub const DATASET_JSON: &str = "dataset.json";
+pub const TASKS_FILE: &str = "tasks.parquet";
+pub const EPISODES_FILE: &str = "episodes.parquet";
+pub const STEPS_DIR: &str = "steps";
+pub const ANNOTATIONS_DIR: &str = "annotations";
+pub const POINTS_FILE: &str = "annotations/points.parquet";
+pub const TRACES_FILE: &str = "annotations/traces.parquet";
+pub const SPLITS_JSON: &str = "splits.json";
+
+/// The name of step part `n`: `steps/part-NNNNN.parquet`.
+pub fn part_file(n: usize) -> String {
+    format!("{STEPS_DIR}/part-{n:05}.parquet")
+}
+
+/// ee position xyz (m), orientation quaternion xyzw, gripper (0 open .. 1 closed).
+pub const STATE_DIM: usize = 8;
+/// delta position xyz (m), delta rotation axis-angle (rad), gripper command.
+pub const ACTION_DIM: usize = 7;
+/// Trace points per step unless `--points` says otherwise.
+pub const DEFAULT_TRACE_POINTS: usize = 5;
+
+pub const EPISODE_INDEX: &str = "episode_index";
+pub const FRAME_INDEX: &str = "frame_index";
+pub const TIMESTAMP: &str = "timestamp";
+pub const TIME_NS: &str = "time_ns";
+pub const STATE: &str = "observation.state";
+pub const ACTION: &str = "action";
+pub const TASK_INDEX: &str = "task_index";
+pub const INDEX: &str = "index";
+pub const JOINTS: &str = "observation.joints";
+pub const IMAGE_PREFIX: &str = "observation.images.";
+pub const IMAGE_BYTES: &str = "bytes";
+pub const IMAGE_PATH: &str = "path";
+
+pub const TASK: &str = "task";
+pub const GROUP: &str = "group";
+pub const LENGTH: &str = "length";
+pub const SUCCESS: &str = "success";
+pub const SOURCE: &str = "source";
+pub const START_TIME_NS: &str = "start_time_ns";
+pub const STEPS_FILE: &str = "steps_file";
+
+pub const CAMERA: &str = "camera";
+pub const POINT_PX: &str = "point_px";
+pub const CONFIDENCE: &str = "confidence";
+pub const METHOD: &str = "method";
+pub const FILLED: &str = "filled";
+pub const TRACE_PX: &str = "trace_px";
+pub const TRACE_NORM: &str = "trace_norm";
+pub const TRACE_FRAMES: &str = "trace_frames";
+pub const TRACE_VALID: &str = "trace_valid";
+
+/// The step column holding a camera's encoded images: `observation.images.<camera>`.
+pub fn image_column(camera: &str) -> String {
+    format!("{IMAGE_PREFIX}{camera}")
+}
+
+fn meta(unit: &str, frame: &str, description: &str) -> HashMap<String, String> {
+    let mut m = HashMap::new();
+    if !unit.is_empty() {
+        m.insert("unit".to_string(), unit.to_string());
+    }
+    if !frame.is_empty() {
+        m.insert("frame".to_string(), frame.to_string());
+    }
+    m.insert("description".to_string(), description.to_string());
+    m
+}
+
+fn field(name: &str, data_type: DataType, nullable: bool, md: HashMap<String, String>) -> Field {
+    Field::new(name, data_type, nullable).with_metadata(md)
+}
+
+/// `FixedSizeList<item, n>` with non-null items.
+pub fn fixed_list(item: DataType, n: usize) -> DataType {
+    DataType::FixedSizeList(Arc::new(Field::new("item", item, false)), n as i32)
+}
+
+/// The struct an image column holds, as Hugging Face `datasets` stores images.
+pub fn image_struct() -> DataType {
+    DataType::Struct(Fields::from(vec![
+        Field::new(IMAGE_BYTES, DataType::Binary, true),
+        Field::new(IMAGE_PATH, DataType::Utf8, true),
+    ]))
+}
+
+/// Columns of `steps/part-NNNNN.parquet`, one row per step, sorted by
+/// (episode_index, frame_index).
+pub fn steps_schema(cameras: &[String], joints: Option<usize>) -> SchemaRef {
+    let mut fields = vec![
+        field(
+            EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "episode this step belongs to"),
+        ),
+        field(
+            FRAME_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "step number within the episode, 0..T-1"),
+        ),
+        field(
+            TIMESTAMP,
+            DataType::Float64,
+            false,
+            meta("s", "", "time since the episode's first step"),
+        ),
+        field(
+            TIME_NS,
+            DataType::Int64,
+            false,
+            meta(
+                "ns",
+                "recording clock",
+                "time of the third-view frame on the recording clock",
+            ),
+        ),
+    ];
+    for camera in cameras {
+        fields.push(field(
+            &image_column(camera),
+            image_struct(),
+            false,
+            meta(
+                "",
+                camera,
+                "encoded image (JPEG or PNG bytes) of this camera at the step",
+            ),
+        ));
+    }
+    fields.push(field(
+        STATE,
+        fixed_list(DataType::Float32, STATE_DIM),
+        false,
+        meta(
+            "m, quaternion xyzw, 0 open..1 closed",
+            "base",
+            "absolute end-effector pose and gripper state",
+        ),
+    ));
+    fields.push(field(
+        ACTION,
+        fixed_list(DataType::Float32, ACTION_DIM),
+        false,
+        meta(
+            "m, rad (axis-angle), 0 open..1 closed",
+            "base",
+            "delta to the next step's pose and the gripper command",
+        ),
+    ));
+    fields.push(field(
+        TASK_INDEX,
+        DataType::Int64,
+        false,
+        meta("", "", "index into tasks.parquet"),
+    ));
+    fields.push(field(
+        INDEX,
+        DataType::Int64,
+        false,
+        meta("", "", "global step index over the dataset"),
+    ));
+    if let Some(n) = joints {
+        fields.push(field(
+            JOINTS,
+            fixed_list(DataType::Float32, n),
+            false,
+            meta("rad or m", "", "joint positions"),
+        ));
+    }
+    Arc::new(Schema::new(fields))
+}
+
+/// Columns of `episodes.parquet`.
+pub fn episodes_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        field(
+            EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "episode number, 0.."),
+        ),
+        field(
+            TASK_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "index into tasks.parquet"),
+        ),
+        field(
+            LENGTH,
+            DataType::Int64,
+            false,
+            meta("steps", "", "number of steps"),
+        ),
+        field(
+            SUCCESS,
+            DataType::Boolean,
+            false,
+            meta("", "", "whether the demonstration succeeded"),
+        ),
+        field(
+            SOURCE,
+            DataType::Utf8,
+            false,
+            meta("", "", "the recording this episode came from"),
+        ),
+        field(
+            START_TIME_NS,
+            DataType::Int64,
+            false,
+            meta("ns", "recording clock", "time of the first step"),
+        ),
+        field(
+            STEPS_FILE,
+            DataType::Utf8,
+            false,
+            meta("", "", "the part file holding the steps"),
+        ),
+    ]))
+}
+
+/// Columns of `tasks.parquet`.
+pub fn tasks_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        field(
+            TASK_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "task number, 0.."),
+        ),
+        field(
+            TASK,
+            DataType::Utf8,
+            false,
+            meta("", "", "the language label"),
+        ),
+        field(
+            GROUP,
+            DataType::Utf8,
+            false,
+            meta("", "", "task group, e.g. the scene (kitchen)"),
+        ),
+    ]))
+}
+
+/// Columns of `annotations/points.parquet`: the gripper pixel of every third-view frame.
+pub fn points_schema() -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        field(
+            EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "episode"),
+        ),
+        field(
+            FRAME_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "step of the episode"),
+        ),
+        field(
+            CAMERA,
+            DataType::Utf8,
+            false,
+            meta("", "", "camera the pixel refers to"),
+        ),
+        field(
+            POINT_PX,
+            fixed_list(DataType::Float32, 2),
+            true,
+            meta(
+                "px",
+                "stored image",
+                "gripper pixel x, y; null when unknown",
+            ),
+        ),
+        field(CONFIDENCE, DataType::Float32, false, meta("", "", "0..1")),
+        field(
+            METHOD,
+            DataType::Utf8,
+            false,
+            meta("", "", "how the pixel was found"),
+        ),
+        field(
+            FILLED,
+            DataType::Boolean,
+            false,
+            meta("", "", "interpolated over a short gap"),
+        ),
+    ]))
+}
+
+/// Columns of `annotations/traces.parquet` for K points per step.
+pub fn traces_schema(k: usize) -> SchemaRef {
+    Arc::new(Schema::new(vec![
+        field(
+            EPISODE_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "episode"),
+        ),
+        field(
+            FRAME_INDEX,
+            DataType::Int64,
+            false,
+            meta("", "", "step of the episode"),
+        ),
+        field(
+            TRACE_PX,
+            fixed_list(DataType::Float32, 2 * k),
+            false,
+            meta("px", "stored image", "x0, y0, .. x(K-1), y(K-1)"),
+        ),
+        field(
+            TRACE_NORM,
+            fixed_list(DataType::Float32, 2 * k),
+            false,
+            meta(
+                "1",
+                "stored image",
+                "trace_px divided by image width and height",
+            ),
+        ),
+        field(
+            TRACE_FRAMES,
+            fixed_list(DataType::Int32, k),
+            false,
+            meta("", "", "frame of each point: t + floor(k (T-1-t) / (K-1))"),
+        ),
+        field(
+            TRACE_VALID,
+            fixed_list(DataType::Boolean, k),
+            false,
+            meta("", "", "whether each point's gripper pixel is known"),
+        ),
+    ]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn steps_columns_in_order() {
+        let s = steps_schema(&["third_view".into(), "wrist".into()], None);
+        let names: Vec<_> = s.fields().iter().map(|f| f.name().as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "episode_index",
+                "frame_index",
+                "timestamp",
+                "time_ns",
+                "observation.images.third_view",
+                "observation.images.wrist",
+                "observation.state",
+                "action",
+                "task_index",
+                "index"
+            ]
+        );
+        assert_eq!(
+            s.field_with_name(STATE).unwrap().metadata()["frame"],
+            "base"
+        );
+    }
+
+    #[test]
+    fn trace_widths_follow_k() {
+        let s = traces_schema(7);
+        assert_eq!(
+            s.field_with_name(TRACE_PX).unwrap().data_type(),
+            &fixed_list(DataType::Float32, 14)
+        );
+        assert_eq!(
+            s.field_with_name(TRACE_VALID).unwrap().data_type(),
+            &fixed_list(DataType::Boolean, 7)
+        );
+    }
+}

@@ -1,0 +1,176 @@
+//! `dataset.json`: what a dataset holds (fps, cameras with calibration, the names of the state
+//! and action components) and where it came from.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Camera;
+use crate::format::{DATASET_JSON, FORMAT_NAME, FORMAT_VERSION};
+use crate::write::atomic_write;
+use crate::{Error, Result};
+
+/// The names of `observation.state`'s components.
+pub const STATE_NAMES: [&str; 8] = [
+    "ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw", "gripper",
+];
+/// The names of `action`'s components.
+pub const ACTION_NAMES: [&str; 7] = ["d_x", "d_y", "d_z", "d_rx", "d_ry", "d_rz", "gripper_cmd"];
+
+/// The contents of `dataset.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    pub format: String,
+    pub version: u32,
+    /// Steps per second (the third-view camera's frame rate after alignment).
+    pub fps: f64,
+    /// In the order of the step table's image columns.
+    pub cameras: Vec<CameraMeta>,
+    pub state_names: Vec<String>,
+    pub action_names: Vec<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joint_names: Option<Vec<String>>,
+    #[serde(default)]
+    pub provenance: Provenance,
+}
+
+/// What a camera is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraRole {
+    /// The fixed camera that sees the workspace: the traces live in its images.
+    ThirdView,
+    /// The camera on the end effector.
+    Wrist,
+    Other,
+}
+
+/// One camera of the dataset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraMeta {
+    /// Used in the column name `observation.images.<name>`.
+    pub name: String,
+    pub role: CameraRole,
+    pub width: u32,
+    pub height: u32,
+    /// `jpeg` or `png`: how the stored bytes are encoded.
+    pub encoding: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<Camera>,
+}
+
+/// Where a dataset came from.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Provenance {
+    pub tool: String,
+    pub tool_version: String,
+    /// The command line that made it.
+    pub command: String,
+    /// The recordings it was made from.
+    pub sources: Vec<String>,
+}
+
+impl DatasetMeta {
+    /// A description with the default state/action names and this crate as the tool.
+    pub fn new(fps: f64, cameras: Vec<CameraMeta>) -> DatasetMeta {
+        DatasetMeta {
+            format: FORMAT_NAME.to_string(),
+            version: FORMAT_VERSION,
+            fps,
+            cameras,
+            state_names: STATE_NAMES.iter().map(|s| s.to_string()).collect(),
+            action_names: ACTION_NAMES.iter().map(|s| s.to_string()).collect(),
+            joint_names: None,
+            provenance: Provenance {
+                tool: "tracekit".to_string(),
+                tool_version: env!("CARGO_PKG_VERSION").to_string(),
+                command: String::new(),
+                sources: Vec::new(),
+            },
+        }
+    }
+
+    /// The first third-view camera.
+    pub fn third_view(&self) -> Option<&CameraMeta> {
+        self.cameras
+            .iter()
+            .find(|c| c.role == CameraRole::ThirdView)
+    }
+
+    pub fn camera(&self, name: &str) -> Option<&CameraMeta> {
+        self.cameras.iter().find(|c| c.name == name)
+    }
+
+    pub fn camera_names(&self) -> Vec<String> {
+        self.cameras.iter().map(|c| c.name.clone()).collect()
+    }
+
+    /// Reads `DIR/dataset.json` and checks format name and version.
+    pub fn load(dir: &Path) -> Result<DatasetMeta> {
+        let path = dir.join(DATASET_JSON);
+        let text = std::fs::read_to_string(&path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                Error::NotADataset {
+                    path: dir.to_path_buf(),
+                    message: format!("no {DATASET_JSON}"),
+                }
+            } else {
+                Error::io(&path, e)
+            }
+        })?;
+        let meta: DatasetMeta = serde_json::from_str(&text).map_err(|source| Error::Json {
+            path: path.clone(),
+            source,
+        })?;
+        if meta.format != FORMAT_NAME || meta.version != FORMAT_VERSION {
+            return Err(Error::UnsupportedFormat {
+                path,
+                found: meta.format,
+                version: meta.version,
+                expected: FORMAT_NAME,
+                expected_version: FORMAT_VERSION,
+            });
+        }
+        meta.check(&path)?;
+        Ok(meta)
+    }
+
+    /// Writes `DIR/dataset.json` atomically.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(DATASET_JSON);
+        let text = serde_json::to_string_pretty(self).map_err(|source| Error::Json {
+            path: path.clone(),
+            source,
+        })?;
+        atomic_write(&path, text.as_bytes())
+    }
+
+    fn check(&self, path: &Path) -> Result<()> {
+        let bad = |message: String| Error::NotADataset {
+            path: path.to_path_buf(),
+            message,
+        };
+        if !(self.fps.is_finite() && self.fps > 0.0) {
+            return Err(bad(format!("fps {} is not a positive number", self.fps)));
+        }
+        if self.state_names.len() != crate::format::STATE_DIM {
+            return Err(bad(format!(
+                "{} state names, expected 8",
+                self.state_names.len()
+            )));
+        }
+        if self.action_names.len() != crate::format::ACTION_DIM {
+            return Err(bad(format!(
+                "{} action names, expected 7",
+                self.action_names.len()
+            )));
+        }
+        for c in &self.cameras {
+            if let Some(cal) = &c.calibration {
+                cal.check()
+                    .map_err(|e| bad(format!("camera {}: {e}", c.name)))?;
+            }
+        }
+        Ok(())
+    }
+}

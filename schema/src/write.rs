@@ -1,0 +1,576 @@
+//! [`DatasetWriter`]: streams episodes into a dataset directory, atomically.
+//!
+//! Steps go to `steps/part-NNNNN.parquet`, one row group per episode (long episodes are split
+//! into row groups of at most [`WriterOptions::rows_per_group`] rows), zstd for everything but
+//! the image bytes (JPEG/PNG do not compress). A part is written under a hidden temporary name
+//! and renamed into place when it reaches [`WriterOptions::part_size_bytes`] or at
+//! [`DatasetWriter::finish`]; then `episodes.parquet`, `tasks.parquet` and `dataset.json` are
+//! rewritten (each atomically), so at every moment the directory is a valid dataset of the
+//! episodes in closed parts. A writer dropped before `finish` removes its temporary part.
+//!
+//! ```no_run
+//! # use tracekit_schema::*;
+//! # fn demo(meta: DatasetMeta, episode: Episode) -> Result<()> {
+//! let mut writer = DatasetWriter::create("out".as_ref(), meta, WriterOptions::new())?;
+//! writer.write_episode(&episode)?;
+//! let summary = writer.finish()?;
+//! # Ok(()) }
+//! ```
+
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BinaryBuilder, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
+    Int64Array, RecordBatch, StringArray, StringBuilder, StructArray,
+};
+use arrow::datatypes::{DataType, Field, SchemaRef};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::{EnabledStatistics, WriterProperties};
+use parquet::schema::types::ColumnPath;
+
+use crate::data::{Episode, EpisodeRecord, TaskRecord};
+use crate::format::{self, ACTION_DIM, IMAGE_BYTES, STATE_DIM};
+use crate::meta::DatasetMeta;
+use crate::read::{read_episodes, read_tasks};
+use crate::{Error, Result};
+
+/// How a [`DatasetWriter`] lays out its files.
+#[derive(Debug, Clone)]
+pub struct WriterOptions {
+    part_size_bytes: u64,
+    rows_per_group: usize,
+    resume: bool,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        WriterOptions {
+            part_size_bytes: 256 * 1024 * 1024,
+            rows_per_group: 4096,
+            resume: false,
+        }
+    }
+}
+
+impl WriterOptions {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Start a new part once the current one holds this many bytes (default 256 MiB).
+    pub fn part_size_bytes(mut self, bytes: u64) -> Self {
+        self.part_size_bytes = bytes.max(1);
+        self
+    }
+    /// At most this many rows per row group (default 4096); episodes never share one.
+    pub fn rows_per_group(mut self, rows: usize) -> Self {
+        self.rows_per_group = rows.max(1);
+        self
+    }
+    /// Continue an existing dataset in the directory instead of refusing it.
+    pub fn resume(mut self, resume: bool) -> Self {
+        self.resume = resume;
+        self
+    }
+}
+
+/// What a finished writer wrote.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct WriteSummary {
+    pub episodes: usize,
+    pub steps: u64,
+    pub parts: usize,
+    pub bytes: u64,
+}
+
+struct OpenPart {
+    number: usize,
+    tmp_path: PathBuf,
+    writer: ArrowWriter<File>,
+    episodes: Vec<EpisodeRecord>,
+}
+
+/// Streams episodes into a dataset directory; see the module docs.
+pub struct DatasetWriter {
+    dir: PathBuf,
+    meta: DatasetMeta,
+    options: WriterOptions,
+    schema: SchemaRef,
+    episodes: Vec<EpisodeRecord>,
+    tasks: Vec<TaskRecord>,
+    task_lookup: HashMap<String, i64>,
+    sources: HashSet<String>,
+    part: Option<OpenPart>,
+    next_part: usize,
+    next_global_index: i64,
+    finished: bool,
+}
+
+impl DatasetWriter {
+    /// Creates a dataset in `dir` (made if missing), or, with [`WriterOptions::resume`],
+    /// continues the one there. `meta` must describe the same cameras when resuming.
+    pub fn create(dir: &Path, mut meta: DatasetMeta, options: WriterOptions) -> Result<Self> {
+        std::fs::create_dir_all(dir.join(format::STEPS_DIR))
+            .map_err(|e| Error::io(dir.join(format::STEPS_DIR), e))?;
+        let exists = dir.join(format::DATASET_JSON).exists();
+        if exists && !options.resume {
+            return Err(Error::DatasetExists {
+                path: dir.to_path_buf(),
+            });
+        }
+        let joints = meta.joint_names.as_ref().map(|j| j.len());
+        let schema = format::steps_schema(&meta.camera_names(), joints);
+        let mut writer = DatasetWriter {
+            dir: dir.to_path_buf(),
+            meta: meta.clone(),
+            options,
+            schema,
+            episodes: Vec::new(),
+            tasks: Vec::new(),
+            task_lookup: HashMap::new(),
+            sources: HashSet::new(),
+            part: None,
+            next_part: 0,
+            next_global_index: 0,
+            finished: false,
+        };
+        if exists {
+            let old = DatasetMeta::load(dir)?;
+            if old
+                .cameras
+                .iter()
+                .map(|c| (&c.name, c.role))
+                .ne(meta.cameras.iter().map(|c| (&c.name, c.role)))
+            {
+                return Err(Error::NotADataset {
+                    path: dir.to_path_buf(),
+                    message: "the existing dataset has other cameras than this run: choose another output".into(),
+                });
+            }
+            // Keep what was recorded about the sources converted before.
+            let mut sources = old.provenance.sources.clone();
+            for s in &meta.provenance.sources {
+                if !sources.contains(s) {
+                    sources.push(s.clone());
+                }
+            }
+            meta.provenance.sources = sources;
+            writer.meta = meta;
+            writer.load_existing()?;
+        }
+        writer.write_metadata()?;
+        Ok(writer)
+    }
+
+    fn load_existing(&mut self) -> Result<()> {
+        let episodes_path = self.dir.join(format::EPISODES_FILE);
+        if episodes_path.exists() {
+            self.episodes = read_episodes(&episodes_path)?;
+        }
+        let tasks_path = self.dir.join(format::TASKS_FILE);
+        if tasks_path.exists() {
+            self.tasks = read_tasks(&tasks_path)?;
+        }
+        for t in &self.tasks {
+            self.task_lookup.insert(t.task.clone(), t.task_index);
+        }
+        let referenced: HashSet<String> =
+            self.episodes.iter().map(|e| e.steps_file.clone()).collect();
+        for e in &self.episodes {
+            self.sources.insert(e.source.clone());
+            self.next_global_index += e.length;
+        }
+        // Parts nobody references (a run stopped between renaming a part and recording its
+        // episodes) and temporary parts are removed: their episodes are converted again.
+        let steps_dir = self.dir.join(format::STEPS_DIR);
+        let entries = std::fs::read_dir(&steps_dir).map_err(|e| Error::io(&steps_dir, e))?;
+        for entry in entries {
+            let entry = entry.map_err(|e| Error::io(&steps_dir, e))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let rel = format!("{}/{name}", format::STEPS_DIR);
+            if let Some(n) = part_number(&name) {
+                self.next_part = self.next_part.max(n + 1);
+            }
+            if !referenced.contains(&rel) {
+                tracing::debug!(file = %rel, "removing an unfinished part");
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether an episode from this source is already in the dataset.
+    pub fn has_source(&self, source: &str) -> bool {
+        self.sources.contains(source)
+            || self
+                .part
+                .as_ref()
+                .is_some_and(|p| p.episodes.iter().any(|e| e.source == source))
+    }
+
+    pub fn meta(&self) -> &DatasetMeta {
+        &self.meta
+    }
+
+    /// Appends an episode; returns its index.
+    pub fn write_episode(&mut self, episode: &Episode) -> Result<i64> {
+        let episode_index =
+            self.episodes.len() as i64 + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64);
+        if episode.steps.is_empty() {
+            return Err(Error::Episode {
+                episode: episode_index,
+                message: format!("{}: no steps", episode.source),
+            });
+        }
+        let task_index = self.task_index(&episode.task, &episode.group);
+        let batch = self.episode_batch(episode, episode_index, task_index)?;
+        if self.part.is_none() {
+            self.open_part()?;
+        }
+        let rows_per_group = self.options.rows_per_group;
+        let part = self
+            .part
+            .as_mut()
+            .ok_or_else(|| Error::Invalid("no open part".into()))?;
+        let tmp = part.tmp_path.clone();
+        for offset in (0..batch.num_rows()).step_by(rows_per_group) {
+            let len = rows_per_group.min(batch.num_rows() - offset);
+            part.writer
+                .write(&batch.slice(offset, len))
+                .map_err(|e| Error::parquet(&tmp, e))?;
+            part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
+        }
+        part.episodes.push(EpisodeRecord {
+            episode_index,
+            task_index,
+            length: episode.steps.len() as i64,
+            success: episode.success,
+            source: episode.source.clone(),
+            start_time_ns: episode.start_time_ns,
+            steps_file: format::part_file(part.number),
+        });
+        self.next_global_index += episode.steps.len() as i64;
+        let size = part.writer.bytes_written() as u64 + part.writer.in_progress_size() as u64;
+        if size >= self.options.part_size_bytes {
+            self.close_part()?;
+        }
+        Ok(episode_index)
+    }
+
+    /// Closes the last part and writes the metadata files.
+    pub fn finish(mut self) -> Result<WriteSummary> {
+        self.close_part()?;
+        self.write_metadata()?;
+        self.finished = true;
+        let mut bytes = 0;
+        let mut parts = HashSet::new();
+        for e in &self.episodes {
+            if parts.insert(e.steps_file.clone()) {
+                bytes += std::fs::metadata(self.dir.join(&e.steps_file))
+                    .map(|m| m.len())
+                    .unwrap_or(0);
+            }
+        }
+        Ok(WriteSummary {
+            episodes: self.episodes.len(),
+            steps: self.episodes.iter().map(|e| e.length as u64).sum(),
+            parts: parts.len(),
+            bytes,
+        })
+    }
+
+    fn task_index(&mut self, task: &str, group: &str) -> i64 {
+        if let Some(&i) = self.task_lookup.get(task) {
+            return i;
+        }
+        let i = self.tasks.len() as i64;
+        self.tasks.push(TaskRecord {
+            task_index: i,
+            task: task.to_string(),
+            group: group.to_string(),
+        });
+        self.task_lookup.insert(task.to_string(), i);
+        i
+    }
+
+    fn open_part(&mut self) -> Result<()> {
+        let number = self.next_part;
+        self.next_part += 1;
+        let final_rel = format::part_file(number);
+        let tmp_path = self
+            .dir
+            .join(format::STEPS_DIR)
+            .join(format!(".part-{number:05}.parquet.tmp"));
+        let file = File::create(&tmp_path).map_err(|e| Error::io(&tmp_path, e))?;
+        let mut props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .set_max_row_group_row_count(Some(self.options.rows_per_group))
+            .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")));
+        for camera in self.meta.camera_names() {
+            let path = ColumnPath::new(vec![format::image_column(&camera), IMAGE_BYTES.into()]);
+            props = props
+                .set_column_compression(path.clone(), Compression::UNCOMPRESSED)
+                .set_column_dictionary_enabled(path.clone(), false)
+                .set_column_statistics_enabled(path, EnabledStatistics::None);
+        }
+        let writer = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
+            .map_err(|e| Error::parquet(&tmp_path, e))?;
+        tracing::debug!(part = %final_rel, "opened part");
+        self.part = Some(OpenPart {
+            number,
+            tmp_path,
+            writer,
+            episodes: Vec::new(),
+        });
+        Ok(())
+    }
+
+    fn close_part(&mut self) -> Result<()> {
+        let Some(part) = self.part.take() else {
+            return Ok(());
+        };
+        let final_path = self.dir.join(format::part_file(part.number));
+        let file = part
+            .writer
+            .into_inner()
+            .map_err(|e| Error::parquet(&part.tmp_path, e))?;
+        file.sync_all().map_err(|e| Error::io(&part.tmp_path, e))?;
+        drop(file);
+        std::fs::rename(&part.tmp_path, &final_path).map_err(|e| Error::io(&final_path, e))?;
+        for e in &part.episodes {
+            self.sources.insert(e.source.clone());
+        }
+        self.episodes.extend(part.episodes);
+        self.write_metadata()
+    }
+
+    fn write_metadata(&self) -> Result<()> {
+        write_batch(
+            &self.dir.join(format::TASKS_FILE),
+            &tasks_batch(&self.tasks)?,
+        )?;
+        write_batch(
+            &self.dir.join(format::EPISODES_FILE),
+            &episodes_batch(&self.episodes)?,
+        )?;
+        self.meta.save(&self.dir)
+    }
+
+    fn episode_batch(
+        &self,
+        episode: &Episode,
+        episode_index: i64,
+        task_index: i64,
+    ) -> Result<RecordBatch> {
+        let n = episode.steps.len();
+        let cameras = self.meta.cameras.len();
+        let joints = self.meta.joint_names.as_ref().map(|j| j.len());
+        let bad = |message: String| Error::Episode {
+            episode: episode_index,
+            message: format!("{}: {message}", episode.source),
+        };
+        let mut columns: Vec<ArrayRef> = vec![
+            Arc::new(Int64Array::from(vec![episode_index; n])),
+            Arc::new(Int64Array::from_iter_values(0..n as i64)),
+            Arc::new(Float64Array::from_iter_values(
+                episode.steps.iter().map(|s| s.timestamp),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                episode.steps.iter().map(|s| s.time_ns),
+            )),
+        ];
+        for (c, step) in episode.steps.iter().enumerate() {
+            if step.images.len() != cameras {
+                return Err(bad(format!(
+                    "step {c} has {} images, the dataset has {cameras} cameras",
+                    step.images.len()
+                )));
+            }
+            if step.joints.as_ref().map(|j| j.len()) != joints {
+                return Err(bad(format!(
+                    "step {c}: joint count does not match joint_names"
+                )));
+            }
+        }
+        for c in 0..cameras {
+            let mut bytes = BinaryBuilder::with_capacity(
+                n,
+                episode.steps.iter().map(|s| s.images[c].bytes.len()).sum(),
+            );
+            let mut paths = StringBuilder::new();
+            for s in &episode.steps {
+                bytes.append_value(&s.images[c].bytes);
+                paths.append_option(s.images[c].path.as_deref());
+            }
+            columns.push(Arc::new(image_array(
+                Arc::new(bytes.finish()),
+                Arc::new(paths.finish()),
+            )));
+        }
+        columns.push(Arc::new(fixed_f32(
+            episode.steps.iter().flat_map(|s| s.state),
+            STATE_DIM,
+        )));
+        columns.push(Arc::new(fixed_f32(
+            episode.steps.iter().flat_map(|s| s.action),
+            ACTION_DIM,
+        )));
+        columns.push(Arc::new(Int64Array::from(vec![task_index; n])));
+        columns.push(Arc::new(Int64Array::from_iter_values(
+            self.next_global_index..self.next_global_index + n as i64,
+        )));
+        if let Some(j) = joints {
+            columns.push(Arc::new(fixed_f32(
+                episode
+                    .steps
+                    .iter()
+                    .flat_map(|s| s.joints.iter().flatten().copied()),
+                j,
+            )));
+        }
+        RecordBatch::try_new(self.schema.clone(), columns)
+            .map_err(|e| bad(format!("cannot build the step table: {e}")))
+    }
+}
+
+impl Drop for DatasetWriter {
+    fn drop(&mut self) {
+        if !self.finished
+            && let Some(part) = self.part.take()
+        {
+            // The part never got its footer: remove it so nothing mistakes it for data.
+            drop(part.writer);
+            let _ = std::fs::remove_file(&part.tmp_path);
+        }
+    }
+}
+
+fn part_number(name: &str) -> Option<usize> {
+    name.strip_prefix("part-")?
+        .strip_suffix(".parquet")?
+        .parse()
+        .ok()
+}
+
+/// The image struct array of one camera column.
+pub fn image_array(bytes: ArrayRef, paths: ArrayRef) -> StructArray {
+    let DataType::Struct(fields) = format::image_struct() else {
+        unreachable!("image_struct is a struct")
+    };
+    StructArray::new(fields, vec![bytes, paths], None)
+}
+
+/// A `FixedSizeList<f32, width>` array from row-major values.
+pub fn fixed_f32(values: impl IntoIterator<Item = f32>, width: usize) -> FixedSizeListArray {
+    let values = Float32Array::from_iter_values(values);
+    FixedSizeListArray::new(
+        Arc::new(Field::new("item", DataType::Float32, false)),
+        width as i32,
+        Arc::new(values),
+        None,
+    )
+}
+
+fn tasks_batch(tasks: &[TaskRecord]) -> Result<RecordBatch> {
+    RecordBatch::try_new(
+        format::tasks_schema(),
+        vec![
+            Arc::new(Int64Array::from_iter_values(
+                tasks.iter().map(|t| t.task_index),
+            )),
+            Arc::new(StringArray::from_iter_values(tasks.iter().map(|t| &t.task))),
+            Arc::new(StringArray::from_iter_values(
+                tasks.iter().map(|t| &t.group),
+            )),
+        ],
+    )
+    .map_err(|e| Error::arrow(format::TASKS_FILE, e))
+}
+
+fn episodes_batch(episodes: &[EpisodeRecord]) -> Result<RecordBatch> {
+    RecordBatch::try_new(
+        format::episodes_schema(),
+        vec![
+            Arc::new(Int64Array::from_iter_values(
+                episodes.iter().map(|e| e.episode_index),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                episodes.iter().map(|e| e.task_index),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                episodes.iter().map(|e| e.length),
+            )),
+            Arc::new(BooleanArray::from(
+                episodes.iter().map(|e| e.success).collect::<Vec<_>>(),
+            )),
+            Arc::new(StringArray::from_iter_values(
+                episodes.iter().map(|e| &e.source),
+            )),
+            Arc::new(Int64Array::from_iter_values(
+                episodes.iter().map(|e| e.start_time_ns),
+            )),
+            Arc::new(StringArray::from_iter_values(
+                episodes.iter().map(|e| &e.steps_file),
+            )),
+        ],
+    )
+    .map_err(|e| Error::arrow(format::EPISODES_FILE, e))
+}
+
+/// Writes one record batch as a whole Parquet file (zstd), atomically.
+pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
+    write_batches(path, batch.schema(), std::slice::from_ref(batch))
+}
+
+/// Writes record batches as one Parquet file (zstd), atomically: a temporary name beside the
+/// target, then a rename.
+pub fn write_batches(path: &Path, schema: SchemaRef, batches: &[RecordBatch]) -> Result<()> {
+    let tmp = tmp_path(path);
+    let result = (|| {
+        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let props = WriterProperties::builder()
+            .set_compression(Compression::ZSTD(ZstdLevel::default()))
+            .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")))
+            .build();
+        let mut writer =
+            ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| Error::parquet(&tmp, e))?;
+        for b in batches {
+            writer.write(b).map_err(|e| Error::parquet(&tmp, e))?;
+        }
+        let file = writer.into_inner().map_err(|e| Error::parquet(&tmp, e))?;
+        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// Writes bytes to `path` atomically (a temporary name beside it, then a rename).
+pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = tmp_path(path);
+    let result = (|| {
+        let mut file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        file.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
+        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+/// `dir/.name.tmp`: hidden, so readers that list a folder skip it.
+pub fn tmp_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
