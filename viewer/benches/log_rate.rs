@@ -29,7 +29,10 @@ const K: usize = 5;
 /// like a camera frame's rather than a flat colour's.
 fn jpeg(width: u32, height: u32, frame: u32, seed: u32) -> Vec<u8> {
     let img = image::RgbImage::from_fn(width, height, |x, y| {
-        let h = (x.wrapping_mul(73856093) ^ y.wrapping_mul(19349663) ^ (frame + seed).wrapping_mul(83492791)) % 48;
+        let h = (x.wrapping_mul(73856093)
+            ^ y.wrapping_mul(19349663)
+            ^ (frame + seed).wrapping_mul(83492791))
+            % 48;
         image::Rgb([
             ((x + frame) % 256) as u8 / 2 + h as u8,
             ((y * 2 + seed) % 256) as u8 / 2 + h as u8,
@@ -42,8 +45,15 @@ fn jpeg(width: u32, height: u32, frame: u32, seed: u32) -> Vec<u8> {
 }
 
 fn build(dir: &Path, episodes: usize, frames: usize, width: u32, height: u32) {
-    let camera = Camera::pinhole(width, height, 300.0, 300.0, (width - 1) as f64 / 2.0, (height - 1) as f64 / 2.0)
-        .with_base_from_camera(Pose::from_xyz_xyzw([0.5, -0.6, 0.4], [0.0, 0.0, 0.0, 1.0]).unwrap());
+    let camera = Camera::pinhole(
+        width,
+        height,
+        300.0,
+        300.0,
+        (width - 1) as f64 / 2.0,
+        (height - 1) as f64 / 2.0,
+    )
+    .with_base_from_camera(Pose::from_xyz_xyzw([0.5, -0.6, 0.4], [0.0, 0.0, 0.0, 1.0]).unwrap());
     let meta = DatasetMeta::new(
         30.0,
         vec![
@@ -72,8 +82,14 @@ fn build(dir: &Path, episodes: usize, frames: usize, width: u32, height: u32) {
                 timestamp: f as f64 / 30.0,
                 time_ns: f as i64 * 33_333_333,
                 images: vec![
-                    EncodedImage { bytes: jpeg(width, height, f as u32, e as u32), path: None },
-                    EncodedImage { bytes: jpeg(width / 2, height / 2, f as u32, 7 + e as u32), path: None },
+                    EncodedImage {
+                        bytes: jpeg(width, height, f as u32, e as u32),
+                        path: None,
+                    },
+                    EncodedImage {
+                        bytes: jpeg(width / 2, height / 2, f as u32, 7 + e as u32),
+                        path: None,
+                    },
                 ],
                 state: [0.4 + 0.001 * f as f32, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0, 0.0],
                 action: [0.001, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -126,7 +142,12 @@ fn build(dir: &Path, episodes: usize, frames: usize, width: u32, height: u32) {
     write_batch(&dir.join("annotations/points.parquet"), &points).unwrap();
     let norm: Vec<f32> = tpx.iter().map(|v| v / width as f32).collect();
     let list = |values: ArrayRef, ty: DataType| {
-        FixedSizeListArray::new(Arc::new(Field::new("item", ty, false)), K as i32, values, None)
+        FixedSizeListArray::new(
+            Arc::new(Field::new("item", ty, false)),
+            K as i32,
+            values,
+            None,
+        )
     };
     let traces = RecordBatch::try_new(
         traces_schema(K),
@@ -136,7 +157,10 @@ fn build(dir: &Path, episodes: usize, frames: usize, width: u32, height: u32) {
             Arc::new(fixed_f32(tpx, 2 * K)),
             Arc::new(fixed_f32(norm, 2 * K)),
             Arc::new(list(Arc::new(Int32Array::from(tfr)), DataType::Int32)),
-            Arc::new(list(Arc::new(BooleanArray::from(vec![true; n * K])), DataType::Boolean)),
+            Arc::new(list(
+                Arc::new(BooleanArray::from(vec![true; n * K])),
+                DataType::Boolean,
+            )),
         ],
     )
     .unwrap();

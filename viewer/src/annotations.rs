@@ -149,7 +149,13 @@ impl Annotations {
         }
         let traces = self.dir.join(TRACES_FILE);
         if traces.exists() {
-            let columns = [EPISODE_INDEX, FRAME_INDEX, TRACE_PX, TRACE_FRAMES, TRACE_VALID];
+            let columns = [
+                EPISODE_INDEX,
+                FRAME_INDEX,
+                TRACE_PX,
+                TRACE_FRAMES,
+                TRACE_VALID,
+            ];
             for batch in read_episodes(&traces, episodes, Some(&columns))? {
                 add_traces(&traces, &batch, &mut out)?;
             }
@@ -180,10 +186,12 @@ fn parse_info(path: &Path, value: &Value) -> Result<AnnotationInfo> {
         .iter()
         .filter_map(|key| obj.get(*key))
         .find_map(|v| {
-            serde_json::from_value::<Camera>(v.clone()).ok().or_else(|| {
-                v.get("camera")
-                    .and_then(|c| serde_json::from_value::<Camera>(c.clone()).ok())
-            })
+            serde_json::from_value::<Camera>(v.clone())
+                .ok()
+                .or_else(|| {
+                    v.get("camera")
+                        .and_then(|c| serde_json::from_value::<Camera>(c.clone()).ok())
+                })
         });
     let mut episodes = BTreeMap::new();
     match obj.get("episodes") {
@@ -320,7 +328,11 @@ fn fixed_list<'a>(
         .ok_or_else(|| Error::column(path, name, "expected a fixed-size list"))
 }
 
-fn f32_values<'a>(path: &Path, list: &'a FixedSizeListArray, name: &str) -> Result<&'a Float32Array> {
+fn f32_values<'a>(
+    path: &Path,
+    list: &'a FixedSizeListArray,
+    name: &str,
+) -> Result<&'a Float32Array> {
     list.values()
         .as_primitive_opt::<Float32Type>()
         .ok_or_else(|| Error::column(path, name, "expected float32 items"))

@@ -64,12 +64,6 @@ pub fn blueprint(meta: &DatasetMeta) -> Blueprint {
     ])
     .with_row_shares([3.0, 2.0, 1.5, 2.0]);
 
-    Blueprint::new(
-        Horizontal::new([
-            left.into(),
-            right.into(),
-        ])
-        .with_column_shares([1.4, 1.0]),
-    )
-    .with_auto_views(false)
+    Blueprint::new(Horizontal::new([left.into(), right.into()]).with_column_shares([1.4, 1.0]))
+        .with_auto_views(false)
 }

@@ -91,9 +91,9 @@ impl EpisodeFrames {
         self.state.extend(state);
         self.action.extend(action);
         for (slot, name) in self.images.iter_mut().zip(image_columns) {
-            let images = col(name)?
-                .as_struct_opt()
-                .ok_or_else(|| Error::column(path, name.as_str(), "expected struct{bytes, path}"))?;
+            let images = col(name)?.as_struct_opt().ok_or_else(|| {
+                Error::column(path, name.as_str(), "expected struct{bytes, path}")
+            })?;
             let bytes = images
                 .column_by_name(IMAGE_BYTES)
                 .ok_or_else(|| Error::column(path, format!("{name}.{IMAGE_BYTES}"), "missing"))?;
@@ -101,7 +101,8 @@ impl EpisodeFrames {
                 Error::column(path, format!("{name}.{IMAGE_BYTES}"), "expected binary")
             })?;
             for row in 0..images.len() {
-                let present = images.is_valid(row) && bytes.is_valid(row) && !bytes.value(row).is_empty();
+                let present =
+                    images.is_valid(row) && bytes.is_valid(row) && !bytes.value(row).is_empty();
                 slot.push(present.then(|| bytes.value(row).to_vec()));
             }
         }

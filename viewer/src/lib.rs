@@ -27,4 +27,6 @@ pub mod session;
 
 pub use error::{Error, Result};
 pub use select::{EpisodeRanges, Selection};
-pub use session::{APPLICATION_ID, Output, ViewOptions, ViewSummary, default_connect_url, select, view};
+pub use session::{
+    APPLICATION_ID, Output, ViewOptions, ViewSummary, default_connect_url, select, view,
+};

@@ -10,9 +10,8 @@
 use rerun::components::MediaType;
 use rerun::datatypes::{Quaternion, Rgba32};
 use rerun::{
-    Color, EncodedImage, LineStrips2D, LineStrips3D, Pinhole, Points2D, Points3D,
-    RecordingStream, Scalars, SeriesLines, TextDocument, TimeColumn, Transform3D,
-    ViewCoordinates,
+    Color, EncodedImage, LineStrips2D, LineStrips3D, Pinhole, Points2D, Points3D, RecordingStream,
+    Scalars, SeriesLines, TextDocument, TimeColumn, Transform3D, ViewCoordinates,
 };
 use tracekit_schema::format::{ACTION_DIM, STATE_DIM};
 use tracekit_schema::{Camera, CameraMeta, DatasetMeta, EpisodeRecord, ImageFlip};
@@ -204,11 +203,12 @@ impl EpisodeView<'_> {
                 continue;
             };
             let media = media_type(&camera.encoding);
-            let entity = if Some(camera.name.as_str()) == self.meta.third_view().map(|c| c.name.as_str()) {
-                paths::THIRD_VIEW_RGB.to_string()
-            } else {
-                paths::camera_image(&camera.name)
-            };
+            let entity =
+                if Some(camera.name.as_str()) == self.meta.third_view().map(|c| c.name.as_str()) {
+                    paths::THIRD_VIEW_RGB.to_string()
+                } else {
+                    paths::camera_image(&camera.name)
+                };
             for (row, image) in images.iter().enumerate() {
                 let Some(bytes) = image else { continue };
                 self.set_time(rec, row);
@@ -249,11 +249,18 @@ impl EpisodeView<'_> {
                         &Points2D::new(points).with_colors(colors).with_radii([3.0]),
                     )?;
                 } else {
-                    rec.log(paths::TRACE, &LineStrips2D::new(Vec::<Vec<[f32; 2]>>::new()))?;
+                    rec.log(
+                        paths::TRACE,
+                        &LineStrips2D::new(Vec::<Vec<[f32; 2]>>::new()),
+                    )?;
                     rec.log(paths::TRACE_POINTS, &Points2D::new(Vec::<[f32; 2]>::new()))?;
                 }
                 match annotations.points.get(&frame) {
-                    Some(point @ FramePoint { point_px: Some(px), .. }) => {
+                    Some(
+                        point @ FramePoint {
+                            point_px: Some(px), ..
+                        },
+                    ) => {
                         rec.log(
                             paths::GRIPPER,
                             &Points2D::new([stored_px(*px)])
@@ -278,10 +285,17 @@ impl EpisodeView<'_> {
         rec.set_duration_secs(TIMELINE_TIMESTAMP, frames.timestamp[row]);
         let t = frames.time_ns[row];
         const WALL_CLOCK_MIN_NS: i64 = 315_532_800_000_000_000;
-        if frames.time_ns.first().is_some_and(|&t0| t0 >= WALL_CLOCK_MIN_NS) {
+        if frames
+            .time_ns
+            .first()
+            .is_some_and(|&t0| t0 >= WALL_CLOCK_MIN_NS)
+        {
             rec.set_timestamp_nanos_since_epoch(TIMELINE_CLOCK, t);
         } else {
-            rec.set_time(TIMELINE_CLOCK, std::time::Duration::from_nanos(t.max(0) as u64));
+            rec.set_time(
+                TIMELINE_CLOCK,
+                std::time::Duration::from_nanos(t.max(0) as u64),
+            );
         }
     }
 
@@ -295,7 +309,10 @@ impl EpisodeView<'_> {
     }
 
     fn log_static(&self, rec: &RecordingStream) -> Result<()> {
-        rec.log_static(paths::EPISODE, &TextDocument::from_markdown(self.markdown()))?;
+        rec.log_static(
+            paths::EPISODE,
+            &TextDocument::from_markdown(self.markdown()),
+        )?;
         rec.log_static(paths::WORLD, &ViewCoordinates::RIGHT_HAND_Z_UP())?;
         if let Some(camera) = self.calibration {
             log_camera(rec, camera)?;
@@ -339,7 +356,11 @@ impl EpisodeView<'_> {
             } else {
                 format!("{}/{group}/{}", paths::STATE, entity_name(&label))
             };
-            series.push((entity, label, frames.state.iter().map(|s| f64::from(s[i])).collect()));
+            series.push((
+                entity,
+                label,
+                frames.state.iter().map(|s| f64::from(s[i])).collect(),
+            ));
         }
         for i in 0..ACTION_DIM {
             let label = name(&meta.action_names, i, "action_");
@@ -348,7 +369,11 @@ impl EpisodeView<'_> {
             } else {
                 format!("{}/{}", paths::ACTION, entity_name(&label))
             };
-            series.push((entity, label, frames.action.iter().map(|a| f64::from(a[i])).collect()));
+            series.push((
+                entity,
+                label,
+                frames.action.iter().map(|a| f64::from(a[i])).collect(),
+            ));
         }
         for (entity, label, values) in series {
             rec.log_static(entity.as_str(), &SeriesLines::new().with_names([label]))?;
@@ -371,7 +396,11 @@ impl EpisodeView<'_> {
         Ok(())
     }
 
-    fn log_confidence(&self, rec: &RecordingStream, annotations: &EpisodeAnnotations) -> Result<()> {
+    fn log_confidence(
+        &self,
+        rec: &RecordingStream,
+        annotations: &EpisodeAnnotations,
+    ) -> Result<()> {
         let frames = self.frames;
         let rows: Vec<usize> = (0..frames.len())
             .filter(|&r| annotations.points.contains_key(&frames.frame_index[r]))
@@ -382,14 +411,26 @@ impl EpisodeView<'_> {
         let confidence: Vec<f64> = rows
             .iter()
             .filter_map(|&r| annotations.points.get(&frames.frame_index[r]))
-            .map(|p| if p.point_px.is_some() { f64::from(p.confidence) } else { 0.0 })
+            .map(|p| {
+                if p.point_px.is_some() {
+                    f64::from(p.confidence)
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let times = [
             TimeColumn::new_sequence(TIMELINE_FRAME, rows.iter().map(|&r| frames.frame_index[r])),
-            TimeColumn::new_duration_secs(TIMELINE_TIMESTAMP, rows.iter().map(|&r| frames.timestamp[r])),
+            TimeColumn::new_duration_secs(
+                TIMELINE_TIMESTAMP,
+                rows.iter().map(|&r| frames.timestamp[r]),
+            ),
             clock_column(&rows.iter().map(|&r| frames.time_ns[r]).collect::<Vec<_>>()),
         ];
-        rec.log_static(paths::CONFIDENCE, &SeriesLines::new().with_names(["confidence"]))?;
+        rec.log_static(
+            paths::CONFIDENCE,
+            &SeriesLines::new().with_names(["confidence"]),
+        )?;
         rec.send_columns(
             paths::CONFIDENCE,
             times,
@@ -414,7 +455,11 @@ impl EpisodeView<'_> {
         );
         match (self.annotation_info, self.annotations) {
             (Some(info), Some(ann)) => {
-                let flags = info.episodes.get(&r.episode_index).cloned().unwrap_or_default();
+                let flags = info
+                    .episodes
+                    .get(&r.episode_index)
+                    .cloned()
+                    .unwrap_or_default();
                 let valid = ann.points.values().filter(|p| p.point_px.is_some()).count();
                 md.push_str(&format!(
                     "\n## Annotation\n\n- method: {}\n- points per trace: {}\n- gripper found in {} of {} frames\n{}",
@@ -431,7 +476,9 @@ impl EpisodeView<'_> {
             _ => md.push_str("\n_No annotations: run `tracekit annotate` to see traces._\n"),
         }
         if self.calibration.is_none() {
-            md.push_str("\n_No third-view calibration: the 3-D view shows the end-effector path only._\n");
+            md.push_str(
+                "\n_No third-view calibration: the 3-D view shows the end-effector path only._\n",
+            );
         }
         md
     }
@@ -506,7 +553,13 @@ mod tests {
     #[test]
     fn invalid_points_break_the_trace() {
         let trace = StepTrace {
-            points_px: vec![[1.0, 1.0], [2.0, 2.0], [9.0, 9.0], [3.0, 3.0], [f32::NAN, 0.0]],
+            points_px: vec![
+                [1.0, 1.0],
+                [2.0, 2.0],
+                [9.0, 9.0],
+                [3.0, 3.0],
+                [f32::NAN, 0.0],
+            ],
             frames: vec![0, 1, 2, 3, 4],
             valid: vec![true, true, false, true, true],
         };

@@ -6,9 +6,9 @@ use std::fs::File;
 use std::io::BufReader;
 use std::path::Path;
 
+use rerun::StoreKind;
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
-use rerun::StoreKind;
 
 use crate::error::{Error, Result};
 
@@ -61,7 +61,10 @@ impl RrdSummary {
                             blueprints.insert(id.recording_id().to_string());
                         }
                         StoreKind::Recording => {
-                            summary.recording_mut(&id.recording_id().to_string(), &id.application_id().to_string());
+                            summary.recording_mut(
+                                &id.recording_id().to_string(),
+                                &id.application_id().to_string(),
+                            );
                         }
                     }
                 }
@@ -69,7 +72,8 @@ impl RrdSummary {
                     if store_id.kind() != StoreKind::Recording {
                         continue;
                     }
-                    let chunk = Chunk::from_arrow_msg(&arrow).map_err(|e| decode_err(e.to_string()))?;
+                    let chunk =
+                        Chunk::from_arrow_msg(&arrow).map_err(|e| decode_err(e.to_string()))?;
                     let recording = summary.recording_mut(
                         &store_id.recording_id().to_string(),
                         &store_id.application_id().to_string(),

@@ -185,7 +185,11 @@ impl Selection {
         };
         let mut selected: Vec<i64> = episodes
             .iter()
-            .filter(|e| self.episodes.as_ref().is_none_or(|r| r.contains(e.episode_index)))
+            .filter(|e| {
+                self.episodes
+                    .as_ref()
+                    .is_none_or(|r| r.contains(e.episode_index))
+            })
             .filter(|e| task_index.is_none_or(|t| e.task_index == t))
             .filter(|e| flagged.is_none_or(|set| set.contains(&e.episode_index)))
             .map(|e| e.episode_index)
@@ -279,7 +283,10 @@ mod tests {
     #[test]
     fn selects_by_task_flag_and_limit() {
         let episodes: Vec<_> = (0..6).map(|i| record(i, i % 2)).collect();
-        let tasks = [task(0, "pick the cube"), task(1, "put the tomato in the grey bowl")];
+        let tasks = [
+            task(0, "pick the cube"),
+            task(1, "put the tomato in the grey bowl"),
+        ];
         let dir = Path::new("/data/ds");
         let by_task = Selection::new()
             .task("put the tomato in the grey bowl")
@@ -320,7 +327,10 @@ mod tests {
             .episodes("9".parse().unwrap())
             .apply(dir, &episodes, &tasks, None)
             .unwrap_err();
-        assert!(matches!(err, Error::NoSuchEpisode { episode: 9, .. }), "{err}");
+        assert!(
+            matches!(err, Error::NoSuchEpisode { episode: 9, .. }),
+            "{err}"
+        );
         let err = Selection::new()
             .flagged(true)
             .apply(dir, &episodes, &tasks, None)

@@ -7,7 +7,7 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use rerun::external::re_log_encoding::{CrateVersion, EncodingOptions, Encoder};
+use rerun::external::re_log_encoding::{CrateVersion, Encoder, EncodingOptions};
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use tracekit_schema::{CameraMeta, DatasetReader};
 
@@ -116,9 +116,10 @@ pub fn view(
     let reader = DatasetReader::open(dir)?;
     let annotations = Annotations::open(dir)?;
     let flagged = annotations.as_ref().map(|a| a.info().flagged_episodes());
-    let episodes = options
-        .selection
-        .apply(dir, reader.episodes(), reader.tasks(), flagged.as_ref())?;
+    let episodes =
+        options
+            .selection
+            .apply(dir, reader.episodes(), reader.tasks(), flagged.as_ref())?;
     let meta = reader.meta();
     let cameras: Vec<&CameraMeta> = match &options.cameras {
         None => meta.cameras.iter().collect(),
