@@ -1,1 +1,440 @@
-//! Tests: schema.
+//! Tests: the dataset format (round trip, interop with pyarrow, validation, atomicity).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{Array, Int64Array, RecordBatch};
+use tracekit_schema::format;
+use tracekit_schema::read::read_parquet;
+use tracekit_schema::validate::{ValidateOptions, validate};
+use tracekit_schema::write::write_batches;
+use tracekit_schema::{
+    Camera, CameraMeta, CameraRole, DatasetMeta, DatasetReader, DatasetWriter, EncodedImage,
+    Episode, Step, StepProjection, WriterOptions,
+};
+
+use crate::common;
+
+fn jpeg(seed: u32, w: u32, h: u32) -> Vec<u8> {
+    let img = image::RgbImage::from_fn(w, h, |x, y| {
+        image::Rgb([
+            (x * 7 + seed) as u8,
+            (y * 5 + seed * 3) as u8,
+            (seed * 11) as u8,
+        ])
+    });
+    let mut out = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
+        .encode_image(&img)
+        .unwrap();
+    out
+}
+
+fn meta() -> DatasetMeta {
+    let cal = Camera::pinhole(32, 24, 30.0, 30.0, 15.5, 11.5);
+    DatasetMeta::new(
+        30.0,
+        vec![
+            CameraMeta {
+                name: "third_view".into(),
+                role: CameraRole::ThirdView,
+                width: 32,
+                height: 24,
+                encoding: "jpeg".into(),
+                calibration: Some(cal),
+            },
+            CameraMeta {
+                name: "wrist".into(),
+                role: CameraRole::Wrist,
+                width: 16,
+                height: 12,
+                encoding: "jpeg".into(),
+                calibration: None,
+            },
+        ],
+    )
+}
+
+fn episode(n: usize, seed: u32, task: &str) -> Episode {
+    let steps = (0..n)
+        .map(|i| {
+            let a = i as f32 * 0.01 + seed as f32;
+            let (s, c) = (0.5 * a).sin_cos();
+            Step {
+                timestamp: i as f64 / 30.0,
+                time_ns: 1_000_000_000 + i as i64 * 33_333_333,
+                images: vec![
+                    EncodedImage {
+                        bytes: jpeg(seed + i as u32, 32, 24),
+                        path: None,
+                    },
+                    EncodedImage {
+                        bytes: jpeg(seed * 2 + i as u32, 16, 12),
+                        path: Some(format!("wrist/{i}.jpg")),
+                    },
+                ],
+                state: [a, -a, 0.3, 0.0, 0.0, s, c, (i % 2) as f32],
+                action: [0.01, -0.01, 0.0, 0.0, 0.0, 0.005, (i % 2) as f32],
+                joints: None,
+            }
+        })
+        .collect();
+    Episode {
+        task: task.into(),
+        group: "table".into(),
+        success: seed % 2 == 0,
+        source: format!("rec_{seed}.mcap"),
+        start_time_ns: 1_000_000_000,
+        steps,
+    }
+}
+
+fn write_dataset(dir: &Path, options: WriterOptions) -> Vec<Episode> {
+    let episodes = vec![
+        episode(5, 0, "poke the lion"),
+        episode(17, 1, "put the tomato in the grey bowl"),
+        episode(40, 2, "poke the lion"),
+    ];
+    let mut w = DatasetWriter::create(dir, meta(), options).unwrap();
+    for e in &episodes {
+        w.write_episode(e).unwrap();
+    }
+    let summary = w.finish().unwrap();
+    assert_eq!(summary.episodes, 3);
+    assert_eq!(summary.steps, 62);
+    episodes
+}
+
+#[test]
+fn round_trip_keeps_every_value() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Small parts and row groups so that rolling and multi-group episodes are exercised.
+    let episodes = write_dataset(
+        tmp.path(),
+        WriterOptions::new()
+            .part_size_bytes(20_000)
+            .rows_per_group(8),
+    );
+    let r = DatasetReader::open(tmp.path()).unwrap();
+    assert_eq!(r.meta(), &meta());
+    assert_eq!(r.tasks().len(), 2);
+    assert_eq!(r.tasks()[0].task, "poke the lion");
+    let parts: std::collections::HashSet<_> = r.episodes().iter().map(|e| &e.steps_file).collect();
+    assert!(
+        parts.len() >= 2,
+        "expected the writer to roll parts: {parts:?}"
+    );
+    for (i, e) in episodes.iter().enumerate() {
+        let rec = &r.episodes()[i];
+        assert_eq!(rec.episode_index, i as i64);
+        assert_eq!(rec.length, e.steps.len() as i64);
+        assert_eq!(rec.success, e.success);
+        assert_eq!(rec.source, e.source);
+        assert_eq!(r.task(rec.task_index).unwrap().task, e.task);
+        let steps = r.read_steps(i as i64, &StepProjection::all()).unwrap();
+        assert_eq!(steps, e.steps, "episode {i}");
+        let no_images = r
+            .read_steps(i as i64, &StepProjection::without_images())
+            .unwrap();
+        assert!(
+            no_images
+                .iter()
+                .all(|s| s.images.iter().all(|im| im.bytes.is_empty()))
+        );
+        assert_eq!(
+            no_images[3.min(no_images.len() - 1)].state,
+            e.steps[3.min(e.steps.len() - 1)].state
+        );
+        let third = r
+            .read_steps(i as i64, &StepProjection::cameras(&["third_view"]))
+            .unwrap();
+        assert_eq!(third[0].images[0], e.steps[0].images[0]);
+        assert!(third[0].images[1].bytes.is_empty());
+    }
+    // Global step index runs over the dataset.
+    let b = r.read_batches(2, Some(&[format::INDEX])).unwrap();
+    let idx: Vec<i64> = b
+        .iter()
+        .flat_map(|b| {
+            b.column_by_name(format::INDEX)
+                .unwrap()
+                .as_any()
+                .downcast_ref::<Int64Array>()
+                .unwrap()
+                .values()
+                .to_vec()
+        })
+        .collect();
+    assert_eq!(idx, (22..62).collect::<Vec<_>>());
+    assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
+}
+
+#[test]
+fn same_episodes_same_bytes() {
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    write_dataset(a.path(), WriterOptions::new());
+    write_dataset(b.path(), WriterOptions::new());
+    for f in [
+        "episodes.parquet",
+        "tasks.parquet",
+        "dataset.json",
+        "steps/part-00000.parquet",
+    ] {
+        assert_eq!(
+            std::fs::read(a.path().join(f)).unwrap(),
+            std::fs::read(b.path().join(f)).unwrap(),
+            "{f} differs"
+        );
+    }
+}
+
+#[test]
+fn pyarrow_reads_every_file_with_the_documented_types() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new().part_size_bytes(20_000));
+    let out = common::python(
+        r#"
+import sys, glob, os, pyarrow.parquet as pq
+root = sys.argv[1]
+for path in sorted(glob.glob(os.path.join(root, "**", "*.parquet"), recursive=True)):
+    t = pq.read_table(path)
+    print(os.path.relpath(path, root), t.num_rows)
+    for f in t.schema:
+        print("  ", f.name, f.type, f.nullable)
+"#,
+        &[tmp.path()],
+    );
+    assert!(out.contains("episodes.parquet 3"), "{out}");
+    assert!(out.contains("tasks.parquet 2"), "{out}");
+    for line in [
+        "episode_index int64 False",
+        "frame_index int64 False",
+        "timestamp double False",
+        "time_ns int64 False",
+        "observation.images.third_view struct<bytes: binary, path: string> False",
+        "observation.images.wrist struct<bytes: binary, path: string> False",
+        "observation.state fixed_size_list<item: float not null>[8] False",
+        "action fixed_size_list<item: float not null>[7] False",
+        "task_index int64 False",
+        "index int64 False",
+        "success bool False",
+        "source string False",
+        "start_time_ns int64 False",
+        "steps_file string False",
+        "task string False",
+        "group string False",
+    ] {
+        assert!(out.contains(line), "pyarrow does not show `{line}`:\n{out}");
+    }
+    let parts = out.lines().filter(|l| l.starts_with("steps/part-")).count();
+    assert!(parts >= 2, "{out}");
+}
+
+/// Rewrites the part of episode 0 with `edit` applied to its batches.
+fn rewrite_part(dir: &Path, edit: impl Fn(RecordBatch) -> RecordBatch) {
+    let path = dir.join("steps/part-00000.parquet");
+    let batches: Vec<RecordBatch> = read_parquet(&path).unwrap().into_iter().map(edit).collect();
+    write_batches(&path, batches[0].schema(), &batches).unwrap();
+}
+
+fn replace_column(batch: RecordBatch, name: &str, column: Arc<dyn Array>) -> RecordBatch {
+    let i = batch.schema().index_of(name).unwrap();
+    let mut cols = batch.columns().to_vec();
+    cols[i] = column;
+    RecordBatch::try_new(batch.schema(), cols).unwrap()
+}
+
+fn problems(dir: &Path) -> Vec<String> {
+    validate(dir, &ValidateOptions::new())
+        .problems
+        .iter()
+        .map(|p| p.to_string())
+        .collect()
+}
+
+#[test]
+fn validate_finds_a_gap_in_frame_indices() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    rewrite_part(tmp.path(), |b| {
+        let frames = b
+            .column_by_name(format::FRAME_INDEX)
+            .unwrap()
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .unwrap();
+        let ep = b
+            .column_by_name(format::EPISODE_INDEX)
+            .unwrap()
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .unwrap();
+        // Episode 1 skips frame 3.
+        let new: Int64Array = (0..b.num_rows())
+            .map(|i| {
+                if ep.value(i) == 1 && frames.value(i) >= 3 {
+                    frames.value(i) + 1
+                } else {
+                    frames.value(i)
+                }
+            })
+            .collect();
+        replace_column(b, format::FRAME_INDEX, Arc::new(new))
+    });
+    let p = problems(tmp.path());
+    assert!(
+        p.iter()
+            .any(|p| p.contains("episode 1 frame 4 column frame_index") && p.contains("gap")),
+        "{p:#?}"
+    );
+}
+
+#[test]
+fn validate_finds_nan_and_non_unit_quaternions() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut eps = vec![
+        episode(6, 0, "poke the lion"),
+        episode(6, 1, "poke the lion"),
+    ];
+    eps[0].steps[2].state[1] = f32::NAN;
+    eps[1].steps[4].state[3] = 0.5; // |q| = sqrt(1.25)
+    let mut w = DatasetWriter::create(tmp.path(), meta(), WriterOptions::new()).unwrap();
+    for e in &eps {
+        w.write_episode(e).unwrap();
+    }
+    w.finish().unwrap();
+    let p = problems(tmp.path());
+    assert!(
+        p.iter()
+            .any(|p| p.contains("episode 0 frame 2 column observation.state: non-finite")),
+        "{p:#?}"
+    );
+    assert!(
+        p.iter().any(|p| p.contains(
+            "episode 1 frame 4 column observation.state: orientation quaternion has norm"
+        )),
+        "{p:#?}"
+    );
+    assert_eq!(p.len(), 2, "{p:#?}");
+}
+
+#[test]
+fn validate_finds_a_truncated_part() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    let part = tmp.path().join("steps/part-00000.parquet");
+    let bytes = std::fs::read(&part).unwrap();
+    std::fs::write(&part, &bytes[..bytes.len() / 2]).unwrap();
+    let p = problems(tmp.path());
+    assert!(
+        p.iter()
+            .any(|p| p.contains("steps/part-00000.parquet: not a complete Parquet file")),
+        "{p:#?}"
+    );
+    // The CLI says so too, with exit code 1.
+    let out = common::run(&["validate", tmp.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("truncated or corrupt"));
+}
+
+#[test]
+fn validate_reports_a_clean_dataset_as_clean_from_the_cli() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    let out = common::run(&["validate", "--json", tmp.path().to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["episodes"], 3);
+    assert_eq!(report["steps"], 62);
+    assert_eq!(report["images_decoded"], 18);
+    assert_eq!(report["problems"].as_array().unwrap().len(), 0);
+}
+
+#[test]
+fn validate_finds_undecodable_images() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut e = episode(4, 0, "poke the lion");
+    e.steps[3].images[0].bytes.truncate(10);
+    let mut w = DatasetWriter::create(tmp.path(), meta(), WriterOptions::new()).unwrap();
+    w.write_episode(&e).unwrap();
+    w.finish().unwrap();
+    let p = problems(tmp.path());
+    assert!(
+        p.iter().any(|p| p.contains(
+            "episode 0 frame 3 column observation.images.third_view: image does not decode"
+        )),
+        "{p:#?}"
+    );
+}
+
+#[test]
+fn a_dropped_writer_leaves_no_part_a_reader_accepts() {
+    let tmp = tempfile::tempdir().unwrap();
+    {
+        let mut w = DatasetWriter::create(tmp.path(), meta(), WriterOptions::new()).unwrap();
+        w.write_episode(&episode(9, 0, "poke the lion")).unwrap();
+        w.write_episode(&episode(9, 1, "poke the lion")).unwrap();
+        // dropped without finish()
+    }
+    let names: Vec<_> = std::fs::read_dir(tmp.path().join("steps"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(names.is_empty(), "{names:?}");
+    let r = DatasetReader::open(tmp.path()).unwrap();
+    assert!(r.episodes().is_empty());
+    assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
+}
+
+#[test]
+fn a_crashed_writer_leaves_only_complete_parts_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(tmp.path(), meta(), WriterOptions::new()).unwrap();
+    w.write_episode(&episode(5, 0, "poke the lion")).unwrap();
+    w.finish().unwrap();
+    // A crash: a resumed run is writing part 1 when the process dies (no Drop runs).
+    let mut open =
+        DatasetWriter::create(tmp.path(), meta(), WriterOptions::new().resume(true)).unwrap();
+    open.write_episode(&episode(7, 1, "poke the lion")).unwrap();
+    std::mem::forget(open);
+    let r = DatasetReader::open(tmp.path()).unwrap();
+    assert_eq!(r.episodes().len(), 1, "only the closed part counts");
+    assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
+    // Resuming skips what is in and cleans up the unfinished part.
+    let mut again =
+        DatasetWriter::create(tmp.path(), meta(), WriterOptions::new().resume(true)).unwrap();
+    assert!(again.has_source("rec_0.mcap"));
+    assert!(!again.has_source("rec_1.mcap"));
+    again
+        .write_episode(&episode(7, 1, "poke the lion"))
+        .unwrap();
+    again.finish().unwrap();
+    let r = DatasetReader::open(tmp.path()).unwrap();
+    let sources: Vec<_> = r.episodes().iter().map(|e| e.source.as_str()).collect();
+    assert_eq!(sources, ["rec_0.mcap", "rec_1.mcap"]);
+    let names: Vec<_> = std::fs::read_dir(tmp.path().join("steps"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
+}
+
+#[test]
+fn existing_dataset_is_not_overwritten_without_resume() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    let err = DatasetWriter::create(tmp.path(), meta(), WriterOptions::new())
+        .err()
+        .unwrap();
+    assert!(
+        err.to_string().contains("a dataset already exists"),
+        "{err}"
+    );
+}

@@ -154,7 +154,8 @@ impl Camera {
 
     /// The pixel (in the stored image) of a point in the camera's optical frame.
     pub fn project_camera(&self, point_in_camera: &Vector3<f64>) -> Option<Point2<f64>> {
-        if !(point_in_camera.z > MIN_DEPTH) {
+        // NaN depth is behind too.
+        if point_in_camera.z.is_nan() || point_in_camera.z <= MIN_DEPTH {
             return None;
         }
         let x = point_in_camera.x / point_in_camera.z;
