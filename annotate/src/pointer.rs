@@ -1,1 +1,646 @@
 //! Gripper pointing with an ONNX model through ONNX Runtime (ort, load-dynamic).
+//!
+//! ONNX Runtime's shared library is loaded at run time from the project's virtual environment
+//! (the `onnxruntime` wheel ships `onnxruntime/capi/libonnxruntime.so.*`), found without
+//! configuration: `ORT_DYLIB_PATH` if set, else the `.venv` of the checkout this crate was
+//! built from, else a `.venv` beside or above the executable.
+//!
+//! ```no_run
+//! use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+//! let pointer = PointerMethod::load("models/gripper_pointer.onnx".as_ref(), &PointerOptions::new())?;
+//! let jpeg = std::fs::read("frame.jpg").unwrap();
+//! let points = pointer.point_images(&[jpeg])?;
+//! # Ok::<(), tracekit_annotate::pointer::PointerError>(())
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::sync_channel;
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use image::RgbImage;
+use ort::session::Session;
+use ort::value::{TensorElementType, TensorRef, ValueType};
+use rayon::prelude::*;
+
+use crate::card::{CardError, FrameTransform, Layout, METADATA_KEY, ModelCard};
+
+/// Errors of the ONNX pointer; every variant names the model (and the tensor, where one is
+/// involved).
+#[derive(Debug, thiserror::Error)]
+pub enum PointerError {
+    #[error(
+        "ONNX Runtime's shared library (libonnxruntime.so.*) was not found; looked in {searched}. \
+         Run scripts/setup.sh to make the project's .venv, or set ORT_DYLIB_PATH"
+    )]
+    RuntimeNotFound { searched: String },
+    #[error("cannot load ONNX Runtime from {path}: {message}")]
+    RuntimeLoad { path: String, message: String },
+    #[error("cannot load model {model}: {message}")]
+    ModelLoad { model: String, message: String },
+    #[error(
+        "model {model} has no card: give one with --card, put {beside} beside it, or embed it \
+         as ONNX metadata '{METADATA_KEY}'"
+    )]
+    NoCard { model: String, beside: String },
+    #[error("model {model}: {source}")]
+    Card {
+        model: String,
+        #[source]
+        source: CardError,
+    },
+    #[error(
+        "model {model} has input '{tensor}' that its card does not describe (the card feeds '{card_input}')"
+    )]
+    UndescribedInput {
+        model: String,
+        tensor: String,
+        card_input: String,
+    },
+    #[error("model {model} has no {what} '{tensor}' named by its card (it has: {available})")]
+    MissingTensor {
+        model: String,
+        what: &'static str,
+        tensor: String,
+        available: String,
+    },
+    #[error("model {model}, tensor '{tensor}': {message}")]
+    Tensor {
+        model: String,
+        tensor: String,
+        message: String,
+    },
+    #[error("model {model}, output '{tensor}' is not finite (NaN or infinity) for frame {frame}")]
+    NonFinite {
+        model: String,
+        tensor: String,
+        frame: usize,
+    },
+    #[error("model {model}: inference failed: {message}")]
+    Inference { model: String, message: String },
+    #[error("frame {frame}: cannot decode the image: {message}")]
+    Image { frame: usize, message: String },
+}
+
+pub type Result<T, E = PointerError> = std::result::Result<T, E>;
+
+/// Options of [`PointerMethod::load`].
+#[derive(Clone, Debug)]
+pub struct PointerOptions {
+    pub card: Option<PathBuf>,
+    pub batch: usize,
+    pub threads: usize,
+}
+
+impl Default for PointerOptions {
+    fn default() -> Self {
+        PointerOptions::new()
+    }
+}
+
+impl PointerOptions {
+    /// Batch 8, threads 0 (ONNX Runtime's default: one per core), card found automatically.
+    pub fn new() -> PointerOptions {
+        PointerOptions {
+            card: None,
+            batch: 8,
+            threads: 0,
+        }
+    }
+    /// An explicit card file (instead of MODEL.toml beside the model or ONNX metadata).
+    pub fn card(mut self, card: Option<PathBuf>) -> Self {
+        self.card = card;
+        self
+    }
+    /// Frames per inference call (at least 1).
+    pub fn batch(mut self, batch: usize) -> Self {
+        self.batch = batch.max(1);
+        self
+    }
+    /// Intra-op threads of ONNX Runtime (0 = its default).
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.threads = threads;
+        self
+    }
+}
+
+/// One frame's answer: the point in frame pixels (None = no gripper found) and the score.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Detection {
+    pub point_px: Option<[f64; 2]>,
+    pub score: f32,
+}
+
+/// Time spent decoding/preparing frames and in ONNX Runtime.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct PointerTimings {
+    pub frames: usize,
+    pub decode: Duration,
+    pub inference: Duration,
+    pub wall: Duration,
+}
+
+static ENVIRONMENT: OnceLock<std::result::Result<ort::environment::Environment, String>> =
+    OnceLock::new();
+
+/// Candidates for ONNX Runtime's shared library, in the order they are tried.
+fn runtime_candidates() -> Vec<PathBuf> {
+    let mut venvs = vec![Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv")];
+    if let Ok(exe) = std::env::current_exe() {
+        venvs.extend(exe.ancestors().skip(1).map(|d| d.join(".venv")));
+    }
+    venvs
+}
+
+/// `VENV/lib/python*/site-packages/onnxruntime/capi/libonnxruntime.so.*`, newest name first.
+fn find_in_venv(venv: &Path) -> Option<PathBuf> {
+    let lib = std::fs::read_dir(venv.join("lib")).ok()?;
+    let mut found: Vec<PathBuf> = lib
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("python"))
+        .filter_map(|e| std::fs::read_dir(e.path().join("site-packages/onnxruntime/capi")).ok())
+        .flat_map(|d| d.flatten().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("libonnxruntime.so"))
+        })
+        .collect();
+    found.sort();
+    found.pop()
+}
+
+/// Path of ONNX Runtime's shared library, found without configuration.
+pub fn runtime_library() -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        return Ok(PathBuf::from(p));
+    }
+    let venvs = runtime_candidates();
+    for venv in &venvs {
+        if let Some(p) = find_in_venv(venv) {
+            return Ok(p);
+        }
+    }
+    Err(PointerError::RuntimeNotFound {
+        searched: venvs
+            .iter()
+            .map(|v| v.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+    })
+}
+
+/// The process-wide ONNX Runtime environment, loading the library on first use.
+fn environment() -> Result<&'static ort::environment::Environment> {
+    let env = ENVIRONMENT.get_or_init(|| {
+        let path = runtime_library().map_err(|e| e.to_string())?;
+        tracing::debug!(path = %path.display(), "loading ONNX Runtime");
+        let builder = ort::init_from(&path).map_err(|e| {
+            PointerError::RuntimeLoad {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
+            .to_string()
+        })?;
+        builder.with_name("tracekit").build().map_err(|e| {
+            PointerError::RuntimeLoad {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            }
+            .to_string()
+        })
+    });
+    env.as_ref().map_err(|message| PointerError::RuntimeLoad {
+        path: "ONNX Runtime".into(),
+        message: message.clone(),
+    })
+}
+
+/// A pointing model loaded into ONNX Runtime with its card.
+pub struct PointerMethod {
+    model: String,
+    card: ModelCard,
+    batch: usize,
+    session: Mutex<Session>,
+}
+
+impl std::fmt::Debug for PointerMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PointerMethod")
+            .field("model", &self.model)
+            .field("card", &self.card)
+            .field("batch", &self.batch)
+            .finish()
+    }
+}
+
+impl PointerMethod {
+    /// Load `model` and its card (`opts.card`, else `MODEL.toml` beside it, else the ONNX
+    /// metadata entry `tracekit.card`), and check the card against the graph.
+    pub fn load(model: &Path, opts: &PointerOptions) -> Result<PointerMethod> {
+        let name = model.display().to_string();
+        if !model.is_file() {
+            return Err(PointerError::ModelLoad {
+                model: name,
+                message: "no such file".into(),
+            });
+        }
+        let env = environment()?;
+        let load_err = |message: String| PointerError::ModelLoad {
+            model: name.clone(),
+            message,
+        };
+        let mut builder = Session::builder(env).map_err(|e| load_err(e.to_string()))?;
+        if opts.threads > 0 {
+            builder = builder
+                .with_intra_threads(opts.threads)
+                .map_err(|e| load_err(e.to_string()))?;
+        }
+        builder = builder
+            .with_inter_threads(1)
+            .map_err(|e| load_err(e.to_string()))?;
+        let session = builder
+            .commit_from_file(model)
+            .map_err(|e| load_err(e.to_string()))?;
+
+        let beside = model.with_extension("toml");
+        let card = if let Some(path) = &opts.card {
+            ModelCard::load(path)
+        } else if beside.is_file() {
+            ModelCard::load(&beside)
+        } else {
+            let meta = session.metadata().map_err(|e| load_err(e.to_string()))?;
+            match meta.custom(METADATA_KEY) {
+                Some(text) => {
+                    ModelCard::from_toml_str(&text, &format!("in the metadata of {name}"))
+                }
+                None => {
+                    return Err(PointerError::NoCard {
+                        model: name,
+                        beside: beside.display().to_string(),
+                    });
+                }
+            }
+        }
+        .map_err(|source| PointerError::Card {
+            model: name.clone(),
+            source,
+        })?;
+
+        let mut card = card;
+        let (batch, fixed_size) = check_card(&name, &session, &card, opts.batch)?;
+        if let Some((w, h)) = fixed_size {
+            // The graph fixes the size the card leaves open: feed that size.
+            card.input.width = Some(w);
+            card.input.height = Some(h);
+        }
+        tracing::info!(model = %name, batch, "pointer loaded");
+        Ok(PointerMethod {
+            model: name,
+            card,
+            batch,
+            session: Mutex::new(session),
+        })
+    }
+
+    /// The model file this pointer runs.
+    pub fn model(&self) -> &str {
+        &self.model
+    }
+
+    /// The card in use.
+    pub fn card(&self) -> &ModelCard {
+        &self.card
+    }
+
+    /// Frames per inference call.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// A method name for the annotations: `model:<file stem>`.
+    pub fn method_name(&self) -> String {
+        let stem = Path::new(&self.model)
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        format!("model:{stem}")
+    }
+
+    /// Point at the gripper in each encoded image (JPEG/PNG), one answer per image.
+    pub fn point_images<B: AsRef<[u8]> + Sync>(&self, images: &[B]) -> Result<Vec<Detection>> {
+        self.point_images_timed(images).map(|(d, _)| d)
+    }
+
+    /// [`Self::point_images`] with the time split between decoding and inference. Frames are
+    /// decoded (in parallel) one batch ahead of the batch being inferred.
+    pub fn point_images_timed<B: AsRef<[u8]> + Sync>(
+        &self,
+        images: &[B],
+    ) -> Result<(Vec<Detection>, PointerTimings)> {
+        let start = Instant::now();
+        let mut timings = PointerTimings {
+            frames: images.len(),
+            ..PointerTimings::default()
+        };
+        let mut out = Vec::with_capacity(images.len());
+        std::thread::scope(|scope| -> Result<()> {
+            let (tx, rx) = sync_channel::<Result<Vec<Prepared>>>(1);
+            let batch = self.batch;
+            scope.spawn(move || {
+                for (c, chunk) in images.chunks(batch).enumerate() {
+                    let first = c * batch;
+                    let prepared = chunk
+                        .par_iter()
+                        .enumerate()
+                        .map(|(k, bytes)| decode_image(bytes.as_ref(), first + k))
+                        .collect::<Result<Vec<RgbImage>>>();
+                    let prepared = prepared.map(|frames| self.prepare(frames));
+                    if tx.send(prepared).is_err() {
+                        return;
+                    }
+                }
+            });
+            let mut decode_wait = Duration::ZERO;
+            loop {
+                let t = Instant::now();
+                let Ok(prepared) = rx.recv() else { break };
+                decode_wait += t.elapsed();
+                let prepared = prepared?;
+                let t = Instant::now();
+                // Frames of different sizes (without a fixed input size) go in separate runs.
+                let mut k = 0;
+                while k < prepared.len() {
+                    let size = prepared[k].input;
+                    let end = k + prepared[k..].iter().take_while(|p| p.input == size).count();
+                    out.extend(self.infer(&prepared[k..end], out.len())?);
+                    k = end;
+                }
+                timings.inference += t.elapsed();
+            }
+            timings.decode = decode_wait;
+            Ok(())
+        })?;
+        timings.wall = start.elapsed();
+        Ok((out, timings))
+    }
+
+    /// Point at the gripper in decoded frames (no JPEG decoding).
+    pub fn point_frames(&self, frames: Vec<RgbImage>) -> Result<Vec<Detection>> {
+        let mut out = Vec::with_capacity(frames.len());
+        let prepared = self.prepare(frames);
+        for chunk in prepared.chunks(self.batch) {
+            let mut k = 0;
+            while k < chunk.len() {
+                let size = chunk[k].input;
+                let end = k + chunk[k..].iter().take_while(|p| p.input == size).count();
+                out.extend(self.infer(&chunk[k..end], out.len())?);
+                k = end;
+            }
+        }
+        Ok(out)
+    }
+
+    /// Frames as the model's input tensor data, with their transforms.
+    fn prepare(&self, frames: Vec<RgbImage>) -> Vec<Prepared> {
+        frames
+            .into_par_iter()
+            .map(|frame| {
+                let (w, h) = self.card.input_size(frame.width(), frame.height());
+                let mut data = vec![0.0f32; 3 * w as usize * h as usize];
+                let transform = self.card.prepare_into(&frame, &mut data);
+                Prepared {
+                    data,
+                    input: (w, h),
+                    transform,
+                }
+            })
+            .collect()
+    }
+
+    /// One ONNX Runtime call on frames of one input size; `first` numbers frames in errors.
+    fn infer(&self, frames: &[Prepared], first: usize) -> Result<Vec<Detection>> {
+        let Some(head) = frames.first() else {
+            return Ok(Vec::new());
+        };
+        let (w, h) = head.input;
+        let n = frames.len();
+        let mut data = Vec::with_capacity(n * head.data.len());
+        for f in frames {
+            data.extend_from_slice(&f.data);
+        }
+        let shape: Vec<i64> = match self.card.input.layout {
+            Layout::Nchw => vec![n as i64, 3, i64::from(h), i64::from(w)],
+            Layout::Nhwc => vec![n as i64, i64::from(h), i64::from(w), 3],
+        };
+        let input_name = self.card.input.name.as_str();
+        let tensor = TensorRef::from_array_view((shape, data.as_slice())).map_err(|e| {
+            PointerError::Tensor {
+                model: self.model.clone(),
+                tensor: input_name.to_string(),
+                message: e.to_string(),
+            }
+        })?;
+        let mut session = self.session.lock().map_err(|_| PointerError::Inference {
+            model: self.model.clone(),
+            message: "an earlier inference panicked".into(),
+        })?;
+        let outputs = session
+            .run(ort::inputs![input_name => tensor])
+            .map_err(|e| PointerError::Inference {
+                model: self.model.clone(),
+                message: e.to_string(),
+            })?;
+        let extract = |name: &str| -> Result<(Vec<i64>, &[f32])> {
+            let value = outputs
+                .get(name)
+                .ok_or_else(|| PointerError::MissingTensor {
+                    model: self.model.clone(),
+                    what: "output",
+                    tensor: name.to_string(),
+                    available: String::new(),
+                })?;
+            let (shape, values) =
+                value
+                    .try_extract_tensor::<f32>()
+                    .map_err(|e| PointerError::Tensor {
+                        model: self.model.clone(),
+                        tensor: name.to_string(),
+                        message: e.to_string(),
+                    })?;
+            let shape: Vec<i64> = shape.iter().copied().collect();
+            if shape.first().copied() != Some(n as i64) {
+                return Err(PointerError::Tensor {
+                    model: self.model.clone(),
+                    tensor: name.to_string(),
+                    message: format!(
+                        "expected {n} frames along the first axis, got shape {shape:?}"
+                    ),
+                });
+            }
+            let per = values.len() / n.max(1);
+            if let Some(bad) = values.iter().position(|v| !v.is_finite()) {
+                return Err(PointerError::NonFinite {
+                    model: self.model.clone(),
+                    tensor: name.to_string(),
+                    frame: first + bad / per.max(1),
+                });
+            }
+            Ok((shape, values))
+        };
+        let main_name = self.card.output.name();
+        let main = extract(main_name)?;
+        let score = match self.card.output.score_name() {
+            Some(s) => Some(extract(s)?),
+            None => None,
+        };
+        (0..n)
+            .map(|k| {
+                let (point, score) = self
+                    .card
+                    .decode(
+                        (&main.0, main.1),
+                        score.as_ref().map(|(s, v)| (s.as_slice(), *v)),
+                        k,
+                        (w, h),
+                    )
+                    .map_err(|message| PointerError::Tensor {
+                        model: self.model.clone(),
+                        tensor: main_name.to_string(),
+                        message,
+                    })?;
+                Ok(Detection {
+                    point_px: point.map(|p| frames[k].transform.to_frame(p)),
+                    score,
+                })
+            })
+            .collect()
+    }
+}
+
+struct Prepared {
+    data: Vec<f32>,
+    input: (u32, u32),
+    transform: FrameTransform,
+}
+
+fn decode_image(bytes: &[u8], frame: usize) -> Result<RgbImage> {
+    image::load_from_memory(bytes)
+        .map(|img| img.to_rgb8())
+        .map_err(|e| PointerError::Image {
+            frame,
+            message: e.to_string(),
+        })
+}
+
+/// Check the card against the graph; returns the usable batch size and a fixed input size the
+/// card leaves open.
+fn check_card(
+    model: &str,
+    session: &Session,
+    card: &ModelCard,
+    batch: usize,
+) -> Result<(usize, Option<(u32, u32)>)> {
+    let names = |outlets: &[ort::value::Outlet]| {
+        outlets
+            .iter()
+            .map(|o| o.name().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let want = card.input.name.as_str();
+    if let Some(other) = session.inputs().iter().find(|i| i.name() != want) {
+        return Err(PointerError::UndescribedInput {
+            model: model.to_string(),
+            tensor: other.name().to_string(),
+            card_input: want.to_string(),
+        });
+    }
+    let Some(input) = session.inputs().iter().find(|i| i.name() == want) else {
+        return Err(PointerError::MissingTensor {
+            model: model.to_string(),
+            what: "input",
+            tensor: want.to_string(),
+            available: names(session.inputs()),
+        });
+    };
+    let tensor_err = |tensor: &str, message: String| PointerError::Tensor {
+        model: model.to_string(),
+        tensor: tensor.to_string(),
+        message,
+    };
+    let ValueType::Tensor { ty, shape, .. } = input.dtype() else {
+        return Err(tensor_err(want, "is not a tensor".into()));
+    };
+    if *ty != TensorElementType::Float32 {
+        return Err(tensor_err(
+            want,
+            format!("is {ty:?}; only float32 image inputs are supported"),
+        ));
+    }
+    let dims: Vec<i64> = shape.iter().copied().collect();
+    if dims.len() != 4 {
+        return Err(tensor_err(
+            want,
+            format!(
+                "has shape {dims:?}; an image input has rank 4 ({:?})",
+                card.input.layout
+            ),
+        ));
+    }
+    let (c, h, w) = match card.input.layout {
+        Layout::Nchw => (dims[1], dims[2], dims[3]),
+        Layout::Nhwc => (dims[3], dims[1], dims[2]),
+    };
+    if c != 3 && c >= 0 {
+        return Err(tensor_err(
+            want,
+            format!(
+                "has {c} channels where the card's {:?} layout puts the colour axis (shape {dims:?})",
+                card.input.layout
+            ),
+        ));
+    }
+    let mut fixed = None;
+    match (card.input.width, card.input.height) {
+        (Some(cw), Some(ch)) => {
+            if (w >= 0 && w != i64::from(cw)) || (h >= 0 && h != i64::from(ch)) {
+                return Err(tensor_err(
+                    want,
+                    format!("has shape {dims:?} but the card feeds {cw}x{ch} (width x height)"),
+                ));
+            }
+        }
+        _ => {
+            if w > 0 && h > 0 {
+                fixed = Some((w as u32, h as u32));
+            }
+        }
+    }
+    let batch = if dims[0] > 0 {
+        if batch as i64 != dims[0] {
+            tracing::warn!(model, batch = dims[0], "the model's batch size is fixed");
+        }
+        dims[0] as usize
+    } else {
+        batch.max(1)
+    };
+    for name in std::iter::once(card.output.name()).chain(card.output.score_name()) {
+        let Some(out) = session.outputs().iter().find(|o| o.name() == name) else {
+            return Err(PointerError::MissingTensor {
+                model: model.to_string(),
+                what: "output",
+                tensor: name.to_string(),
+                available: names(session.outputs()),
+            });
+        };
+        if let ValueType::Tensor { ty, .. } = out.dtype()
+            && *ty != TensorElementType::Float32
+        {
+            return Err(tensor_err(
+                name,
+                format!("is {ty:?}; float32 outputs are read"),
+            ));
+        }
+    }
+    Ok((batch, fixed))
+}
