@@ -4,6 +4,9 @@ use std::path::Path;
 use std::sync::Arc;
 
 use arrow::array::{Array, Int64Array, RecordBatch};
+use tracekit_schema::annotations::{
+    AnnotationMeta, AnnotationsWriter, EpisodePoints, EpisodeQuality, EpisodeTraces,
+};
 use tracekit_schema::format;
 use tracekit_schema::read::read_parquet;
 use tracekit_schema::validate::{ValidateOptions, validate};
@@ -436,5 +439,72 @@ fn existing_dataset_is_not_overwritten_without_resume() {
     assert!(
         err.to_string().contains("a dataset already exists"),
         "{err}"
+    );
+}
+
+/// Annotations for every episode of `write_dataset`'s dataset, the gripper moving along x;
+/// `corrupt` may edit an episode's traces before they are written.
+fn write_annotations(dir: &Path, corrupt: impl Fn(&mut EpisodeTraces)) {
+    let r = DatasetReader::open(dir).unwrap();
+    let k = 5;
+    let meta = AnnotationMeta::new("projection", k, "third_view", 32, 24);
+    let mut w = AnnotationsWriter::create(&dir.join("annotations"), meta).unwrap();
+    for e in r.episodes() {
+        let n = e.length as usize;
+        let px: Vec<[f32; 2]> = (0..n).map(|i| [i as f32 * 0.5, 10.0]).collect();
+        let points = EpisodePoints {
+            episode_index: e.episode_index,
+            point_px: px.iter().map(|p| Some(*p)).collect(),
+            confidence: vec![1.0; n],
+            filled: vec![false; n],
+        };
+        let mut traces = EpisodeTraces {
+            episode_index: e.episode_index,
+            k,
+            ..Default::default()
+        };
+        for t in 0..n {
+            for j in 0..k {
+                let f = t + j * (n - 1 - t) / (k - 1);
+                traces.frames.push(f as i32);
+                traces.valid.push(true);
+                traces.px.extend(px[f]);
+                traces.norm.extend([px[f][0] / 32.0, px[f][1] / 24.0]);
+            }
+        }
+        corrupt(&mut traces);
+        let quality = EpisodeQuality {
+            episode_index: e.episode_index,
+            frames: n as i64,
+            valid: n as i64,
+            ..Default::default()
+        };
+        w.write_episode(&points, &traces, quality).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn validate_checks_annotations_and_finds_a_trace_past_the_episode_end() {
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    write_annotations(tmp.path(), |_| {});
+    let p = problems(tmp.path());
+    assert!(p.is_empty(), "consistent annotations are clean: {p:#?}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    write_dataset(tmp.path(), WriterOptions::new());
+    // Episode 1 (17 steps): step 10's last point refers to frame 17, past the end.
+    write_annotations(tmp.path(), |t| {
+        if t.episode_index == 1 {
+            t.frames[10 * 5 + 4] = 17;
+        }
+    });
+    let p = problems(tmp.path());
+    assert!(
+        p.iter().any(|p| p.contains("episode 1")
+            && p.contains("frame 10")
+            && p.contains("trace_frames")),
+        "{p:#?}"
     );
 }
