@@ -2,13 +2,13 @@
 //! camera projection, an ONNX pointing model, imported points, or a fitted camera) and builds
 //! each step's visual reasoning trace into the `annotations/` sidecar.
 
+pub mod card;
 pub mod error;
+pub mod fit;
+pub mod import;
 pub mod method;
+pub mod pointer;
 pub mod projection;
-pub mod trace;
 pub mod quality;
 pub mod stage;
-pub mod pointer;
-pub mod card;
-pub mod import;
-pub mod fit;
+pub mod trace;

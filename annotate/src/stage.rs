@@ -1,1 +1,826 @@
 //! The annotation stage: episodes in parallel, resumable, sharded, merged.
+//!
+//! [`annotate`] runs a [`PointMethod`] over the selected episodes of a dataset (rayon, one
+//! episode per task), checks each episode's points ([`crate::quality`]) and keeps every
+//! finished episode as its own small Parquet file in a work folder. When all are done it
+//! builds the traces ([`crate::trace`]) and writes the annotation files in one go
+//! ([`tracekit_schema::annotations::AnnotationsWriter`]), then removes the work folder.
+//!
+//! ```text
+//! DATASET/annotations/
+//!   points.parquet traces.parquet annotation.json     a whole (unsharded or merged) run
+//!   work/                                             an unfinished run:
+//!     settings.json                                   method, K, camera, quality thresholds
+//!     ep-00000042.parquet                             one finished episode (points + quality)
+//!   shard-00001-of-00003/                             shard 1 of 3 (`--shard 1/3`):
+//!     points.parquet traces.parquet annotation.json   its episodes only
+//!     shard.json                                      which shard, the whole selection
+//!     work/                                           while it runs
+//! ```
+//!
+//! - **Resume**: each episode file is written under a temporary name and renamed, so it is
+//!   complete or absent. A new run with the same `settings.json` keeps the episode files that
+//!   load and match the dataset, and redoes the rest; with other settings the work folder is
+//!   started afresh. The final files are only replaced at the very end
+//!   (`AnnotationsWriter::finish`), so killing a run at any moment leaves the previous
+//!   annotations (complete), no annotations, or the new ones.
+//! - **Shards**: `--shard I/N` takes the episodes at positions `I, I+N, I+2N, ..` of the
+//!   selection and writes its own folder; [`merge`] checks that all N folders are there, agree
+//!   on the settings and the selection, and cover it exactly once, then streams them into the
+//!   dataset's annotation files. Both paths write episode by episode through the same writer,
+//!   so a merged run's files are byte-identical to a single run's.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tracekit_schema::annotations::{
+    self, AnnotationMeta, Annotations, AnnotationsWriter, EpisodePoints, EpisodeQuality,
+};
+use tracekit_schema::format::ANNOTATIONS_DIR;
+use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, StepProjection};
+
+use crate::error::{Error, Result};
+use crate::method::{EpisodeInput, PointMethod};
+use crate::quality::{QualityOptions, check_episode};
+use crate::trace::{build_traces, check_points};
+
+const WORK_DIR: &str = "work";
+const SETTINGS_JSON: &str = "settings.json";
+const SHARD_JSON: &str = "shard.json";
+const QUALITY_KEY: &str = "tracekit.quality";
+
+/// One of N parts of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// 0-based.
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    /// Parses `I/N` (0 <= I < N).
+    pub fn parse(text: &str) -> Result<Self> {
+        let bad = |message: String| Error::Option {
+            option: "--shard",
+            message,
+        };
+        let (i, n) = text
+            .split_once('/')
+            .ok_or_else(|| bad(format!("`{text}`: expected I/N, e.g. 0/4")))?;
+        let index: usize = i
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("`{text}`: `{i}` is not a shard number")))?;
+        let count: usize = n
+            .trim()
+            .parse()
+            .map_err(|_| bad(format!("`{text}`: `{n}` is not a shard count")))?;
+        if count == 0 || index >= count {
+            return Err(bad(format!(
+                "`{text}`: the shard index counts from 0 and must be below the count (0/{count}..{}/{count})",
+                count.saturating_sub(1)
+            )));
+        }
+        Ok(Self { index, count })
+    }
+
+    /// The folder name: `shard-IIIII-of-NNNNN`.
+    pub fn dir_name(&self) -> String {
+        format!("shard-{:05}-of-{:05}", self.index, self.count)
+    }
+
+    fn from_dir_name(name: &str) -> Option<Self> {
+        let rest = name.strip_prefix("shard-")?;
+        let (i, n) = rest.split_once("-of-")?;
+        let shard = Self {
+            index: i.parse().ok()?,
+            count: n.parse().ok()?,
+        };
+        (shard.index < shard.count).then_some(shard)
+    }
+}
+
+/// Parses an episode list: comma-separated `N`, `A..B` (B excluded) and `A..=B`.
+pub fn parse_episodes(text: &str) -> Result<Vec<i64>> {
+    let bad = |message: String| Error::Option {
+        option: "--episodes",
+        message,
+    };
+    let number = |s: &str| {
+        s.trim()
+            .parse::<i64>()
+            .map_err(|_| bad(format!("`{text}`: `{s}` is not an episode index")))
+    };
+    let mut out = BTreeSet::new();
+    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        if let Some((a, b)) = part.split_once("..=") {
+            out.extend(number(a)?..=number(b)?);
+        } else if let Some((a, b)) = part.split_once("..") {
+            out.extend(number(a)?..number(b)?);
+        } else {
+            out.insert(number(part)?);
+        }
+    }
+    if out.is_empty() {
+        return Err(bad(format!("`{text}` selects no episode")));
+    }
+    Ok(out.into_iter().collect())
+}
+
+/// Settings of a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StageOptions {
+    /// Points per trace (K).
+    pub points: usize,
+    /// The camera to annotate; default: the first third-view camera.
+    pub camera: Option<String>,
+    /// The episodes to annotate; default: all.
+    pub episodes: Option<Vec<i64>>,
+    /// Only this part of the selection.
+    pub shard: Option<Shard>,
+    pub quality: QualityOptions,
+    /// Worker threads; default: rayon's (all cores).
+    pub threads: Option<usize>,
+}
+
+impl Default for StageOptions {
+    fn default() -> Self {
+        Self {
+            points: tracekit_schema::format::DEFAULT_TRACE_POINTS,
+            camera: None,
+            episodes: None,
+            shard: None,
+            quality: QualityOptions::default(),
+            threads: None,
+        }
+    }
+}
+
+impl StageOptions {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn points(mut self, k: usize) -> Self {
+        self.points = k;
+        self
+    }
+    pub fn camera(mut self, name: impl Into<String>) -> Self {
+        self.camera = Some(name.into());
+        self
+    }
+    pub fn episodes(mut self, episodes: Vec<i64>) -> Self {
+        self.episodes = Some(episodes);
+        self
+    }
+    pub fn shard(mut self, shard: Shard) -> Self {
+        self.shard = Some(shard);
+        self
+    }
+    pub fn quality(mut self, quality: QualityOptions) -> Self {
+        self.quality = quality;
+        self
+    }
+    pub fn threads(mut self, threads: usize) -> Self {
+        self.threads = Some(threads);
+        self
+    }
+}
+
+/// Progress reports of a run (the CLI draws a bar; libraries never print).
+pub trait Progress: Sync {
+    /// `total` episodes to annotate, `done` of them already finished (resumed).
+    fn start(&self, _total: u64, _done: u64) {}
+    /// One more episode finished.
+    fn advance(&self) {}
+}
+
+/// No progress reports.
+impl Progress for () {}
+
+/// What a run (or a merge) did.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Where the annotation files are.
+    pub output: PathBuf,
+    pub method: String,
+    pub k: usize,
+    pub camera: String,
+    pub shard: Option<Shard>,
+    pub episodes: usize,
+    /// Episodes taken over from an interrupted run.
+    pub resumed_episodes: usize,
+    pub frames: u64,
+    /// Frames with a gripper pixel (including filled ones).
+    pub valid_frames: u64,
+    pub valid_fraction: f64,
+    pub filled_frames: u64,
+    pub outside_frames: u64,
+    pub jump_frames: u64,
+    pub low_confidence_frames: u64,
+    /// Flagged episodes and their flags.
+    pub flagged: BTreeMap<i64, Vec<String>>,
+}
+
+impl Summary {
+    fn from_meta(
+        output: PathBuf,
+        meta: &AnnotationMeta,
+        shard: Option<Shard>,
+        resumed: usize,
+    ) -> Self {
+        let sum = |f: &dyn Fn(&EpisodeQuality) -> usize| {
+            meta.episodes.iter().map(|q| f(q) as u64).sum::<u64>()
+        };
+        let frames = sum(&|q| q.frames.max(0) as usize);
+        let valid_frames = sum(&|q| q.valid.max(0) as usize);
+        Self {
+            output,
+            method: meta.method.clone(),
+            k: meta.k,
+            camera: meta.camera.clone(),
+            shard,
+            episodes: meta.episodes.len(),
+            resumed_episodes: resumed,
+            frames,
+            valid_frames,
+            valid_fraction: if frames == 0 {
+                0.0
+            } else {
+                valid_frames as f64 / frames as f64
+            },
+            filled_frames: sum(&|q| q.filled_frames.len()),
+            outside_frames: sum(&|q| q.outside_frames.len()),
+            jump_frames: sum(&|q| q.jump_frames.len()),
+            low_confidence_frames: sum(&|q| q.low_confidence_frames.len()),
+            flagged: meta
+                .episodes
+                .iter()
+                .filter(|q| q.flagged())
+                .map(|q| {
+                    (
+                        q.episode_index,
+                        q.flag_names().into_iter().map(str::to_string).collect(),
+                    )
+                })
+                .collect(),
+        }
+    }
+}
+
+/// What must agree for work files to be reused and shards to be merged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Settings {
+    method: String,
+    method_info: serde_json::Value,
+    k: usize,
+    camera: String,
+    image_width: u32,
+    image_height: u32,
+    fitted_camera: Option<tracekit_schema::Camera>,
+    quality: QualityOptions,
+}
+
+/// What a shard folder says about itself.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct ShardInfo {
+    shard: Shard,
+    /// The whole run's selection (all shards).
+    selection: Vec<i64>,
+}
+
+/// The camera to annotate and its index in `dataset.json`.
+fn pick_camera<'a>(
+    reader: &'a DatasetReader,
+    name: Option<&str>,
+) -> Result<(usize, &'a CameraMeta)> {
+    let cameras = &reader.meta().cameras;
+    let found = match name {
+        Some(name) => cameras.iter().position(|c| c.name == name),
+        None => cameras.iter().position(|c| c.role == CameraRole::ThirdView),
+    };
+    found
+        .map(|i| (i, &cameras[i]))
+        .ok_or_else(|| Error::NoCamera {
+            dataset: reader.dir().to_path_buf(),
+            message: match name {
+                Some(name) => format!(
+                    "no camera `{name}` (cameras: {})",
+                    reader.meta().camera_names().join(", ")
+                ),
+                None => format!(
+                    "no camera with role third_view (cameras: {}); name one with --camera",
+                    reader.meta().camera_names().join(", ")
+                ),
+            },
+        })
+}
+
+/// The camera a run annotates: the one named, else the first third-view camera.
+pub fn camera_of<'a>(reader: &'a DatasetReader, name: Option<&str>) -> Result<&'a CameraMeta> {
+    pick_camera(reader, name).map(|(_, c)| c)
+}
+
+fn io<T>(path: &Path, result: std::io::Result<T>) -> Result<T> {
+    result.map_err(|e| Error::io(path, e))
+}
+
+fn episode_file(work: &Path, episode: i64) -> PathBuf {
+    work.join(format!("ep-{episode:08}.parquet"))
+}
+
+/// Annotates the selected episodes of `reader`'s dataset with `method`.
+pub fn annotate(
+    reader: &DatasetReader,
+    method: &dyn PointMethod,
+    options: &StageOptions,
+    progress: &dyn Progress,
+) -> Result<Summary> {
+    check_points(options.points)?;
+    let (camera_index, camera) = pick_camera(reader, options.camera.as_deref())?;
+    let selection = select(reader, options.episodes.as_deref())?;
+    let mine: Vec<i64> = match options.shard {
+        Some(shard) => selection
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| i % shard.count == shard.index)
+            .map(|(_, e)| *e)
+            .collect(),
+        None => selection.clone(),
+    };
+    let annotations_dir = reader.dir().join(ANNOTATIONS_DIR);
+    let out_dir = match options.shard {
+        Some(shard) => annotations_dir.join(shard.dir_name()),
+        None => annotations_dir.clone(),
+    };
+    let work = out_dir.join(WORK_DIR);
+    let settings = Settings {
+        method: method.name().to_string(),
+        method_info: method.info(),
+        k: options.points,
+        camera: camera.name.clone(),
+        image_width: camera.width,
+        image_height: camera.height,
+        fitted_camera: method.fitted_camera(),
+        quality: options.quality.clone(),
+    };
+    // Settings go through JSON once on every path, so that a merged run carries exactly the
+    // numbers a single run does.
+    let settings = prepare_work(&work, &settings)?;
+
+    // Resume: keep the episode files that load completely and fit the dataset.
+    let resumed: BTreeSet<i64> = mine
+        .iter()
+        .copied()
+        .filter(|e| load_episode(reader, &work, *e, &settings).is_ok())
+        .collect();
+    if !resumed.is_empty() {
+        tracing::info!(
+            episodes = resumed.len(),
+            dir = %work.display(),
+            "resuming: finished episodes kept"
+        );
+    }
+    let todo: Vec<i64> = mine
+        .iter()
+        .copied()
+        .filter(|e| !resumed.contains(e))
+        .collect();
+    progress.start(mine.len() as u64, resumed.len() as u64);
+
+    let failed = AtomicBool::new(false);
+    let run = || {
+        todo.par_iter().try_for_each(|episode| {
+            if failed.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let result = annotate_episode(
+                reader,
+                method,
+                camera_index,
+                camera,
+                *episode,
+                &settings,
+                &work,
+            );
+            if result.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            } else {
+                progress.advance();
+            }
+            result
+        })
+    };
+    match options.threads {
+        Some(threads) => rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| Error::Option {
+                option: "--threads",
+                message: e.to_string(),
+            })?
+            .install(run)?,
+        None => run()?,
+    }
+
+    // Combine, in episode order, through the one writer every path uses.
+    let mut writer = AnnotationsWriter::create(&out_dir, meta_of(&settings))?;
+    for episode in &mine {
+        let (points, quality) = load_episode(reader, &work, *episode, &settings)?;
+        let traces = build_traces(
+            *episode,
+            &points.point_px,
+            settings.k,
+            settings.image_width,
+            settings.image_height,
+        )?;
+        writer.write_episode(&points, &traces, quality)?;
+    }
+    let meta = writer.finish()?;
+    if let Some(shard) = options.shard {
+        let info = ShardInfo { shard, selection };
+        write_json(&out_dir.join(SHARD_JSON), &info)?;
+    }
+    io(&work, std::fs::remove_dir_all(&work))?;
+    Ok(Summary::from_meta(
+        out_dir,
+        &meta,
+        options.shard,
+        resumed.len(),
+    ))
+}
+
+fn meta_of(settings: &Settings) -> AnnotationMeta {
+    let mut meta = AnnotationMeta::new(
+        &settings.method,
+        settings.k,
+        &settings.camera,
+        settings.image_width,
+        settings.image_height,
+    );
+    meta.method_info = settings.method_info.clone();
+    meta.fitted_camera = settings.fitted_camera;
+    meta.quality_options = serde_json::to_value(&settings.quality).unwrap_or_default();
+    meta
+}
+
+fn select(reader: &DatasetReader, episodes: Option<&[i64]>) -> Result<Vec<i64>> {
+    let all: BTreeSet<i64> = reader.episodes().iter().map(|e| e.episode_index).collect();
+    match episodes {
+        None => Ok(all.into_iter().collect()),
+        Some(list) => {
+            let mut out = BTreeSet::new();
+            for e in list {
+                if !all.contains(e) {
+                    return Err(Error::NoEpisode {
+                        dataset: reader.dir().to_path_buf(),
+                        episode: *e,
+                    });
+                }
+                out.insert(*e);
+            }
+            Ok(out.into_iter().collect())
+        }
+    }
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value).map_err(|e| Error::Mismatch {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    text.push('\n');
+    Ok(tracekit_schema::write::atomic_write(path, text.as_bytes())?)
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
+    let text = io(path, std::fs::read_to_string(path))?;
+    serde_json::from_str(&text).map_err(|e| Error::Mismatch {
+        path: path.to_path_buf(),
+        message: format!("unreadable: {e}"),
+    })
+}
+
+/// Opens the work folder for `settings`, clearing it when it holds another run's work.
+/// Returns the settings as read back from `settings.json`.
+fn prepare_work(work: &Path, settings: &Settings) -> Result<Settings> {
+    let path = work.join(SETTINGS_JSON);
+    if work.is_dir() {
+        match read_json::<Settings>(&path) {
+            Ok(old) if &old == settings || roundtrip(settings).is_ok_and(|s| s == old) => {
+                return Ok(old);
+            }
+            _ => {
+                tracing::warn!(dir = %work.display(), "unfinished run with other settings: starting afresh");
+                io(work, std::fs::remove_dir_all(work))?;
+            }
+        }
+    }
+    io(work, std::fs::create_dir_all(work))?;
+    write_json(&path, settings)?;
+    read_json(&path)
+}
+
+fn roundtrip(settings: &Settings) -> Result<Settings> {
+    let text = serde_json::to_string(settings).map_err(|e| Error::Mismatch {
+        path: PathBuf::from(SETTINGS_JSON),
+        message: e.to_string(),
+    })?;
+    serde_json::from_str(&text).map_err(|e| Error::Mismatch {
+        path: PathBuf::from(SETTINGS_JSON),
+        message: e.to_string(),
+    })
+}
+
+/// A finished episode's file, if it loads completely and fits the dataset and the settings.
+fn load_episode(
+    reader: &DatasetReader,
+    work: &Path,
+    episode: i64,
+    settings: &Settings,
+) -> Result<(EpisodePoints, EpisodeQuality)> {
+    let path = episode_file(work, episode);
+    let (points, camera, method, kv) = annotations::read_episode_points(&path)?;
+    let mismatch = |message: String| Error::Mismatch {
+        path: path.clone(),
+        message,
+    };
+    let record = reader.episode(episode)?;
+    if points.episode_index != episode || points.len() as i64 != record.length {
+        return Err(mismatch(format!(
+            "holds {} frames of episode {}, expected {} of episode {episode}",
+            points.len(),
+            points.episode_index,
+            record.length
+        )));
+    }
+    if camera != settings.camera || method != settings.method {
+        return Err(mismatch("another camera or method".into()));
+    }
+    let quality: EpisodeQuality = kv
+        .get(QUALITY_KEY)
+        .and_then(|q| serde_json::from_str(q).ok())
+        .ok_or_else(|| mismatch("no quality record".into()))?;
+    if quality.episode_index != episode || quality.frames != record.length {
+        return Err(mismatch("quality record of another episode".into()));
+    }
+    Ok((points, quality))
+}
+
+fn annotate_episode(
+    reader: &DatasetReader,
+    method: &dyn PointMethod,
+    camera_index: usize,
+    camera: &CameraMeta,
+    episode: i64,
+    settings: &Settings,
+    work: &Path,
+) -> Result<()> {
+    let record = reader.episode(episode)?;
+    let projection = if method.needs_images() {
+        StepProjection::cameras(&[camera.name.as_str()])
+    } else {
+        StepProjection::without_images()
+    };
+    let steps = reader.read_steps(episode, &projection)?;
+    if steps.is_empty() {
+        return Err(Error::EmptyEpisode { episode });
+    }
+    if steps.len() as i64 != record.length {
+        return Err(Error::Mismatch {
+            path: reader.dir().join(&record.steps_file),
+            message: format!(
+                "episode {episode} has {} steps, episodes.parquet says {}",
+                steps.len(),
+                record.length
+            ),
+        });
+    }
+    let frame_indices: Vec<i64> = (0..steps.len() as i64).collect();
+    let input = EpisodeInput {
+        record,
+        camera,
+        camera_index,
+        steps: &steps,
+        frame_indices: &frame_indices,
+    };
+    let raw = method.points(&input)?;
+    if raw.len() != steps.len() {
+        return Err(Error::Method {
+            method: method.name().to_string(),
+            episode,
+            message: format!("returned {} points for {} frames", raw.len(), steps.len()),
+        });
+    }
+    let ee: Vec<[f64; 3]> = steps
+        .iter()
+        .map(|s| {
+            [
+                f64::from(s.state[0]),
+                f64::from(s.state[1]),
+                f64::from(s.state[2]),
+            ]
+        })
+        .collect();
+    let checked = check_episode(
+        episode,
+        method.name(),
+        &raw,
+        &ee,
+        camera.width,
+        camera.height,
+        &settings.quality,
+    )?;
+    let points = EpisodePoints {
+        episode_index: episode,
+        point_px: checked.points.iter().map(|p| p.point_px).collect(),
+        confidence: checked.points.iter().map(|p| p.confidence).collect(),
+        filled: checked.points.iter().map(|p| p.filled).collect(),
+    };
+    let quality = serde_json::to_string(&checked.quality).map_err(|e| Error::Method {
+        method: method.name().to_string(),
+        episode,
+        message: e.to_string(),
+    })?;
+    annotations::write_episode_points(
+        &episode_file(work, episode),
+        &settings.camera,
+        &settings.method,
+        &points,
+        &[(QUALITY_KEY.to_string(), quality)],
+    )?;
+    tracing::debug!(
+        episode,
+        frames = steps.len(),
+        valid = checked.quality.valid,
+        "episode annotated"
+    );
+    Ok(())
+}
+
+/// Combines the folders of a sharded run (`annotations/shard-*-of-N`) into the dataset's
+/// annotation files, byte-identical to a single run over the same selection, then removes
+/// the shard folders.
+pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary> {
+    let dir = reader.dir().join(ANNOTATIONS_DIR);
+    let merge_err = |message: String| Error::Merge {
+        dir: dir.clone(),
+        message,
+    };
+    let mut shards: BTreeMap<usize, (Shard, PathBuf)> = BTreeMap::new();
+    let mut counts = BTreeSet::new();
+    if dir.is_dir() {
+        for entry in io(&dir, std::fs::read_dir(&dir))? {
+            let entry = io(&dir, entry)?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if let Some(shard) = Shard::from_dir_name(&name) {
+                counts.insert(shard.count);
+                shards.insert(shard.index, (shard, entry.path()));
+            }
+        }
+    }
+    let count = match counts.len() {
+        0 => return Err(merge_err(
+            "no shard folders (shard-IIIII-of-NNNNN); run `tracekit annotate --shard I/N` first"
+                .into(),
+        )),
+        1 => counts.first().copied().unwrap_or(0),
+        _ => {
+            return Err(merge_err(format!(
+                "shard folders of different runs: counts {counts:?}; remove the stale ones"
+            )));
+        }
+    };
+    let missing: Vec<usize> = (0..count).filter(|i| !shards.contains_key(i)).collect();
+    if !missing.is_empty() {
+        return Err(merge_err(format!(
+            "shards {missing:?} of {count} are missing"
+        )));
+    }
+    let mut opened = Vec::new();
+    let mut selection: Option<Vec<i64>> = None;
+    let mut settings: Option<AnnotationMeta> = None;
+    for (shard, path) in shards.values() {
+        let ann = Annotations::open_dir(path).map_err(|e| {
+            merge_err(format!(
+                "shard {}/{count} is not finished ({e}); run it (again) with --shard {}/{count}",
+                shard.index, shard.index
+            ))
+        })?;
+        let info: ShardInfo = read_json(&path.join(SHARD_JSON))?;
+        if info.shard != *shard {
+            return Err(merge_err(format!(
+                "{} describes shard {}/{}",
+                path.display(),
+                info.shard.index,
+                info.shard.count
+            )));
+        }
+        match &selection {
+            None => selection = Some(info.selection.clone()),
+            Some(s) if *s != info.selection => {
+                return Err(merge_err(format!(
+                    "shard {}/{count} was run on another episode selection",
+                    shard.index
+                )));
+            }
+            Some(_) => {}
+        }
+        let mut head = ann.meta().clone();
+        head.episodes.clear();
+        head.files.clear();
+        match &settings {
+            None => settings = Some(head),
+            Some(s) if *s != head => {
+                return Err(merge_err(format!(
+                    "shard {}/{count} was run with other settings (method, K, camera or thresholds)",
+                    shard.index
+                )));
+            }
+            Some(_) => {}
+        }
+        opened.push(ann);
+    }
+    let (Some(selection), Some(head)) = (selection, settings) else {
+        return Err(merge_err("no shards".into()));
+    };
+    // Which shard holds which episode; exactly once each.
+    let mut owner: BTreeMap<i64, usize> = BTreeMap::new();
+    for (i, ann) in opened.iter().enumerate() {
+        for q in &ann.meta().episodes {
+            if owner.insert(q.episode_index, i).is_some() {
+                return Err(merge_err(format!(
+                    "episode {} is in more than one shard",
+                    q.episode_index
+                )));
+            }
+        }
+    }
+    let owned: Vec<i64> = owner.keys().copied().collect();
+    if owned != selection {
+        return Err(merge_err(format!(
+            "the shards hold {} episodes, the selection has {}",
+            owned.len(),
+            selection.len()
+        )));
+    }
+    for e in &selection {
+        reader.episode(*e)?;
+    }
+    progress.start(selection.len() as u64, 0);
+    let mut streams = opened
+        .iter()
+        .map(Annotations::iter_episodes)
+        .collect::<tracekit_schema::Result<Vec<_>>>()?;
+    let mut writer = AnnotationsWriter::create(&dir, head)?;
+    for episode in &selection {
+        let i = owner[episode];
+        let (points, traces, quality) = streams[i]
+            .next()
+            .ok_or_else(|| merge_err(format!("shard {i} ended before episode {episode}")))??;
+        if points.episode_index != *episode {
+            return Err(merge_err(format!(
+                "shard {i}: expected episode {episode}, found {}",
+                points.episode_index
+            )));
+        }
+        writer.write_episode(&points, &traces, quality)?;
+        progress.advance();
+    }
+    let meta = writer.finish()?;
+    drop(streams);
+    for (_, path) in shards.values() {
+        io(path, std::fs::remove_dir_all(path))?;
+    }
+    Ok(Summary::from_meta(dir, &meta, None, 0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shard_parsing() {
+        assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
+        assert!(Shard::parse("3/3").is_err());
+        assert!(Shard::parse("0/0").is_err());
+        assert!(Shard::parse("a/3").is_err());
+        assert!(Shard::parse("2").is_err());
+        let s = Shard {
+            index: 2,
+            count: 10,
+        };
+        assert_eq!(Shard::from_dir_name(&s.dir_name()), Some(s));
+        assert_eq!(Shard::from_dir_name("shard-00003-of-00003"), None);
+    }
+
+    #[test]
+    fn episode_lists() {
+        assert_eq!(parse_episodes("0..3").unwrap(), [0, 1, 2]);
+        assert_eq!(parse_episodes("5, 0..=2,1").unwrap(), [0, 1, 2, 5]);
+        assert!(parse_episodes("x").is_err());
+        assert!(parse_episodes("3..3").is_err());
+    }
+}

@@ -883,6 +883,125 @@ impl Annotations {
     }
 }
 
+impl Annotations {
+    /// Every annotated episode in order, streaming both files once:
+    /// `(points, traces, quality)` per episode. For readers that need all of them (export,
+    /// merge) without one file scan per episode.
+    pub fn iter_episodes(&self) -> Result<EpisodeIter<'_>> {
+        Ok(EpisodeIter {
+            ann: self,
+            next: 0,
+            points: BatchStream::open(self.points_path())?,
+            traces: BatchStream::open(self.traces_path())?,
+        })
+    }
+}
+
+/// Iterator of [`Annotations::iter_episodes`].
+pub struct EpisodeIter<'a> {
+    ann: &'a Annotations,
+    next: usize,
+    points: BatchStream,
+    traces: BatchStream,
+}
+
+impl EpisodeIter<'_> {
+    fn read(&mut self, quality: &EpisodeQuality) -> Result<(EpisodePoints, EpisodeTraces)> {
+        let (episode, n) = (quality.episode_index, quality.frames.max(0) as usize);
+        let mut rows = PointRows::default();
+        for batch in self.points.take(n)? {
+            rows.append(&self.points.path, &batch, None)?;
+        }
+        let points = rows.into_episode(&self.points.path, episode)?;
+        let k = self.ann.meta.k;
+        let mut traces = EpisodeTraces {
+            episode_index: episode,
+            k,
+            ..EpisodeTraces::default()
+        };
+        let mut frame_index = Vec::new();
+        let mut episodes = Vec::new();
+        for batch in self.traces.take(n)? {
+            episodes.extend(append_traces(
+                &self.traces.path,
+                &batch,
+                k,
+                None,
+                &mut traces,
+                &mut frame_index,
+            )?);
+        }
+        check_frames(
+            &self.traces.path,
+            format::TRACES_FILE,
+            episode,
+            &episodes,
+            &frame_index,
+        )?;
+        Ok((points, traces))
+    }
+}
+
+impl Iterator for EpisodeIter<'_> {
+    type Item = Result<(EpisodePoints, EpisodeTraces, EpisodeQuality)>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let quality = self.ann.meta.episodes.get(self.next)?.clone();
+        self.next += 1;
+        Some(self.read(&quality).map(|(p, t)| (p, t, quality)))
+    }
+}
+
+/// Sequential reading of a Parquet file in row counts of the caller's choosing.
+struct BatchStream {
+    path: PathBuf,
+    reader: parquet::arrow::arrow_reader::ParquetRecordBatchReader,
+    current: Option<RecordBatch>,
+}
+
+impl BatchStream {
+    fn open(path: PathBuf) -> Result<Self> {
+        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+            .and_then(|b| b.build())
+            .map_err(|e| Error::parquet(&path, e))?;
+        Ok(Self {
+            path,
+            reader,
+            current: None,
+        })
+    }
+
+    /// The next `n` rows (as slices of the file's batches).
+    fn take(&mut self, mut n: usize) -> Result<Vec<RecordBatch>> {
+        let mut out = Vec::new();
+        while n > 0 {
+            let batch = match self.current.take() {
+                Some(b) => b,
+                None => match self.reader.next() {
+                    Some(b) => b.map_err(|e| Error::arrow(&self.path, e))?,
+                    None => {
+                        return Err(Error::Invalid(format!(
+                            "{}: fewer rows than {META_NAME} lists",
+                            self.path.display()
+                        )));
+                    }
+                },
+            };
+            let rows = batch.num_rows();
+            if rows <= n {
+                n -= rows;
+                out.push(batch);
+            } else {
+                out.push(batch.slice(0, n));
+                self.current = Some(batch.slice(n, rows - n));
+                n = 0;
+            }
+        }
+        Ok(out)
+    }
+}
+
 /// Appends a traces batch's rows (only `only_episode`'s if given) to `out`.
 fn append_traces(
     path: &Path,
