@@ -1,0 +1,88 @@
+//! Training throughput: optimiser steps per second of the default model on in-memory
+//! episodes shaped like the demo's (two cameras, K = 5, 150-step episodes), and the time of
+//! one closed-loop evaluation pass. Run with `cargo bench -p tracekit-trainer`.
+
+#![allow(clippy::print_stdout, clippy::unwrap_used)]
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use tracekit_trainer::batch::{SequencePlan, SequenceShape};
+use tracekit_trainer::data::{EpisodeData, TrainingData};
+use tracekit_trainer::manifest::{Normaliser, Split};
+use tracekit_trainer::rng::Rng;
+use tracekit_trainer::{TrainOptions, Variant, eval, train};
+
+fn data(episodes: usize, len: usize, k: usize) -> TrainingData {
+    let mut rng = Rng::new(1);
+    let feature_tokens = 96;
+    let feature_dim = 32;
+    let frames = 32;
+    let mut r = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
+    let eps = (0..episodes)
+        .map(|e| EpisodeData {
+            episode_index: e as i64,
+            task_index: (e % 6) as i64,
+            split: Split::Train,
+            len,
+            state: r(len * 8),
+            action: r(len * 7),
+            trace: r(len * 2 * k),
+            trace_valid: vec![true; len * k],
+            feature_frames: (0..frames).map(|i| i * len / frames).collect(),
+            features: r(frames * feature_tokens * feature_dim)
+                .iter()
+                .map(|v| v.max(0.0))
+                .collect(),
+        })
+        .collect();
+    TrainingData {
+        source: "memory".into(),
+        k,
+        feature_tokens,
+        feature_dim,
+        episodes: eps,
+        tasks: BTreeMap::new(),
+        trace_normaliser: Normaliser::identity(2 * k),
+        trace_image_size: Some((320, 240)),
+    }
+}
+
+fn main() {
+    let data = data(36, 150, 5);
+    let pool: Vec<usize> = (0..data.episodes.len()).collect();
+    for variant in [Variant::Ours, Variant::Icrt] {
+        for prompts in [1, 2] {
+            let opts = TrainOptions::new()
+                .variant(variant)
+                .steps(40)
+                .prompts(prompts);
+            let start = Instant::now();
+            let trained = train::train(&data, &pool, &opts, &mut |_| {}).unwrap();
+            let secs = start.elapsed().as_secs_f64();
+            println!(
+                "train {variant:>5}, {prompts} prompt(s), batch {}, {} steps/episode: {:.1} steps/s ({} params)",
+                opts.batch,
+                opts.steps_per_episode,
+                opts.steps as f64 / secs,
+                trained.policy.params().count()
+            );
+            let plans: Vec<SequencePlan> = (0..16)
+                .map(|i| SequencePlan {
+                    prompts: (1..=prompts).map(|p| (i + p * 6) % 36).collect(),
+                    target: i,
+                })
+                .collect();
+            let shape = SequenceShape {
+                steps_per_episode: opts.steps_per_episode,
+                chunk: 16,
+            };
+            let start = Instant::now();
+            eval::evaluate(&trained.policy, &data, &plans, variant, shape).unwrap();
+            println!(
+                "eval  {variant:>5}, {prompts} prompt(s): {:.1} sequences/s (closed-loop traces)",
+                16.0 / start.elapsed().as_secs_f64()
+            );
+        }
+    }
+}

@@ -1,0 +1,520 @@
+//! The policy: modality encoders (state with attention pooling, reasoning trace, action), a
+//! Llama-style causal transformer over the interleaved tokens, and the trace and
+//! action-chunk heads.
+
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::nn::{self, Linear, Mlp, Params, RmsNorm, SwiGlu};
+use crate::{Error, Result};
+
+/// Which of the paper's models is trained or evaluated. Every other component is shared.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// Traces in prompts and targets; at inference the model generates the target's traces.
+    Ours,
+    /// Trained as `ours`; at inference a zero vector replaces the target's traces.
+    OursDropout,
+    /// Target-only reasoning: no traces in the prompts.
+    To,
+    /// No traces at all (ICRT): state and action tokens only.
+    Icrt,
+}
+
+/// What the target's reasoning tokens hold when the model is evaluated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TargetTraces {
+    /// The model's own trace predictions, generated step by step.
+    Generated,
+    /// A zero vector (reasoning dropout).
+    Zero,
+    /// The model has no reasoning tokens.
+    Absent,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 4] = [
+        Variant::Icrt,
+        Variant::To,
+        Variant::Ours,
+        Variant::OursDropout,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Ours => "ours",
+            Variant::OursDropout => "ours-dropout",
+            Variant::To => "to",
+            Variant::Icrt => "icrt",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|v| v.name() == s)
+    }
+
+    /// The variant whose training this one uses (`ours-dropout` differs only at inference).
+    pub fn training(self) -> Self {
+        match self {
+            Variant::OursDropout => Variant::Ours,
+            v => v,
+        }
+    }
+
+    /// Whether the sequence has reasoning tokens (and the model a trace head that is trained).
+    pub fn reasoning_tokens(self) -> bool {
+        self != Variant::Icrt
+    }
+
+    /// Whether prompt episodes carry their traces.
+    pub fn prompt_traces(self) -> bool {
+        matches!(self, Variant::Ours | Variant::OursDropout)
+    }
+
+    pub fn target_traces(self) -> TargetTraces {
+        match self {
+            Variant::Ours | Variant::To => TargetTraces::Generated,
+            Variant::OursDropout => TargetTraces::Zero,
+            Variant::Icrt => TargetTraces::Absent,
+        }
+    }
+
+    /// The variants one trained model can be evaluated as.
+    pub fn evaluated_as(self) -> Vec<Variant> {
+        match self.training() {
+            Variant::Ours => vec![Variant::Ours, Variant::OursDropout],
+            v => vec![v],
+        }
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Sizes of the policy.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub d_model: usize,
+    pub heads: usize,
+    pub layers: usize,
+    pub ffn_hidden: usize,
+    pub pool_heads: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    /// K: points per trace.
+    pub trace_points: usize,
+    /// Actions predicted per reasoning token (action chunking).
+    pub chunk: usize,
+    /// Size of one cached image-patch feature.
+    pub feature_dim: usize,
+    /// Patch features per step, over all cameras.
+    pub feature_tokens: usize,
+    /// False for ICRT: tokens are (state, action) per step.
+    pub reasoning_tokens: bool,
+}
+
+impl ModelConfig {
+    /// The default sizes for the given data shapes: small enough to train in seconds on a CPU.
+    pub fn small(feature_tokens: usize, feature_dim: usize, trace_points: usize) -> Self {
+        Self {
+            d_model: 64,
+            heads: 4,
+            layers: 3,
+            ffn_hidden: 172,
+            pool_heads: 4,
+            state_dim: 8,
+            action_dim: 7,
+            trace_points,
+            chunk: 16,
+            feature_dim,
+            feature_tokens,
+            reasoning_tokens: true,
+        }
+    }
+
+    pub fn trace_dim(&self) -> usize {
+        2 * self.trace_points
+    }
+
+    pub fn tokens_per_step(&self) -> usize {
+        if self.reasoning_tokens { 3 } else { 2 }
+    }
+
+    fn check(&self) -> Result<()> {
+        let ok = self.d_model > 0
+            && self.heads > 0
+            && self.d_model.is_multiple_of(self.heads)
+            && (self.d_model / self.heads).is_multiple_of(2)
+            && self.pool_heads > 0
+            && self.d_model.is_multiple_of(self.pool_heads)
+            && self.layers > 0
+            && self.chunk > 0
+            && self.trace_points > 0
+            && self.feature_tokens > 0
+            && self.feature_dim > 0;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Options(format!(
+                "inconsistent model sizes: {self:?}"
+            )))
+        }
+    }
+}
+
+/// One step's inputs for a batch of sequences; every tensor has B*S rows, steps of one
+/// sequence contiguous, in sequence order.
+pub struct Inputs {
+    pub batch: usize,
+    pub steps: usize,
+    /// [B*S, feature_tokens, feature_dim]: the frozen encoder's cached patch features.
+    pub features: Tensor,
+    /// [B*S, state_dim], normalised.
+    pub state: Tensor,
+    /// [B*S, 2K], normalised; zero where the trace is masked or absent.
+    pub trace: Tensor,
+    /// [B*S, action_dim], normalised.
+    pub action: Tensor,
+}
+
+/// Predictions at every step: the trace (from the state token) and the action chunk (from
+/// the reasoning token, or from the state token without reasoning tokens).
+pub struct Outputs {
+    /// [B, S, 2K]
+    pub trace: Tensor,
+    /// [B, S, chunk * action_dim]
+    pub action: Tensor,
+}
+
+struct Block {
+    attn_norm: RmsNorm,
+    wq: Linear,
+    wk: Linear,
+    wv: Linear,
+    wo: Linear,
+    ffn_norm: RmsNorm,
+    ffn: SwiGlu,
+}
+
+/// The policy network.
+pub struct Policy {
+    config: ModelConfig,
+    params: Params,
+    patch_k: Linear,
+    patch_v: Linear,
+    pos_k: Tensor,
+    pos_v: Tensor,
+    proprio: Mlp,
+    proprio_k: Linear,
+    proprio_v: Linear,
+    pool_query: Tensor,
+    pool_q: Linear,
+    pool_o: Linear,
+    pool_norm: RmsNorm,
+    pool_mlp: Mlp,
+    reasoning: Mlp,
+    action_enc: Mlp,
+    blocks: Vec<Block>,
+    final_norm: RmsNorm,
+    trace_head: Linear,
+    action_head: Linear,
+}
+
+impl Policy {
+    pub fn new(config: ModelConfig, seed: u64, device: &Device) -> Result<Self> {
+        config.check()?;
+        let d = config.d_model;
+        let mut p = Params::new(seed, device);
+        // Keys and values of the patch tokens come straight from the cached features (the
+        // patch embedding and the key/value maps folded into one linear map each).
+        let patch_k = Linear::new(&mut p, "state.patch.k", config.feature_dim, d, true)?;
+        let patch_v = Linear::new(&mut p, "state.patch.v", config.feature_dim, d, true)?;
+        let pos_k = p.normal("state.patch.pos_k", &[config.feature_tokens, d], 0.1)?;
+        let pos_v = p.normal("state.patch.pos_v", &[config.feature_tokens, d], 0.1)?;
+        let proprio = Mlp::new(&mut p, "state.proprio", config.state_dim, d, d)?;
+        let proprio_k = Linear::new(&mut p, "state.proprio.k", d, d, false)?;
+        let proprio_v = Linear::new(&mut p, "state.proprio.v", d, d, false)?;
+        let pool_query = p.normal("state.pool.query", &[1, d], 0.02)?;
+        let pool_q = Linear::new(&mut p, "state.pool.q", d, d, false)?;
+        let pool_o = Linear::new(&mut p, "state.pool.o", d, d, false)?;
+        let pool_norm = RmsNorm::new(&mut p, "state.pool.norm", d)?;
+        let pool_mlp = Mlp::new(&mut p, "state.pool.mlp", d, 2 * d, d)?;
+        let reasoning = Mlp::new(&mut p, "reasoning", config.trace_dim(), d, d)?;
+        let action_enc = Mlp::new(&mut p, "action", config.action_dim, d, d)?;
+        let mut blocks = Vec::with_capacity(config.layers);
+        for l in 0..config.layers {
+            let n = |s: &str| format!("blocks.{l}.{s}");
+            blocks.push(Block {
+                attn_norm: RmsNorm::new(&mut p, &n("attn_norm"), d)?,
+                wq: Linear::new(&mut p, &n("attn.q"), d, d, false)?,
+                wk: Linear::new(&mut p, &n("attn.k"), d, d, false)?,
+                wv: Linear::new(&mut p, &n("attn.v"), d, d, false)?,
+                wo: Linear::scaled(&mut p, &n("attn.o"), d, d, 0.5)?,
+                ffn_norm: RmsNorm::new(&mut p, &n("ffn_norm"), d)?,
+                ffn: SwiGlu::new(&mut p, &n("ffn"), d, config.ffn_hidden)?,
+            });
+        }
+        let final_norm = RmsNorm::new(&mut p, "final_norm", d)?;
+        let trace_head = Linear::scaled(&mut p, "head.trace", d, config.trace_dim(), 0.1)?;
+        let action_head = Linear::scaled(
+            &mut p,
+            "head.action",
+            d,
+            config.chunk * config.action_dim,
+            0.1,
+        )?;
+        Ok(Self {
+            config,
+            params: p,
+            patch_k,
+            patch_v,
+            pos_k,
+            pos_v,
+            proprio,
+            proprio_k,
+            proprio_v,
+            pool_query,
+            pool_q,
+            pool_o,
+            pool_norm,
+            pool_mlp,
+            reasoning,
+            action_enc,
+            blocks,
+            final_norm,
+            trace_head,
+            action_head,
+        })
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    pub fn params(&self) -> &Params {
+        &self.params
+    }
+
+    /// State tokens [N, d]: patch features and proprioception pooled by one learned query
+    /// (attention pooling, as the set transformer's PMA).
+    pub fn embed_states(&self, features: &Tensor, state: &Tensor) -> Result<Tensor> {
+        let c = &self.config;
+        let (n, p, _f) = features.dims3()?;
+        let d = c.d_model;
+        let h = c.pool_heads;
+        let dh = d / h;
+        let proprio = self.proprio.forward(state)?.unsqueeze(1)?;
+        let keys = Tensor::cat(
+            &[
+                &self.proprio_k.forward(&proprio)?,
+                &self.patch_k.forward(features)?.broadcast_add(&self.pos_k)?,
+            ],
+            1,
+        )?; // [N, P+1, d]
+        let values = Tensor::cat(
+            &[
+                &self.proprio_v.forward(&proprio)?,
+                &self.patch_v.forward(features)?.broadcast_add(&self.pos_v)?,
+            ],
+            1,
+        )?;
+        let q = self
+            .pool_q
+            .forward(&self.pool_query)?
+            .reshape((1, h, 1, dh))?;
+        let k = keys
+            .reshape((n, p + 1, h, dh))?
+            .transpose(1, 2)?
+            .contiguous()?;
+        let v = values
+            .reshape((n, p + 1, h, dh))?
+            .transpose(1, 2)?
+            .contiguous()?;
+        let scores = (q.broadcast_matmul(&k.t()?)? / (dh as f64).sqrt())?; // [N, h, 1, P+1]
+        let att = nn::softmax_last(&scores)?;
+        let pooled = att.matmul(&v)?.reshape((n, d))?;
+        let x = self
+            .pool_o
+            .forward(&pooled)?
+            .broadcast_add(&self.pool_query)?;
+        Ok((&x + self.pool_mlp.forward(&self.pool_norm.forward(&x)?)?)?)
+    }
+
+    /// Reasoning tokens [N, d] from flattened, normalised traces [N, 2K].
+    pub fn embed_traces(&self, trace: &Tensor) -> Result<Tensor> {
+        self.reasoning.forward(trace)
+    }
+
+    /// Action tokens [N, d].
+    pub fn embed_actions(&self, action: &Tensor) -> Result<Tensor> {
+        self.action_enc.forward(action)
+    }
+
+    /// The whole forward pass.
+    pub fn forward(&self, inputs: &Inputs) -> Result<Outputs> {
+        let s = self.embed_states(&inputs.features, &inputs.state)?;
+        let a = self.embed_actions(&inputs.action)?;
+        let r = if self.config.reasoning_tokens {
+            Some(self.embed_traces(&inputs.trace)?)
+        } else {
+            None
+        };
+        self.decode(&s, r.as_ref(), &a, inputs.batch, inputs.steps)
+    }
+
+    /// Interleave (s, r, a) per step, run the causal transformer and the heads.
+    pub fn decode(
+        &self,
+        s: &Tensor,
+        r: Option<&Tensor>,
+        a: &Tensor,
+        batch: usize,
+        steps: usize,
+    ) -> Result<Outputs> {
+        let c = &self.config;
+        let d = c.d_model;
+        let per = c.tokens_per_step();
+        let stacked = match r {
+            Some(r) if c.reasoning_tokens => Tensor::stack(&[s, r, a], 1)?,
+            _ => Tensor::stack(&[s, a], 1)?,
+        };
+        let seq = steps * per;
+        let mut x = stacked.reshape((batch, seq, d))?;
+        let device = x.device().clone();
+        let dh = d / c.heads;
+        let (cos, sin) = nn::rope_tables(seq, dh, &device)?;
+        let mask = nn::causal_mask(seq, &device)?;
+        for block in &self.blocks {
+            let hn = block.attn_norm.forward(&x)?;
+            let split = |t: Tensor| -> Result<Tensor> {
+                Ok(t.reshape((batch, seq, c.heads, dh))?
+                    .transpose(1, 2)?
+                    .contiguous()?)
+            };
+            let q = nn::apply_rope(&split(block.wq.forward(&hn)?)?, &cos, &sin)?;
+            let k = nn::apply_rope(&split(block.wk.forward(&hn)?)?, &cos, &sin)?;
+            let v = split(block.wv.forward(&hn)?)?;
+            let scores = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?.broadcast_add(&mask)?;
+            let att = nn::softmax_last(&scores)?;
+            let out = att
+                .matmul(&v)?
+                .transpose(1, 2)?
+                .contiguous()?
+                .reshape((batch, seq, d))?;
+            x = (x + block.wo.forward(&out)?)?;
+            x = (&x + block.ffn.forward(&block.ffn_norm.forward(&x)?)?)?;
+        }
+        let x = self
+            .final_norm
+            .forward(&x)?
+            .reshape((batch, steps, per, d))?;
+        let state_out = x.narrow(2, 0, 1)?.squeeze(2)?;
+        let action_src = if per == 3 {
+            x.narrow(2, 1, 1)?.squeeze(2)?
+        } else {
+            state_out.clone()
+        };
+        Ok(Outputs {
+            trace: self.trace_head.forward(&state_out)?,
+            action: self.action_head.forward(&action_src)?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::DType;
+
+    fn inputs(c: &ModelConfig, batch: usize, steps: usize, dev: &Device) -> Inputs {
+        let n = batch * steps;
+        Inputs {
+            batch,
+            steps,
+            features: Tensor::randn(0f32, 1.0, (n, c.feature_tokens, c.feature_dim), dev).unwrap(),
+            state: Tensor::randn(0f32, 1.0, (n, c.state_dim), dev).unwrap(),
+            trace: Tensor::randn(0f32, 1.0, (n, c.trace_dim()), dev).unwrap(),
+            action: Tensor::randn(0f32, 1.0, (n, c.action_dim), dev).unwrap(),
+        }
+    }
+
+    #[test]
+    fn output_shapes_for_both_token_layouts() {
+        let dev = Device::Cpu;
+        for reasoning in [true, false] {
+            let mut c = ModelConfig::small(10, 8, 5);
+            c.layers = 1;
+            c.reasoning_tokens = reasoning;
+            let m = Policy::new(c.clone(), 3, &dev).unwrap();
+            let out = m.forward(&inputs(&c, 2, 6, &dev)).unwrap();
+            assert_eq!(out.trace.dims(), &[2, 6, 10]);
+            assert_eq!(out.action.dims(), &[2, 6, 16 * 7]);
+            assert_eq!(out.trace.dtype(), DType::F32);
+        }
+    }
+
+    #[test]
+    fn predictions_are_causal() {
+        // Changing the last step's inputs must not change earlier predictions.
+        let dev = Device::Cpu;
+        let mut c = ModelConfig::small(4, 6, 5);
+        c.layers = 2;
+        let m = Policy::new(c.clone(), 5, &dev).unwrap();
+        let a = inputs(&c, 1, 4, &dev);
+        let mut action = a.action.to_vec2::<f32>().unwrap();
+        action[3] = vec![9.0; 7];
+        let b = Inputs {
+            action: Tensor::new(action, &dev).unwrap(),
+            features: a.features.clone(),
+            state: a.state.clone(),
+            trace: a.trace.clone(),
+            ..a
+        };
+        let a = inputs(&c, 1, 4, &dev);
+        let _ = a;
+        let oa = m.forward(&b).unwrap().action.to_vec3::<f32>().unwrap();
+        let mut action2 = b.action.to_vec2::<f32>().unwrap();
+        action2[3] = vec![-9.0; 7];
+        let c2 = Inputs {
+            action: Tensor::new(action2, &dev).unwrap(),
+            features: b.features.clone(),
+            state: b.state.clone(),
+            trace: b.trace.clone(),
+            batch: 1,
+            steps: 4,
+        };
+        let ob = m.forward(&c2).unwrap().action.to_vec3::<f32>().unwrap();
+        assert_eq!(
+            oa[0][..4],
+            ob[0][..4],
+            "the last action token is seen by no prediction"
+        );
+        let mut trace = c2.trace.to_vec2::<f32>().unwrap();
+        trace[1] = vec![5.0; 10];
+        let c3 = Inputs {
+            trace: Tensor::new(trace, &dev).unwrap(),
+            ..c2
+        };
+        let oc = m.forward(&c3).unwrap();
+        let tc = oc.trace.to_vec3::<f32>().unwrap();
+        let ac = oc.action.to_vec3::<f32>().unwrap();
+        let tb = m
+            .forward(&Inputs {
+                trace: b.trace.clone(),
+                ..c3
+            })
+            .unwrap()
+            .trace
+            .to_vec3::<f32>()
+            .unwrap();
+        // The trace of step 1 is input after the state token of step 1: the trace
+        // predictions of steps 0 and 1 cannot see it, the action prediction of step 1 can.
+        assert_eq!(tc[0][..2], tb[0][..2]);
+        assert_ne!(tc[0][2], tb[0][2]);
+        assert_ne!(ac[0][1], ob[0][1]);
+    }
+}

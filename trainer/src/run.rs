@@ -1,0 +1,482 @@
+//! A whole `tracekit train` run: load shards, train each requested variant, evaluate on
+//! held-out episodes and unseen tasks, check that the data trains, write metrics,
+//! checkpoints and summaries.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::batch::SequencePlan;
+use crate::checkpoint::{self, write_atomic};
+use crate::data::{LoadOptions, TrainingData};
+use crate::eval::{Errors, evaluate};
+use crate::manifest::Split;
+use crate::model::Variant;
+use crate::rng::Rng;
+use crate::train::{StepMetrics, TrainOptions, Trained, train};
+use crate::{Error, Result};
+
+/// The training loss must end below this fraction of the mean predictor's.
+pub const TRAIN_LOSS_RATIO: f64 = 0.5;
+
+/// What a run does.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    shards: PathBuf,
+    out: PathBuf,
+    variants: Vec<Variant>,
+    train: TrainOptions,
+    check: bool,
+    frames_per_episode: usize,
+}
+
+impl RunOptions {
+    /// Train `ours` on the shards in `shards`, writing into `out`.
+    pub fn new(shards: impl Into<PathBuf>, out: impl Into<PathBuf>) -> Self {
+        Self {
+            shards: shards.into(),
+            out: out.into(),
+            variants: vec![Variant::Ours],
+            train: TrainOptions::new(),
+            check: false,
+            frames_per_episode: 32,
+        }
+    }
+    /// The variants to train and evaluate (`ours-dropout` shares `ours`' training).
+    pub fn variants(mut self, v: Vec<Variant>) -> Self {
+        self.variants = v;
+        self
+    }
+    pub fn train_options(mut self, t: TrainOptions) -> Self {
+        self.train = t;
+        self
+    }
+    /// Fail (`RunSummary::passed` false) unless the three checks hold.
+    pub fn check(mut self, yes: bool) -> Self {
+        self.check = yes;
+        self
+    }
+    pub fn frames_per_episode(mut self, n: usize) -> Self {
+        self.frames_per_episode = n;
+        self
+    }
+}
+
+/// Check 1: the training loss against the training-mean action predictor.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainLossCheck {
+    /// Mean action L1 over the last tenth of training steps.
+    pub model_action_l1: f64,
+    pub mean_predictor_action_l1: f64,
+    pub ratio: f64,
+    pub max_ratio: f64,
+    pub passed: bool,
+}
+
+/// Check 2: held-out episodes of training tasks.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct HeldOutCheck {
+    pub source: String,
+    pub errors: Errors,
+    pub passed: bool,
+}
+
+/// Check 3: unseen tasks with a prompt of the right task against one of another task.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct InContextCheck {
+    pub right_prompt: Errors,
+    pub wrong_prompt: Errors,
+    pub passed: bool,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Checks {
+    pub variant: Variant,
+    pub train_loss: TrainLossCheck,
+    pub held_out: HeldOutCheck,
+    pub in_context: InContextCheck,
+    pub passed: bool,
+}
+
+/// One trained model.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ModelSummary {
+    pub trained_as: Variant,
+    pub params: usize,
+    pub steps: usize,
+    pub train_secs: f64,
+    pub steps_per_sec: f64,
+    pub final_loss: f64,
+    pub checkpoint: PathBuf,
+    pub metrics: PathBuf,
+    /// Offline errors on unseen tasks with right-task prompts, per variant it serves.
+    pub unseen: BTreeMap<String, Errors>,
+    pub checks: Checks,
+}
+
+/// The result of a run (`summary.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunSummary {
+    pub shards: PathBuf,
+    pub out: PathBuf,
+    pub options: TrainOptions,
+    pub train_episodes: usize,
+    pub held_out_episodes: usize,
+    pub unseen_episodes: usize,
+    pub train_tasks: usize,
+    pub unseen_tasks: usize,
+    pub load_secs: f64,
+    pub total_secs: f64,
+    pub models: Vec<ModelSummary>,
+    /// Variant name -> offline errors on unseen tasks (the paper's comparison).
+    pub comparison: BTreeMap<String, Errors>,
+    /// Whether the checks were asked for.
+    pub checked: bool,
+    /// All checks passed (always true when they were not asked for).
+    pub passed: bool,
+}
+
+/// Episodes for training, held-out validation and unseen-task evaluation.
+pub struct Pools {
+    pub train: Vec<usize>,
+    pub held_out: Vec<usize>,
+    pub unseen: Vec<usize>,
+    /// "manifest" (the `val` split) or "held out from train" (one episode per task).
+    pub held_out_source: String,
+}
+
+fn group_by_task(data: &TrainingData, pool: &[usize]) -> BTreeMap<i64, Vec<usize>> {
+    let mut m: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
+    for &e in pool {
+        m.entry(data.episodes[e].task_index).or_default().push(e);
+    }
+    m
+}
+
+/// Pools of the manifest's splits. Without a `val` split, the last episode of every training
+/// task that keeps enough episodes for sequences is held out instead.
+pub fn pools(data: &TrainingData, prompts: usize) -> Pools {
+    let mut train = data.episodes_of(Split::Train);
+    let mut held_out = data.episodes_of(Split::Val);
+    let unseen = data.episodes_of(Split::Unseen);
+    let mut source = "manifest".to_string();
+    if held_out.is_empty() {
+        source = "held out from train".into();
+        for eps in group_by_task(data, &train).values() {
+            if eps.len() >= prompts + 2
+                && let Some(&last) = eps.last()
+            {
+                held_out.push(last);
+            }
+        }
+        train.retain(|e| !held_out.contains(e));
+    }
+    Pools {
+        train,
+        held_out,
+        unseen,
+        held_out_source: source,
+    }
+}
+
+/// Held-out targets with prompts from the training episodes of the same task.
+pub fn held_out_plans(
+    data: &TrainingData,
+    pools: &Pools,
+    prompts: usize,
+    seed: u64,
+) -> Vec<SequencePlan> {
+    let by_task = group_by_task(data, &pools.train);
+    let mut rng = Rng::new(seed);
+    let mut plans = Vec::new();
+    for &target in &pools.held_out {
+        if let Some(eps) = by_task.get(&data.episodes[target].task_index)
+            && eps.len() >= prompts
+        {
+            let prompts = rng
+                .choose(eps.len(), prompts)
+                .into_iter()
+                .map(|i| eps[i])
+                .collect();
+            plans.push(SequencePlan { prompts, target });
+        }
+    }
+    plans
+}
+
+/// Unseen-task targets, each with a prompt of its own task (`right`) and the same target with
+/// a prompt of another task (`wrong`; another unseen task when there is one).
+pub fn unseen_plans(
+    data: &TrainingData,
+    pools: &Pools,
+    prompts: usize,
+    seed: u64,
+) -> (Vec<SequencePlan>, Vec<SequencePlan>) {
+    let unseen = group_by_task(data, &pools.unseen);
+    let seen = group_by_task(data, &pools.train);
+    let mut rng = Rng::new(seed);
+    let tasks: Vec<i64> = unseen.keys().copied().collect();
+    let (mut right, mut wrong) = (Vec::new(), Vec::new());
+    for (ti, task) in tasks.iter().enumerate() {
+        let eps = &unseen[task];
+        if eps.len() < prompts + 1 {
+            continue;
+        }
+        // Another task's episodes: the next unseen task, else a seen task.
+        let other = (1..tasks.len())
+            .map(|d| &unseen[&tasks[(ti + d) % tasks.len()]])
+            .find(|o| o.len() >= prompts)
+            .or_else(|| seen.values().find(|o| o.len() >= prompts));
+        let Some(other) = other else { continue };
+        for (i, &target) in eps.iter().enumerate() {
+            let others: Vec<usize> = eps
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, &e)| e)
+                .collect();
+            let p = rng
+                .choose(others.len(), prompts)
+                .into_iter()
+                .map(|j| others[j])
+                .collect();
+            let q = rng
+                .choose(other.len(), prompts)
+                .into_iter()
+                .map(|j| other[j])
+                .collect();
+            right.push(SequencePlan { prompts: p, target });
+            wrong.push(SequencePlan { prompts: q, target });
+        }
+    }
+    (right, wrong)
+}
+
+fn train_loss_check(metrics: &[StepMetrics]) -> TrainLossCheck {
+    let tail = (metrics.len() / 10).max(1).min(metrics.len());
+    let last = &metrics[metrics.len() - tail..];
+    let n = last.len().max(1) as f64;
+    let model = last.iter().map(|m| f64::from(m.action_l1)).sum::<f64>() / n;
+    let mean = last
+        .iter()
+        .map(|m| f64::from(m.mean_action_l1))
+        .sum::<f64>()
+        / n;
+    let ratio = if mean > 0.0 {
+        model / mean
+    } else {
+        f64::INFINITY
+    };
+    TrainLossCheck {
+        model_action_l1: model,
+        mean_predictor_action_l1: mean,
+        ratio,
+        max_ratio: TRAIN_LOSS_RATIO,
+        passed: !metrics.is_empty() && ratio < TRAIN_LOSS_RATIO,
+    }
+}
+
+fn in_context_passed(right: &Errors, wrong: &Errors) -> bool {
+    let action = right.action_l1 < wrong.action_l1;
+    let trace = match (right.trace_l1, wrong.trace_l1) {
+        (Some(r), Some(w)) => r < w,
+        _ => true,
+    };
+    right.sequences > 0 && action && trace
+}
+
+fn write_metrics(path: &Path, metrics: &[StepMetrics]) -> Result<()> {
+    let mut text = String::new();
+    for m in metrics {
+        let line = serde_json::to_string(m).map_err(|e| Error::Checkpoint {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        text.push_str(&line);
+        text.push('\n');
+    }
+    write_atomic(path, text.as_bytes())
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Checkpoint {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    write_atomic(path, text.as_bytes())
+}
+
+/// Which models to train for the requested variants.
+fn trained_variants(requested: &[Variant]) -> Vec<Variant> {
+    let mut out: Vec<Variant> = Vec::new();
+    for v in requested {
+        let t = v.training();
+        if !out.contains(&t) {
+            out.push(t);
+        }
+    }
+    out
+}
+
+/// Run. `on_step` sees (trained variant, step metrics) for progress display.
+pub fn run(
+    options: &RunOptions,
+    on_step: &mut dyn FnMut(Variant, &StepMetrics),
+) -> Result<RunSummary> {
+    let start = Instant::now();
+    let data = LoadOptions::new()
+        .frames_per_episode(
+            options
+                .frames_per_episode
+                .max(options.train.steps_per_episode),
+        )
+        .load(&options.shards)?;
+    let load_secs = start.elapsed().as_secs_f64();
+    let prompts = options.train.prompts;
+    let pools = pools(&data, prompts);
+    let held = held_out_plans(&data, &pools, prompts, options.train.seed ^ 0xe7a1);
+    let (right, wrong) = unseen_plans(&data, &pools, prompts, options.train.seed ^ 0x0115);
+    if options.check {
+        if held.is_empty() {
+            return Err(Error::NotEnoughData {
+                what: "check the held-out error".into(),
+                message: format!(
+                    "no held-out episode of a training task with {prompts} training episode(s) of its task for prompts; split with a validation hold-out or record more episodes per task"
+                ),
+            });
+        }
+        if right.is_empty() {
+            return Err(Error::NotEnoughData {
+                what: "check in-context use on unseen tasks".into(),
+                message: format!(
+                    "no unseen task has {} episodes (a prompt and a target) alongside another task to prompt with",
+                    prompts + 1
+                ),
+            });
+        }
+    }
+    std::fs::create_dir_all(&options.out).map_err(|e| Error::io(&options.out, e))?;
+    let trained_list = trained_variants(&options.variants);
+    let several = trained_list.len() > 1;
+    let mut models = Vec::new();
+    let mut comparison = BTreeMap::new();
+    let shape = options.train.shape();
+    for &tv in &trained_list {
+        let opts = options.train.clone().variant(tv);
+        let trained: Trained = train(&data, &pools.train, &opts, &mut |m| on_step(tv, m))?;
+        let dir = if several {
+            options.out.join(tv.name())
+        } else {
+            options.out.clone()
+        };
+        std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        let metrics_path = dir.join("metrics.jsonl");
+        write_metrics(&metrics_path, &trained.metrics)?;
+        let ckpt = dir.join("model.safetensors");
+        checkpoint::save(&trained.policy, tv, opts.steps, &ckpt)?;
+        // The variant the checks are about: the one asked for among those this model serves.
+        let primary = options
+            .variants
+            .iter()
+            .copied()
+            .find(|v| v.training() == tv)
+            .unwrap_or(tv);
+        let mut unseen = BTreeMap::new();
+        for v in tv.evaluated_as() {
+            let e = evaluate(&trained.policy, &data, &right, v, shape)?;
+            comparison.insert(v.name().to_string(), e.clone());
+            unseen.insert(v.name().to_string(), e);
+        }
+        let train_loss = train_loss_check(&trained.metrics);
+        let held_errors = evaluate(&trained.policy, &data, &held, primary, shape)?;
+        let held_out = HeldOutCheck {
+            source: pools.held_out_source.clone(),
+            passed: held_errors.sequences > 0 && held_errors.action_l1 < held_errors.mean_action_l1,
+            errors: held_errors,
+        };
+        let right_errors = unseen.get(primary.name()).cloned().unwrap_or_default();
+        let wrong_errors = evaluate(&trained.policy, &data, &wrong, primary, shape)?;
+        let in_context = InContextCheck {
+            passed: in_context_passed(&right_errors, &wrong_errors),
+            right_prompt: right_errors,
+            wrong_prompt: wrong_errors,
+        };
+        let checks = Checks {
+            variant: primary,
+            passed: train_loss.passed && held_out.passed && in_context.passed,
+            train_loss,
+            held_out,
+            in_context,
+        };
+        let steps = trained.metrics.len();
+        let model = ModelSummary {
+            trained_as: tv,
+            params: trained.policy.params().count(),
+            steps,
+            train_secs: trained.train_secs,
+            steps_per_sec: steps as f64 / trained.train_secs.max(1e-9),
+            final_loss: trained
+                .metrics
+                .last()
+                .map_or(f64::NAN, |m| f64::from(m.loss)),
+            checkpoint: ckpt,
+            metrics: metrics_path,
+            unseen,
+            checks,
+        };
+        if several {
+            write_json(&dir.join("summary.json"), &model)?;
+        }
+        models.push(model);
+    }
+    let count_tasks = |pool: &[usize]| group_by_task(&data, pool).len();
+    let passed = !options.check || models.iter().all(|m| m.checks.passed);
+    let summary = RunSummary {
+        shards: options.shards.clone(),
+        out: options.out.clone(),
+        options: options.train.clone(),
+        train_episodes: pools.train.len(),
+        held_out_episodes: pools.held_out.len(),
+        unseen_episodes: pools.unseen.len(),
+        train_tasks: count_tasks(&pools.train),
+        unseen_tasks: count_tasks(&pools.unseen),
+        load_secs,
+        total_secs: start.elapsed().as_secs_f64(),
+        models,
+        comparison,
+        checked: options.check,
+        passed,
+    };
+    write_json(&options.out.join("summary.json"), &summary)?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixture;
+
+    #[test]
+    #[allow(clippy::print_stderr)]
+    fn check_passes_on_a_fixture_export_and_writes_outputs() {
+        let dir = tempfile::tempdir().unwrap();
+        fixture::shards(dir.path());
+        let out = dir.path().join("runs/ours");
+        let options = RunOptions::new(dir.path(), &out)
+            .train_options(TrainOptions::new().steps(200))
+            .check(true);
+        let summary = run(&options, &mut |_, _| {}).unwrap();
+        eprintln!("{}", serde_json::to_string_pretty(&summary).unwrap());
+        assert!(summary.passed);
+        assert!(out.join("metrics.jsonl").is_file());
+        assert!(out.join("summary.json").is_file());
+        let lines = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+        assert_eq!(lines.lines().count(), 200);
+        let (policy, variant) = checkpoint::load(&out.join("model.safetensors")).unwrap();
+        assert_eq!(variant, Variant::Ours);
+        assert_eq!(policy.params().count(), summary.models[0].params);
+        assert!(summary.comparison.contains_key("ours-dropout"));
+    }
+}
