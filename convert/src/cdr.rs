@@ -365,7 +365,7 @@ mod tests {
         }
         fn align(&mut self, n: usize) {
             if !self.ros1 {
-                while (self.buf.len() - 4) % n != 0 {
+                while !(self.buf.len() - 4).is_multiple_of(n) {
                     self.buf.push(0);
                 }
             }

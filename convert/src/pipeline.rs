@@ -1,1 +1,1151 @@
 //! The conversion core: recordings in, dataset out, in parallel, resumable.
+//!
+//! ```text
+//! inputs ──Reader::open──▶ Source ─┬─ Recording ──collect (profile topics)──▶ streams ──align──▶ RawEpisode ─┐
+//!                                  └─ Episodes (per-step readers, e.g. HDF5) ─────────────────▶ RawEpisode ─┤
+//!                                                     build_episode (state, action, no-op filter) ◀─────────┘
+//!                                                     failed-demo filter ──▶ DatasetWriter (input order)
+//! ```
+//!
+//! - A [`Reader`] says which paths it accepts and opens them as a [`Source`]: either a
+//!   [`Recording`] (message-based: MCAP, ROS bags) or an iterator of ready-made
+//!   [`RawEpisode`]s (per-step data such as LIBERO HDF5, one `RawEpisode` per demo, each with a
+//!   unique `source` like `file.hdf5#demo_3`). [`default_readers`] has the MCAP reader; other
+//!   readers are added with [`ConvertOptions::reader`].
+//! - Files are converted in parallel (rayon) in windows of a few files; episodes are written in
+//!   input order, so the same inputs always give the same dataset bytes.
+//! - Resume: inputs whose source (the canonical path) is already in the output dataset are
+//!   skipped without being read; nothing is rewritten when nothing is new.
+//! - A bad input is reported in [`ConvertSummary::failures`] and skipped (or, with
+//!   [`ConvertOptions::fail_fast`], ends the run); when nothing converts, [`convert`] returns
+//!   [`Error::NothingConverted`] and leaves no dataset files behind (the writer is created only
+//!   for the first episode that converts).
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+use serde::Serialize;
+use tracekit_schema::{
+    Camera, CameraMeta, DatasetMeta, DatasetReader, DatasetWriter, Distortion, Pose, StampedPose,
+    WriteSummary, WriterOptions,
+};
+
+use crate::align::{AlignOptions, StreamTimes, align, median_period_ns};
+use crate::episode::{
+    self, BuiltEpisode, EpisodeOptions, ImageCodec, RawEpisode, RawFrame, checked_pose,
+    compressed_encoding, encode_raw_image, encoded_dimensions,
+};
+use crate::error::{Error, Result};
+use crate::inspect::{first_joint_names, suggest_profile};
+use crate::mcap::McapRecording;
+use crate::messages::{CameraInfo, Image, Message, RawPose, Recording, TransformStamped};
+use crate::profile::{CameraRoleName, Profile};
+
+/// What a reader hands the core.
+pub enum Source {
+    /// A message-based recording: one episode, assembled by the core with the profile.
+    Recording(Box<dyn Recording>),
+    /// Ready-made episodes of per-step data (each one goes through `build_episode` and the
+    /// filters like any other).
+    Episodes(Box<dyn Iterator<Item = Result<RawEpisode>> + Send>),
+}
+
+/// A recording format.
+pub trait Reader: Send + Sync {
+    /// Short name for messages (`mcap`, `rosbag`, `hdf5`).
+    fn name(&self) -> &'static str;
+    /// Whether this reader handles `path` (by extension or folder layout).
+    fn accepts(&self, path: &Path) -> bool;
+    /// Open `path`. `profile` is the user's profile, if one was given (per-step readers may use
+    /// its task settings).
+    fn open(&self, path: &Path, profile: Option<&Profile>) -> Result<Source>;
+}
+
+/// MCAP files (`.mcap`).
+pub struct McapReader;
+
+impl Reader for McapReader {
+    fn name(&self) -> &'static str {
+        "mcap"
+    }
+    fn accepts(&self, path: &Path) -> bool {
+        path.is_file()
+            && path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    }
+    fn open(&self, path: &Path, _profile: Option<&Profile>) -> Result<Source> {
+        Ok(Source::Recording(Box::new(McapRecording::open(path)?)))
+    }
+}
+
+/// The readers built into this crate.
+pub fn default_readers() -> Vec<Arc<dyn Reader>> {
+    vec![Arc::new(McapReader)]
+}
+
+/// Progress reported while converting.
+#[derive(Debug, Clone)]
+pub enum Progress {
+    /// One input finished (converted, skipped or failed).
+    InputDone { path: PathBuf },
+}
+
+type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
+
+/// Options of [`convert`].
+#[derive(Clone)]
+pub struct ConvertOptions {
+    profile: Option<Profile>,
+    episode: EpisodeOptions,
+    keep_failed: bool,
+    allow_gaps: bool,
+    fail_fast: bool,
+    image_codec: ImageCodec,
+    failed_list: HashSet<String>,
+    part_size_bytes: Option<u64>,
+    command: String,
+    readers: Vec<Arc<dyn Reader>>,
+    progress: Option<ProgressFn>,
+    window: usize,
+}
+
+impl Default for ConvertOptions {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ConvertOptions {
+    pub fn new() -> Self {
+        Self {
+            profile: None,
+            episode: EpisodeOptions::new(),
+            keep_failed: false,
+            allow_gaps: false,
+            fail_fast: false,
+            image_codec: ImageCodec::Png,
+            failed_list: HashSet::new(),
+            part_size_bytes: None,
+            command: String::new(),
+            readers: default_readers(),
+            progress: None,
+            window: 2 * rayon::current_num_threads().max(1),
+        }
+    }
+    /// Use this profile for every input (default: the synth profile, or a suggested one).
+    pub fn profile(mut self, profile: Profile) -> Self {
+        self.profile = Some(profile);
+        self
+    }
+    /// Keep the steps the no-op filter would drop.
+    pub fn keep_noops(mut self, keep: bool) -> Self {
+        self.episode = self.episode.keep_noops(keep);
+        self
+    }
+    /// Keep demos flagged as failed (written with `success = false`).
+    pub fn keep_failed(mut self, keep: bool) -> Self {
+        self.keep_failed = keep;
+        self
+    }
+    /// Keep an episode even when more frames than the profile allows could not be matched.
+    pub fn allow_gaps(mut self, allow: bool) -> Self {
+        self.allow_gaps = allow;
+        self
+    }
+    /// Stop at the first bad input instead of skipping it.
+    pub fn fail_fast(mut self, fail_fast: bool) -> Self {
+        self.fail_fast = fail_fast;
+        self
+    }
+    /// How raw images are encoded.
+    pub fn image_codec(mut self, codec: ImageCodec) -> Self {
+        self.image_codec = codec;
+        self
+    }
+    /// Recordings (file names or stems, or episode sources) known to be failed demos.
+    pub fn failed_list(mut self, names: impl IntoIterator<Item = String>) -> Self {
+        self.failed_list = names.into_iter().collect();
+        self
+    }
+    /// Size bound of step part files.
+    pub fn part_size_bytes(mut self, bytes: u64) -> Self {
+        self.part_size_bytes = Some(bytes);
+        self
+    }
+    /// The command line recorded in `dataset.json`.
+    pub fn command(mut self, command: impl Into<String>) -> Self {
+        self.command = command.into();
+        self
+    }
+    /// Add a reader (tried before the built-in ones).
+    pub fn reader(mut self, reader: Arc<dyn Reader>) -> Self {
+        self.readers.insert(0, reader);
+        self
+    }
+    /// Called after each input.
+    pub fn on_progress(mut self, f: impl Fn(Progress) + Send + Sync + 'static) -> Self {
+        self.progress = Some(Arc::new(f));
+        self
+    }
+    /// How many inputs are converted in parallel before their episodes are written.
+    pub fn window(mut self, files: usize) -> Self {
+        self.window = files.max(1);
+        self
+    }
+}
+
+/// An input that could not be converted.
+#[derive(Debug, Clone, Serialize)]
+pub struct InputFailure {
+    pub path: String,
+    pub error: String,
+}
+
+/// What [`convert`] did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ConvertSummary {
+    pub out: String,
+    pub inputs: usize,
+    pub episodes_written: usize,
+    pub steps_written: u64,
+    /// Inputs (or episodes) already in the dataset.
+    pub skipped_existing: usize,
+    /// Demos flagged as failed and left out.
+    pub failed_demos_dropped: usize,
+    /// Steps the no-op filter removed.
+    pub noops_removed: usize,
+    /// Third-view frames that could not be matched to the other streams.
+    pub frames_dropped: usize,
+    /// Third-view frames read.
+    pub frames_read: usize,
+    pub input_bytes: u64,
+    pub failures: Vec<InputFailure>,
+    /// The dataset as a whole after this run (absent when nothing was written).
+    pub dataset: Option<WriteSummary>,
+}
+
+/// List the inputs: files and folders a reader accepts; other folders are expanded (sorted).
+pub fn expand_inputs(inputs: &[PathBuf], readers: &[Arc<dyn Reader>]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for input in inputs {
+        if !input.exists() {
+            return Err(Error::io(
+                input,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+            ));
+        }
+        if input.is_dir() && !readers.iter().any(|r| r.accepts(input)) {
+            let mut entries: Vec<PathBuf> = std::fs::read_dir(input)
+                .map_err(|e| Error::io(input, e))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| readers.iter().any(|r| r.accepts(p)))
+                .collect();
+            entries.sort();
+            if entries.is_empty() {
+                return Err(Error::UnknownInput {
+                    path: input.clone(),
+                    reason: "the folder holds no recording".into(),
+                });
+            }
+            out.extend(entries);
+        } else {
+            out.push(input.clone());
+        }
+    }
+    Ok(out)
+}
+
+/// The resume key of a file: its canonical path.
+pub fn source_name(path: &Path) -> String {
+    std::fs::canonicalize(path)
+        .unwrap_or_else(|_| path.to_path_buf())
+        .display()
+        .to_string()
+}
+
+/// The episodes one input produced, with its statistics.
+#[derive(Default)]
+struct InputResult {
+    episodes: Vec<BuiltEpisode>,
+    skipped_existing: usize,
+    failed_demos_dropped: usize,
+    frames_dropped: usize,
+    frames_read: usize,
+    input_bytes: u64,
+}
+
+/// Convert `inputs` (files or folders) into the dataset at `out`.
+pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Result<ConvertSummary> {
+    let files = expand_inputs(inputs, &options.readers)?;
+    let existing: HashSet<String> = if out.join("dataset.json").exists() {
+        let reader = DatasetReader::open(out).map_err(|source| Error::Schema {
+            path: out.to_path_buf(),
+            source,
+        })?;
+        reader.episodes().iter().map(|e| e.source.clone()).collect()
+    } else {
+        HashSet::new()
+    };
+    let mut summary = ConvertSummary {
+        out: out.display().to_string(),
+        inputs: files.len(),
+        ..ConvertSummary::default()
+    };
+    let sources: Vec<String> = files.iter().map(|p| source_name(p)).collect();
+    let mut writer: Option<DatasetWriter> = None;
+    let mut first_failure: Option<String> = None;
+
+    let mut start = 0;
+    while start < files.len() {
+        let end = (start + options.window).min(files.len());
+        let results: Vec<Result<InputResult>> = files[start..end]
+            .par_iter()
+            .zip(&sources[start..end])
+            .map(|(path, source)| {
+                let r = if existing.contains(source) {
+                    Ok(InputResult {
+                        skipped_existing: 1,
+                        ..InputResult::default()
+                    })
+                } else {
+                    convert_input(path, source, &existing, options)
+                };
+                if let Some(p) = &options.progress {
+                    p(Progress::InputDone { path: path.clone() });
+                }
+                r
+            })
+            .collect();
+        for (path, result) in files[start..end].iter().zip(results) {
+            match result {
+                Ok(r) => {
+                    summary.skipped_existing += r.skipped_existing;
+                    summary.failed_demos_dropped += r.failed_demos_dropped;
+                    summary.frames_dropped += r.frames_dropped;
+                    summary.frames_read += r.frames_read;
+                    summary.input_bytes += r.input_bytes;
+                    for built in r.episodes {
+                        if let Err(e) = write_one(&mut writer, out, &built, &sources, options) {
+                            if options.fail_fast || matches!(e, Error::Schema { .. }) {
+                                return Err(e);
+                            }
+                            record_failure(&mut summary, &mut first_failure, path, &e);
+                            continue;
+                        }
+                        summary.episodes_written += 1;
+                        summary.steps_written += built.episode.steps.len() as u64;
+                        summary.noops_removed += built.noops_removed;
+                    }
+                }
+                Err(e) => {
+                    if options.fail_fast {
+                        return Err(e);
+                    }
+                    record_failure(&mut summary, &mut first_failure, path, &e);
+                }
+            }
+        }
+        start = end;
+    }
+    if let Some(w) = writer {
+        summary.dataset = Some(w.finish().map_err(|source| Error::Schema {
+            path: out.to_path_buf(),
+            source,
+        })?);
+    }
+    if summary.episodes_written == 0 && summary.skipped_existing == 0 {
+        return Err(Error::NothingConverted {
+            failed: summary.failures.len(),
+            first: first_failure.unwrap_or_else(|| "no episode survived the filters".into()),
+        });
+    }
+    Ok(summary)
+}
+
+fn record_failure(
+    summary: &mut ConvertSummary,
+    first: &mut Option<String>,
+    path: &Path,
+    e: &Error,
+) {
+    tracing::warn!(file = %path.display(), "skipped: {e}");
+    if first.is_none() {
+        *first = Some(e.to_string());
+    }
+    summary.failures.push(InputFailure {
+        path: path.display().to_string(),
+        error: e.to_string(),
+    });
+}
+
+fn write_one(
+    writer: &mut Option<DatasetWriter>,
+    out: &Path,
+    built: &BuiltEpisode,
+    sources: &[String],
+    options: &ConvertOptions,
+) -> Result<()> {
+    let schema_err = |source| Error::Schema {
+        path: out.to_path_buf(),
+        source,
+    };
+    let cameras = built.cameras.clone();
+    if writer.is_none() {
+        let mut meta = DatasetMeta::new(built.fps, cameras.clone());
+        meta.provenance.command = options.command.clone();
+        meta.provenance.sources = sources.to_vec();
+        meta.joint_names = built.joint_names.clone();
+        let mut wopts = WriterOptions::new().resume(true);
+        if let Some(b) = options.part_size_bytes {
+            wopts = wopts.part_size_bytes(b);
+        }
+        *writer = Some(DatasetWriter::create(out, meta, wopts).map_err(schema_err)?);
+    }
+    let Some(w) = writer.as_mut() else {
+        return Ok(());
+    };
+    let expected: Vec<String> = w.meta().camera_names();
+    let found: Vec<String> = cameras.iter().map(|c| c.name.clone()).collect();
+    if expected != found {
+        return Err(Error::CameraMismatch {
+            path: PathBuf::from(&built.episode.source),
+            expected,
+            found,
+        });
+    }
+    w.write_episode(&built.episode).map_err(schema_err)?;
+    Ok(())
+}
+
+/// Convert one input into its episodes.
+fn convert_input(
+    path: &Path,
+    source: &str,
+    existing: &HashSet<String>,
+    options: &ConvertOptions,
+) -> Result<InputResult> {
+    let reader = options
+        .readers
+        .iter()
+        .find(|r| r.accepts(path))
+        .ok_or_else(|| Error::UnknownInput {
+            path: path.to_path_buf(),
+            reason: "no reader for this file type (MCAP files end in .mcap)".into(),
+        })?;
+    let mut result = InputResult {
+        input_bytes: crate::inspect::dir_or_file_size(path),
+        ..InputResult::default()
+    };
+    match reader.open(path, options.profile.as_ref())? {
+        Source::Recording(mut recording) => {
+            let raw = assemble(recording.as_mut(), source, options)?;
+            result.frames_read = raw.frames.len() + raw.dropped_frames;
+            result.frames_dropped = raw.dropped_frames;
+            finish_episode(raw, options, &mut result)?;
+        }
+        Source::Episodes(episodes) => {
+            for raw in episodes {
+                let raw = raw?;
+                if existing.contains(&raw.source) {
+                    result.skipped_existing += 1;
+                    continue;
+                }
+                result.frames_read += raw.frames.len() + raw.dropped_frames;
+                result.frames_dropped += raw.dropped_frames;
+                finish_episode(raw, options, &mut result)?;
+            }
+        }
+    }
+    Ok(result)
+}
+
+fn finish_episode(
+    raw: RawEpisode,
+    options: &ConvertOptions,
+    result: &mut InputResult,
+) -> Result<()> {
+    let listed_failed = {
+        let name = raw
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned());
+        let stem = raw
+            .path
+            .file_stem()
+            .map(|n| n.to_string_lossy().into_owned());
+        [name, stem, Some(raw.source.clone())]
+            .into_iter()
+            .flatten()
+            .any(|n| options.failed_list.contains(&n))
+    };
+    let mut raw = raw;
+    if listed_failed {
+        raw.success = Some(false);
+    }
+    if raw.success == Some(false) && !options.keep_failed {
+        tracing::info!(file = %raw.path.display(), "failed demo left out");
+        result.failed_demos_dropped += 1;
+        return Ok(());
+    }
+    let built = episode::build_episode(raw, &options.episode)?;
+    result.episodes.push(built);
+    Ok(())
+}
+
+/// Streams of one recording, collected for the profile's roles.
+#[derive(Default)]
+struct Streams {
+    /// Per camera: (stamp, image) in log order.
+    frames: Vec<Vec<(i64, FrameImage)>>,
+    infos: Vec<Option<CameraInfo>>,
+    /// Frame id of each camera's images.
+    image_frames: Vec<Option<String>>,
+    poses: Vec<(i64, RawPose)>,
+    gripper: Vec<(i64, f64)>,
+    gripper_joints_seen: Vec<String>,
+    tf_static: Vec<TransformStamped>,
+    task: Option<String>,
+    outcome: Option<String>,
+    counts: HashMap<String, usize>,
+}
+
+enum FrameImage {
+    Compressed { format: String, data: Vec<u8> },
+    Raw(Image),
+}
+
+/// Check that `stamp` does not go back (strictly increasing when `strict`).
+fn check_monotonic(
+    path: &Path,
+    topic: &str,
+    last: Option<i64>,
+    stamp: i64,
+    strict: bool,
+) -> Result<()> {
+    if let Some(prev) = last
+        && (stamp < prev || (strict && stamp == prev))
+    {
+        return Err(Error::NonMonotonic {
+            path: path.to_path_buf(),
+            topic: topic.to_string(),
+            time_ns: stamp,
+            previous_ns: prev,
+        });
+    }
+    Ok(())
+}
+
+fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> {
+    let path = recording.path().to_path_buf();
+    let n = profile.cameras.len();
+    let mut s = Streams {
+        frames: (0..n).map(|_| Vec::new()).collect(),
+        infos: vec![None; n],
+        image_frames: vec![None; n],
+        ..Streams::default()
+    };
+    let pose_topic = profile.ee_pose.topic.clone();
+    let tf_pair = match (&profile.ee_pose.parent, &profile.ee_pose.child) {
+        (Some(p), Some(c)) if pose_topic.is_none() => Some((p.clone(), c.clone())),
+        _ => None,
+    };
+    let topics = profile.topics();
+    // Messages may come in file order; keep log order per stream for the clock checks.
+    let mut logged: Vec<(i64, usize, TimedPayload)> = Vec::new();
+    let mut seq = 0usize;
+    for m in recording.messages(&topics)? {
+        let m = m?;
+        *s.counts.entry(m.topic.clone()).or_default() += 1;
+        seq += 1;
+        logged.push((m.log_time_ns, seq, TimedPayload(m)));
+    }
+    logged.sort_by_key(|(t, seq, _)| (*t, *seq));
+    let mut last_frame: Vec<Option<i64>> = vec![None; n];
+    let mut last_pose: Option<i64> = None;
+    let mut last_gripper: Option<i64> = None;
+    for (_, _, TimedPayload(m)) in logged {
+        let stamp = m.stamp_ns();
+        let topic = m.topic.clone();
+        for (k, cam) in profile.cameras.iter().enumerate() {
+            if cam.topic == topic {
+                let image = match &m.message {
+                    Message::CompressedImage(c) => Some((
+                        c.header.frame_id.clone(),
+                        FrameImage::Compressed {
+                            format: c.format.clone(),
+                            data: c.data.clone(),
+                        },
+                    )),
+                    Message::Image(i) => {
+                        Some((i.header.frame_id.clone(), FrameImage::Raw(i.clone())))
+                    }
+                    _ => None,
+                };
+                let Some((frame_id, image)) = image else {
+                    return Err(Error::Unsupported {
+                        path,
+                        topic,
+                        what: format!("message type {:?} for a camera", m.message.kind()),
+                    });
+                };
+                check_monotonic(&path, &topic, last_frame[k], stamp, true)?;
+                last_frame[k] = Some(stamp);
+                if s.image_frames[k].is_none() && !frame_id.is_empty() {
+                    s.image_frames[k] = Some(frame_id);
+                }
+                s.frames[k].push((stamp, image));
+            }
+            if cam.info_topic.as_deref() == Some(topic.as_str())
+                && s.infos[k].is_none()
+                && let Message::CameraInfo(info) = &m.message
+            {
+                s.infos[k] = Some(info.clone());
+            }
+        }
+        if pose_topic.as_deref() == Some(topic.as_str()) {
+            let pose = match &m.message {
+                Message::PoseStamped(p) => Some(p.pose),
+                Message::TransformStamped(t) => Some(t.transform),
+                _ => None,
+            };
+            let Some(pose) = pose else {
+                return Err(Error::Unsupported {
+                    path,
+                    topic,
+                    what: format!(
+                        "message type {:?} for the end-effector pose",
+                        m.message.kind()
+                    ),
+                });
+            };
+            check_monotonic(&path, &topic, last_pose, stamp, false)?;
+            last_pose = Some(stamp);
+            s.poses.push((stamp, pose));
+        }
+        if let (Some((parent, child)), Message::TfMessage(tf)) = (&tf_pair, &m.message)
+            && profile.ee_pose.tf_topics.contains(&topic)
+        {
+            for t in &tf.transforms {
+                if &t.header.frame_id == parent && &t.child_frame_id == child {
+                    let stamp = if t.header.stamp_ns != 0 {
+                        t.header.stamp_ns
+                    } else {
+                        m.log_time_ns
+                    };
+                    check_monotonic(&path, &topic, last_pose, stamp, false)?;
+                    last_pose = Some(stamp);
+                    s.poses.push((stamp, t.transform));
+                }
+            }
+        }
+        if let Some(g) = &profile.gripper
+            && g.topic == topic
+            && let Message::JointState(j) = &m.message
+        {
+            match j.name.iter().position(|n| n == &g.joint) {
+                Some(i) => {
+                    let Some(&p) = j.position.get(i) else {
+                        return Err(Error::BadValue {
+                            path,
+                            topic,
+                            time_ns: stamp,
+                            reason: format!("joint {} has no position", g.joint),
+                        });
+                    };
+                    if !p.is_finite() {
+                        return Err(Error::BadValue {
+                            path,
+                            topic,
+                            time_ns: stamp,
+                            reason: format!("joint {} position is {p}", g.joint),
+                        });
+                    }
+                    check_monotonic(&path, &topic, last_gripper, stamp, false)?;
+                    last_gripper = Some(stamp);
+                    s.gripper.push((stamp, g.normalise(p)));
+                }
+                None => {
+                    for name in &j.name {
+                        if !s.gripper_joints_seen.contains(name) {
+                            s.gripper_joints_seen.push(name.clone());
+                        }
+                    }
+                }
+            }
+        }
+        if topic == profile.tf_static_topic
+            && let Message::TfMessage(tf) = &m.message
+        {
+            s.tf_static.extend(tf.transforms.iter().cloned());
+        }
+        if let Message::String(text) = &m.message {
+            if profile.task.topic.as_deref() == Some(topic.as_str()) && s.task.is_none() {
+                s.task = Some(text.data.trim().to_string());
+            }
+            if profile.outcome.as_ref().is_some_and(|o| o.topic == topic) {
+                s.outcome = Some(text.data.trim().to_string());
+            }
+        }
+    }
+    Ok(s)
+}
+
+struct TimedPayload(crate::messages::TimedMessage);
+
+/// The default profile for a recording: the synth profile when its required topics are there,
+/// else one suggested from the topics.
+fn auto_profile(recording: &mut dyn Recording) -> Result<Profile> {
+    let path = recording.path().to_path_buf();
+    let topics = recording.topics()?;
+    if !topics.is_empty()
+        && topics
+            .iter()
+            .all(|t| crate::cdr::Wire::from_encoding(&t.encoding).is_none())
+    {
+        let mut encodings: Vec<String> = topics.iter().map(|t| t.encoding.clone()).collect();
+        encodings.sort();
+        encodings.dedup();
+        return Err(Error::Unsupported {
+            path,
+            topic: "(all)".into(),
+            what: format!(
+                "message encodings {} (only ROS 2 \"cdr\" and ROS 1 \"ros1\" are read)",
+                encodings.join(", ")
+            ),
+        });
+    }
+    suggest_profile(&topics, |t| first_joint_names(recording, t)).map_err(|reason| {
+        Error::MissingTopic {
+            path: path.clone(),
+            role: "default profile".into(),
+            topic: reason,
+            profile: "synth or suggested (pass --profile)".into(),
+            available: topics
+                .iter()
+                .map(|t| format!("{} ({})", t.topic, t.message_type))
+                .collect(),
+        }
+    })
+}
+
+/// Required topics the recording lacks, as an error listing what it has.
+fn missing_topic(
+    recording: &mut dyn Recording,
+    profile: &Profile,
+    streams: &Streams,
+) -> Result<()> {
+    for need in profile.needs().into_iter().filter(|n| n.required) {
+        if streams.counts.get(&need.topic).copied().unwrap_or(0) == 0 {
+            let available = recording
+                .topics()
+                .map(|ts| {
+                    ts.into_iter()
+                        .map(|t| format!("{} ({}, {})", t.topic, t.message_type, t.message_count))
+                        .collect()
+                })
+                .unwrap_or_default();
+            return Err(Error::MissingTopic {
+                path: recording.path().to_path_buf(),
+                role: need.role,
+                topic: need.topic,
+                profile: if profile.name.is_empty() {
+                    "given".into()
+                } else {
+                    profile.name.clone()
+                },
+                available,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Read one recording into an aligned episode.
+fn assemble(
+    recording: &mut dyn Recording,
+    source: &str,
+    options: &ConvertOptions,
+) -> Result<RawEpisode> {
+    let path = recording.path().to_path_buf();
+    let (profile, streams) = match &options.profile {
+        Some(p) => {
+            let s = collect(recording, p)?;
+            missing_topic(recording, p, &s)?;
+            (p.clone(), s)
+        }
+        None => {
+            let synth = Profile::synth();
+            let s = collect(recording, &synth)?;
+            if missing_topic(recording, &synth, &s).is_ok() {
+                (synth, s)
+            } else {
+                let p = auto_profile(recording)?;
+                tracing::info!(file = %path.display(), "using a suggested profile:\n{}", p.to_toml());
+                let s = collect(recording, &p)?;
+                missing_topic(recording, &p, &s)?;
+                (p, s)
+            }
+        }
+    };
+    build_raw(&path, source, &profile, streams, options)
+}
+
+fn build_raw(
+    path: &Path,
+    source: &str,
+    profile: &Profile,
+    mut s: Streams,
+    options: &ConvertOptions,
+) -> Result<RawEpisode> {
+    let reference = profile
+        .cameras
+        .iter()
+        .position(|c| c.role == CameraRoleName::ThirdView)
+        .ok_or_else(|| Error::Profile {
+            path: PathBuf::from(&profile.name),
+            reason: "no third_view camera".into(),
+        })?;
+    let pose_topic = profile
+        .ee_pose
+        .topic
+        .clone()
+        .unwrap_or_else(|| profile.ee_pose.tf_topics.join(" + "));
+    if s.poses.is_empty() {
+        return Err(Error::EmptyStream {
+            path: path.to_path_buf(),
+            topic: pose_topic,
+            reason: match (&profile.ee_pose.parent, &profile.ee_pose.child) {
+                (Some(p), Some(c)) => format!("no transform {p} -> {c}"),
+                _ => "no end-effector pose".into(),
+            },
+        });
+    }
+    let mut poses = Vec::with_capacity(s.poses.len());
+    for (t, raw) in &s.poses {
+        let pose = checked_pose(raw).map_err(|reason| Error::BadValue {
+            path: path.to_path_buf(),
+            topic: pose_topic.clone(),
+            time_ns: *t,
+            reason,
+        })?;
+        // Equal stamps: the later message wins.
+        if poses.last().is_some_and(|p: &StampedPose| p.time_ns == *t) {
+            poses.pop();
+        }
+        poses.push(StampedPose { time_ns: *t, pose });
+    }
+    if let Some(g) = &profile.gripper {
+        if s.gripper.is_empty() {
+            return Err(Error::EmptyStream {
+                path: path.to_path_buf(),
+                topic: g.topic.clone(),
+                reason: format!(
+                    "no joint {:?} (joints seen: {})",
+                    g.joint,
+                    s.gripper_joints_seen.join(", ")
+                ),
+            });
+        }
+        s.gripper.dedup_by(|b, a| a.0 == b.0);
+    }
+    let times: Vec<Vec<i64>> = s
+        .frames
+        .iter()
+        .map(|f| f.iter().map(|(t, _)| *t).collect())
+        .collect();
+    let others: Vec<usize> = (0..profile.cameras.len())
+        .filter(|k| *k != reference)
+        .collect();
+    let stream_times = StreamTimes {
+        reference: &times[reference],
+        others: others.iter().map(|k| times[*k].as_slice()).collect(),
+        poses: &poses,
+        gripper: profile.gripper.as_ref().map(|_| s.gripper.as_slice()),
+    };
+    let aligned = align(
+        &stream_times,
+        &AlignOptions {
+            tolerance_periods: profile.alignment.tolerance_periods,
+        },
+    );
+    let total = times[reference].len();
+    if aligned.dropped > 0 {
+        tracing::info!(file = %path.display(), dropped = aligned.dropped, total, "frames dropped in alignment");
+    }
+    if !options.allow_gaps
+        && total > 0
+        && aligned.dropped as f64 > profile.alignment.max_gap_fraction * total as f64
+    {
+        let (first_time_ns, first_reason) = aligned.first_drop.clone().unwrap_or_default();
+        return Err(Error::TooManyGaps {
+            path: path.to_path_buf(),
+            dropped: aligned.dropped,
+            total,
+            limit_percent: profile.alignment.max_gap_fraction * 100.0,
+            first_time_ns,
+            first_reason,
+        });
+    }
+
+    // Camera metadata from the first frame and CameraInfo.
+    let mut cameras = Vec::with_capacity(profile.cameras.len());
+    for (k, cam) in profile.cameras.iter().enumerate() {
+        let Some((t0, first)) = s.frames[k].first() else {
+            return Err(Error::EmptyStream {
+                path: path.to_path_buf(),
+                topic: cam.topic.clone(),
+                reason: "no image".into(),
+            });
+        };
+        let (encoding, dims) = match first {
+            FrameImage::Compressed { format, data } => {
+                let enc = compressed_encoding(format, data).ok_or_else(|| Error::Image {
+                    path: path.to_path_buf(),
+                    topic: cam.topic.clone(),
+                    time_ns: *t0,
+                    reason: format!(
+                        "unsupported compressed format {format:?} (JPEG and PNG are stored)"
+                    ),
+                })?;
+                (enc.to_string(), encoded_dimensions(data))
+            }
+            FrameImage::Raw(img) => (
+                options.image_codec.name().to_string(),
+                Some((img.width, img.height)),
+            ),
+        };
+        let info = s.infos[k].as_ref();
+        let (width, height) = match (info.filter(|i| i.width > 0 && i.height > 0), dims) {
+            (Some(i), _) => (i.width, i.height),
+            (None, Some(d)) => d,
+            (None, None) => {
+                return Err(Error::Image {
+                    path: path.to_path_buf(),
+                    topic: cam.topic.clone(),
+                    time_ns: *t0,
+                    reason: "cannot read the image size".into(),
+                });
+            }
+        };
+        let optical = cam
+            .optical_frame
+            .clone()
+            .or_else(|| {
+                info.map(|i| i.header.frame_id.clone())
+                    .filter(|f| !f.is_empty())
+            })
+            .or_else(|| s.image_frames[k].clone());
+        let calibration = info.and_then(|i| {
+            calibration(
+                i,
+                width,
+                height,
+                optical.as_deref(),
+                &profile.base_frame,
+                &s.tf_static,
+            )
+        });
+        cameras.push(CameraMeta {
+            name: cam.name.clone(),
+            role: cam.role.into(),
+            width,
+            height,
+            encoding,
+            calibration,
+        });
+    }
+
+    // Images of the kept frames: compressed bytes as they are, raw frames encoded once.
+    let mut frames = Vec::with_capacity(aligned.frames.len());
+    for f in &aligned.frames {
+        let mut images = Vec::with_capacity(profile.cameras.len());
+        let mut other_iter = f.others.iter();
+        for (k, cam) in profile.cameras.iter().enumerate() {
+            let idx = if k == reference {
+                f.reference
+            } else {
+                *other_iter.next().unwrap_or(&0)
+            };
+            let (t, img) = &mut s.frames[k][idx];
+            let bytes = match img {
+                FrameImage::Compressed { data, .. } if k == reference => std::mem::take(data),
+                FrameImage::Compressed { data, .. } => data.clone(),
+                FrameImage::Raw(raw) => {
+                    encode_raw_image(raw, options.image_codec).map_err(|reason| Error::Image {
+                        path: path.to_path_buf(),
+                        topic: cam.topic.clone(),
+                        time_ns: *t,
+                        reason,
+                    })?
+                }
+            };
+            images.push(bytes);
+        }
+        let p = f.pose.xyz();
+        let q = f.pose.xyzw();
+        frames.push(RawFrame {
+            time_ns: f.time_ns,
+            images,
+            pose: RawPose {
+                position: p,
+                orientation: q,
+            },
+            gripper: f.gripper,
+            joints: None,
+        });
+    }
+    let task = task_label(path, profile, &s)?;
+    let success = profile.outcome.as_ref().and_then(|o| {
+        s.outcome
+            .as_ref()
+            .map(|v| !o.failure_values.iter().any(|f| f.eq_ignore_ascii_case(v)))
+    });
+    let fps = median_period_ns(&times[reference])
+        .map(|p| (1e9 / p as f64 * 1000.0).round() / 1000.0)
+        .unwrap_or(0.0);
+    Ok(RawEpisode {
+        path: path.to_path_buf(),
+        source: source.to_string(),
+        task,
+        group: profile.task.group.clone().unwrap_or_default(),
+        success,
+        cameras,
+        fps,
+        joint_names: None,
+        frames,
+        dropped_frames: aligned.dropped,
+    })
+}
+
+fn task_label(path: &Path, profile: &Profile, s: &Streams) -> Result<String> {
+    if let Some(topic) = &profile.task.topic {
+        return match &s.task {
+            Some(t) if !t.is_empty() => Ok(t.clone()),
+            _ => Err(Error::EmptyStream {
+                path: path.to_path_buf(),
+                topic: topic.clone(),
+                reason: "no task label".into(),
+            }),
+        };
+    }
+    if let Some(label) = profile.task_from_path(path)
+        && !label.is_empty()
+    {
+        return Ok(label);
+    }
+    Ok(path
+        .file_stem()
+        .map(|s| s.to_string_lossy().replace('_', " "))
+        .unwrap_or_default())
+}
+
+/// `base_from_frame` by walking `/tf_static` parents up to `base`.
+pub fn resolve_static(tf: &[TransformStamped], base: &str, frame: &str) -> Option<Pose> {
+    let mut pose = Pose::identity();
+    let mut current = frame.to_string();
+    for _ in 0..64 {
+        if current == base {
+            return Some(pose);
+        }
+        let t = tf.iter().rev().find(|t| t.child_frame_id == current)?;
+        let parent_from_child = checked_pose(&t.transform).ok()?;
+        pose = parent_from_child.compose(&pose);
+        current = t.header.frame_id.clone();
+    }
+    None
+}
+
+/// Calibration of a camera from its CameraInfo and the static transforms.
+fn calibration(
+    info: &CameraInfo,
+    width: u32,
+    height: u32,
+    optical_frame: Option<&str>,
+    base: &str,
+    tf: &[TransformStamped],
+) -> Option<Camera> {
+    let k = info.k;
+    if !(k[0] > 0.0 && k[4] > 0.0) || k.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    let mut camera = Camera::pinhole(width, height, k[0], k[4], k[2], k[5]);
+    let model = info.distortion_model.as_str();
+    if (model == "plumb_bob" || model == "rational_polynomial" || model.is_empty())
+        && info.d.len() >= 5
+        && info.d.iter().any(|v| *v != 0.0)
+        && info.d.iter().all(|v| v.is_finite())
+    {
+        camera = camera.with_distortion(Distortion {
+            k1: info.d[0],
+            k2: info.d[1],
+            p1: info.d[2],
+            p2: info.d[3],
+            k3: info.d[4],
+        });
+    }
+    if let Some(frame) = optical_frame
+        && frame != base
+        && let Some(pose) = resolve_static(tf, base, frame)
+    {
+        camera = camera.with_base_from_camera(pose);
+    }
+    Some(camera)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::Header;
+
+    fn tf(parent: &str, child: &str, xyz: [f64; 3]) -> TransformStamped {
+        TransformStamped {
+            header: Header {
+                stamp_ns: 0,
+                frame_id: parent.into(),
+            },
+            child_frame_id: child.into(),
+            transform: RawPose {
+                position: xyz,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+        }
+    }
+
+    #[test]
+    fn static_chains_compose_up_to_the_base() {
+        let tfs = vec![
+            tf("base", "mount", [1.0, 0.0, 0.0]),
+            tf("mount", "cam_optical", [0.0, 2.0, 0.0]),
+        ];
+        let p = resolve_static(&tfs, "base", "cam_optical").unwrap();
+        assert_eq!(p.xyz(), [1.0, 2.0, 0.0]);
+        assert!(resolve_static(&tfs, "world", "cam_optical").is_none());
+        assert_eq!(
+            resolve_static(&tfs, "base", "base").unwrap().xyz(),
+            [0.0; 3]
+        );
+    }
+
+    #[test]
+    fn calibration_from_camera_info() {
+        let info = CameraInfo {
+            width: 320,
+            height: 240,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.1, 0.0, 0.0, 0.0, 0.0],
+            k: [300.0, 0.0, 160.0, 0.0, 310.0, 120.0, 0.0, 0.0, 1.0],
+            ..CameraInfo::default()
+        };
+        let tfs = vec![tf("base", "cam", [0.5, 0.0, 1.0])];
+        let c = calibration(&info, 320, 240, Some("cam"), "base", &tfs).unwrap();
+        assert_eq!(c.intrinsics.fx, 300.0);
+        assert_eq!(c.intrinsics.cy, 120.0);
+        assert_eq!(c.distortion.unwrap().k1, 0.1);
+        assert_eq!(c.base_from_camera.unwrap().xyz(), [0.5, 0.0, 1.0]);
+        let zero = CameraInfo::default();
+        assert!(calibration(&zero, 320, 240, None, "base", &[]).is_none());
+    }
+}
