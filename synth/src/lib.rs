@@ -1,3 +1,38 @@
 //! tracekit-synth: synthetic teleoperation recordings of tabletop tasks with ground truth
 //! (rendered third-view and wrist images, end-effector poses, gripper, task labels) written as
-//! ROS 2 MCAP, ROS 1 bags or LIBERO HDF5, for the demo and the tests.
+//! ROS 2 MCAP or ROS 1 bags, for the demo and the tests.
+//!
+//! Each episode is a scene from a fixed catalogue (objects such as the hippo or the tomato,
+//! receptacles such as the red box or the blue bowl), a task of one of two families ("poke
+//! the X", "put the X in the Y"), a teleoperator-like motion (minimum-jerk segments, tremor,
+//! pauses of exactly zero motion) and the images two cameras see of it. Beside the recordings
+//! go `ground_truth.parquet` (the tool point's pixel in every third-view frame) and
+//! `scenes.json` (items, tasks, outcomes, pauses, calibration). The same seed gives
+//! byte-identical files.
+//!
+//! ```no_run
+//! use tracekit_synth::{SynthOptions, generate};
+//! let summary = generate(
+//!     std::path::Path::new("recordings"),
+//!     &SynthOptions::new().episodes(4).seed(7),
+//!     &|_done| {},
+//! )?;
+//! assert_eq!(summary.episodes, 4);
+//! # Ok::<(), tracekit_synth::Error>(())
+//! ```
+
+pub mod episode;
+pub mod error;
+pub mod generate;
+pub mod mcap_sink;
+pub mod motion;
+pub mod render;
+pub mod rig;
+pub mod rng;
+pub mod ros1;
+pub mod scene;
+pub mod truth;
+
+pub use error::{Error, Result};
+pub use generate::{Format, ScenesFile, Summary, SynthOptions, generate};
+pub use scene::Task;

@@ -1,0 +1,355 @@
+//! Generating a set of recordings: options, the parallel driver, `scenes.json`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use tracekit_schema::{Camera, ImageFlip, Pose};
+
+use crate::episode::{Episode, EpisodeRecord, EpisodeSpec, FrameTruth, Sink};
+use crate::error::{Error, Result};
+use crate::mcap_sink::McapSink;
+use crate::rig::Rig;
+use crate::rng::Rng;
+use crate::scene::{Task, choose_tasks};
+
+/// File formats of the recordings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Format {
+    /// ROS 2 MCAP (CDR), one `episode_NNNN.mcap` per episode.
+    Mcap,
+    /// ROS 1 bag v2.0, one `episode_NNNN.bag` per episode.
+    Ros1,
+}
+
+impl Format {
+    pub fn extension(self) -> &'static str {
+        match self {
+            Format::Mcap => "mcap",
+            Format::Ros1 => "bag",
+        }
+    }
+}
+
+/// What to generate.
+#[derive(Debug, Clone)]
+pub struct SynthOptions {
+    episodes: usize,
+    seed: u64,
+    fps: f64,
+    width: u32,
+    height: u32,
+    fail_rate: f64,
+    n_tasks: usize,
+    tasks: Vec<Task>,
+    format: Format,
+    max_pauses: usize,
+    jpeg_quality: u8,
+    noise_sigma: f32,
+    flip: ImageFlip,
+}
+
+impl Default for SynthOptions {
+    fn default() -> Self {
+        SynthOptions {
+            episodes: 20,
+            seed: 0,
+            fps: 30.0,
+            width: 320,
+            height: 240,
+            fail_rate: 0.0,
+            n_tasks: 6,
+            tasks: Vec::new(),
+            format: Format::Mcap,
+            max_pauses: 3,
+            jpeg_quality: 90,
+            noise_sigma: 2.0,
+            flip: ImageFlip::None,
+        }
+    }
+}
+
+impl SynthOptions {
+    /// 20 episodes of 6 tasks, 320x240 at 30 Hz, seed 0, MCAP.
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn episodes(mut self, n: usize) -> Self {
+        self.episodes = n;
+        self
+    }
+    pub fn seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+    pub fn fps(mut self, fps: f64) -> Self {
+        self.fps = fps;
+        self
+    }
+    pub fn size(mut self, width: u32, height: u32) -> Self {
+        self.width = width;
+        self.height = height;
+        self
+    }
+    /// Fraction of episodes (rounded) that fail: a missed grasp or poke.
+    pub fn fail_rate(mut self, rate: f64) -> Self {
+        self.fail_rate = rate;
+        self
+    }
+    /// Number of distinct tasks drawn from the catalogue (ignored when tasks are given).
+    pub fn n_tasks(mut self, n: usize) -> Self {
+        self.n_tasks = n;
+        self
+    }
+    /// Exactly these tasks, cycled over the episodes.
+    pub fn tasks(mut self, tasks: Vec<Task>) -> Self {
+        self.tasks = tasks;
+        self
+    }
+    pub fn format(mut self, format: Format) -> Self {
+        self.format = format;
+        self
+    }
+    /// Up to this many pauses per episode (at least one when > 0).
+    pub fn max_pauses(mut self, n: usize) -> Self {
+        self.max_pauses = n;
+        self
+    }
+    pub fn jpeg_quality(mut self, q: u8) -> Self {
+        self.jpeg_quality = q;
+        self
+    }
+    /// Standard deviation of the sensor noise, in 8-bit levels.
+    pub fn noise(mut self, sigma: f32) -> Self {
+        self.noise_sigma = sigma;
+        self
+    }
+    /// How stored images relate to the pinhole image (LIBERO stores them upside down).
+    pub fn flip(mut self, flip: ImageFlip) -> Self {
+        self.flip = flip;
+        self
+    }
+
+    fn check(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidOption(m));
+        if self.episodes == 0 {
+            return bad("--episodes must be at least 1".into());
+        }
+        if !(self.fps.is_finite() && (5.0..=60.0).contains(&self.fps)) {
+            return bad(format!("--fps {} is outside 5..60", self.fps));
+        }
+        if !(32..=4096).contains(&self.width) || !(32..=4096).contains(&self.height) {
+            return bad(format!(
+                "--size {}x{} is outside 32..4096",
+                self.width, self.height
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.fail_rate) {
+            return bad(format!("--fail-rate {} is outside 0..1", self.fail_rate));
+        }
+        if self.tasks.is_empty() && self.n_tasks == 0 {
+            return bad("--tasks must be at least 1".into());
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return bad(format!(
+                "JPEG quality {} is outside 1..100",
+                self.jpeg_quality
+            ));
+        }
+        if !(self.noise_sigma.is_finite() && self.noise_sigma >= 0.0) {
+            return bad(format!("noise {} must be >= 0", self.noise_sigma));
+        }
+        Ok(())
+    }
+
+    /// The episodes these options describe.
+    pub fn specs(&self) -> Result<Vec<EpisodeSpec>> {
+        self.check()?;
+        let tasks = self.task_list();
+        let mut rng = Rng::new(self.seed, u64::MAX);
+        let mut order: Vec<usize> = (0..self.episodes).collect();
+        rng.shuffle(&mut order);
+        let n_fail = (self.fail_rate * self.episodes as f64).round() as usize;
+        let mut fail = vec![false; self.episodes];
+        for &i in order.iter().take(n_fail) {
+            fail[i] = true;
+        }
+        Ok((0..self.episodes)
+            .map(|index| EpisodeSpec {
+                index,
+                task: tasks[index % tasks.len()].clone(),
+                fail: fail[index],
+                fps: self.fps,
+                max_pauses: self.max_pauses,
+                seed: self.seed,
+                jpeg_quality: self.jpeg_quality,
+                noise_sigma: self.noise_sigma,
+            })
+            .collect())
+    }
+
+    /// The tasks of the set.
+    pub fn task_list(&self) -> Vec<Task> {
+        if self.tasks.is_empty() {
+            choose_tasks(self.n_tasks, &mut Rng::new(self.seed, u64::MAX - 1))
+        } else {
+            self.tasks.clone()
+        }
+    }
+
+    pub fn rig(&self) -> Rig {
+        Rig::new(self.width, self.height, self.flip)
+    }
+}
+
+/// Calibration as `scenes.json` records it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CamerasRecord {
+    pub third_view: Camera,
+    /// Intrinsics; the pose follows the end effector.
+    pub wrist: Camera,
+    pub tool_from_wrist: Pose,
+}
+
+/// `scenes.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScenesFile {
+    pub format: String,
+    pub version: u32,
+    pub seed: u64,
+    pub fps: f64,
+    pub width: u32,
+    pub height: u32,
+    pub recording_format: Format,
+    pub cameras: CamerasRecord,
+    pub tasks: Vec<String>,
+    /// By file stem (`episode_0003`).
+    pub episodes: BTreeMap<String, EpisodeRecord>,
+}
+
+impl ScenesFile {
+    pub fn load(path: &Path) -> Result<ScenesFile> {
+        let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+        serde_json::from_str(&text).map_err(|source| Error::Json {
+            path: path.to_path_buf(),
+            source,
+        })
+    }
+}
+
+/// What a run produced.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    pub episodes: usize,
+    pub frames: usize,
+    pub failures: usize,
+    pub pause_frames: usize,
+    pub bytes: u64,
+    pub tasks: Vec<String>,
+    pub files: Vec<PathBuf>,
+    pub ground_truth: PathBuf,
+    pub scenes: PathBuf,
+}
+
+/// One recorded episode: stem, frame truths, scene record, file.
+type Recorded = (String, Vec<FrameTruth>, EpisodeRecord, PathBuf);
+
+/// A sink for one episode file of `format`.
+pub fn create_sink(format: Format, path: &Path) -> Result<Box<dyn Sink>> {
+    Ok(match format {
+        Format::Mcap => Box::new(McapSink::create(path)?),
+        Format::Ros1 => Box::new(crate::ros1::BagSink::create(path)?),
+    })
+}
+
+/// Generates the recordings into `out` (created if missing; must not hold recordings
+/// already). `progress` is called with the number of finished episodes.
+pub fn generate(
+    out: &Path,
+    options: &SynthOptions,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Summary> {
+    let specs = options.specs()?;
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
+    let gt_path = out.join("ground_truth.parquet");
+    let scenes_path = out.join("scenes.json");
+    let ext = options.format.extension();
+    if gt_path.exists()
+        || scenes_path.exists()
+        || specs
+            .iter()
+            .any(|s| out.join(format!("{}.{ext}", s.stem())).exists())
+    {
+        return Err(Error::NotEmpty {
+            path: out.to_path_buf(),
+        });
+    }
+    let rig = options.rig();
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<Result<Recorded>> = specs
+        .par_iter()
+        .map(|spec| {
+            let stem = spec.stem();
+            let path = out.join(format!("{stem}.{ext}"));
+            let episode = Episode::plan(spec)?;
+            let mut sink = create_sink(options.format, &path)?;
+            let (truth, record) = episode.record(&rig, sink.as_mut())?;
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+            progress(n);
+            tracing::debug!(episode = %stem, frames = truth.len(), "recorded");
+            Ok((stem, truth, record, path))
+        })
+        .collect();
+    let mut truths = Vec::with_capacity(results.len());
+    let mut episodes = BTreeMap::new();
+    let mut files = Vec::new();
+    for r in results {
+        let (stem, truth, record, path) = r?;
+        episodes.insert(stem.clone(), record);
+        truths.push((stem, truth));
+        files.push(path);
+    }
+    crate::truth::write(&gt_path, &truths)?;
+    let tasks: Vec<String> = options.task_list().iter().map(Task::label).collect();
+    let scenes = ScenesFile {
+        format: "tracekit-synth-scenes".into(),
+        version: 1,
+        seed: options.seed,
+        fps: options.fps,
+        width: options.width,
+        height: options.height,
+        recording_format: options.format,
+        cameras: CamerasRecord {
+            third_view: rig.third_view,
+            wrist: rig.wrist,
+            tool_from_wrist: rig.tool_from_wrist,
+        },
+        tasks: tasks.clone(),
+        episodes,
+    };
+    let json = serde_json::to_string_pretty(&scenes).map_err(|source| Error::Json {
+        path: scenes_path.clone(),
+        source,
+    })?;
+    let tmp = scenes_path.with_extension("json.partial");
+    std::fs::write(&tmp, json).map_err(Error::io(&tmp))?;
+    std::fs::rename(&tmp, &scenes_path).map_err(Error::io(&scenes_path))?;
+    let mut bytes = 0;
+    for f in files.iter().chain([&gt_path, &scenes_path]) {
+        bytes += std::fs::metadata(f).map_err(Error::io(f))?.len();
+    }
+    let frames = truths.iter().map(|t| t.1.len()).sum();
+    Ok(Summary {
+        episodes: scenes.episodes.len(),
+        frames,
+        failures: scenes.episodes.values().filter(|e| !e.success).count(),
+        pause_frames: scenes.episodes.values().map(|e| e.pause_frames).sum(),
+        bytes,
+        tasks,
+        files,
+        ground_truth: gt_path,
+        scenes: scenes_path,
+    })
+}
