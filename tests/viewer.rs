@@ -1,1 +1,534 @@
-//! Tests: viewer.
+//! Tests: viewer. A small dataset with annotations is written with the schema crate's writer,
+//! `tracekit view` logs it to an .rrd, and the file is read back with the Python Rerun SDK of
+//! the same version (an independent decoder).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::array::{
+    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, Int64Array, RecordBatch,
+    StringArray,
+};
+use arrow::datatypes::{DataType, Field};
+use tracekit_schema::format::{points_schema, traces_schema};
+use tracekit_schema::write::{fixed_f32, write_batch};
+use tracekit_schema::{
+    Camera, CameraMeta, CameraRole, DatasetMeta, DatasetWriter, EncodedImage, Episode, Pose, Step,
+    WriterOptions,
+};
+
+use crate::common;
+
+const K: usize = 5;
+const TASK_A: &str = "pick the cube";
+const TASK_B: &str = "put the tomato in the grey bowl";
+/// (task, frames) per episode.
+const EPISODES: [(&str, usize); 4] = [(TASK_A, 12), (TASK_B, 15), (TASK_A, 9), (TASK_B, 20)];
+/// Episodes annotation.json flags.
+const FLAGGED: [i64; 2] = [1, 2];
+
+fn jpeg(width: u32, height: u32, shade: u8) -> Vec<u8> {
+    let img = image::RgbImage::from_fn(width, height, |x, y| {
+        image::Rgb([shade, (x * 4) as u8, (y * 4) as u8])
+    });
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+    out.into_inner()
+}
+
+/// The annotated gripper pixel of a frame; `None` on every frame f with f % 7 == 3.
+fn gripper_px(episode: i64, frame: i64) -> Option<[f32; 2]> {
+    (frame % 7 != 3).then(|| {
+        [
+            10.0 + 2.0 * frame as f32 + episode as f32,
+            20.0 + 0.5 * frame as f32,
+        ]
+    })
+}
+
+/// The trace frames of step t of an episode of length T (DESIGN.md).
+fn trace_frames(t: i64, len: i64) -> Vec<i64> {
+    (0..K as i64)
+        .map(|k| t + k * (len - 1 - t) / (K as i64 - 1))
+        .collect()
+}
+
+fn dataset(dir: &Path, annotate: bool) {
+    let third = Camera::pinhole(64, 48, 60.0, 60.0, 31.5, 23.5).with_base_from_camera(
+        Pose::from_xyz_xyzw([0.5, -0.6, 0.4], [0.0, 0.0, 0.0, 1.0]).unwrap(),
+    );
+    let cameras = vec![
+        CameraMeta {
+            name: "third_view".into(),
+            role: CameraRole::ThirdView,
+            width: 64,
+            height: 48,
+            encoding: "jpeg".into(),
+            calibration: Some(third),
+        },
+        CameraMeta {
+            name: "wrist".into(),
+            role: CameraRole::Wrist,
+            width: 32,
+            height: 24,
+            encoding: "jpeg".into(),
+            calibration: None,
+        },
+    ];
+    let meta = DatasetMeta::new(30.0, cameras);
+    let mut writer = DatasetWriter::create(dir, meta, WriterOptions::new()).unwrap();
+    for (e, (task, len)) in EPISODES.iter().enumerate() {
+        let steps = (0..*len)
+            .map(|f| Step {
+                timestamp: f as f64 / 30.0,
+                time_ns: 1_700_000_000_000_000_000
+                    + (e as i64) * 10_000_000_000
+                    + f as i64 * 33_333_333,
+                images: vec![
+                    EncodedImage {
+                        bytes: jpeg(64, 48, (10 * f) as u8),
+                        path: None,
+                    },
+                    EncodedImage {
+                        bytes: jpeg(32, 24, (5 * f) as u8),
+                        path: None,
+                    },
+                ],
+                state: [
+                    0.4 + 0.01 * f as f32,
+                    0.0,
+                    0.2,
+                    0.0,
+                    0.0,
+                    0.0,
+                    1.0,
+                    (f % 2) as f32,
+                ],
+                action: [0.01, 0.0, 0.0, 0.0, 0.0, 0.0, ((f + 1) % 2) as f32],
+                joints: None,
+            })
+            .collect();
+        writer
+            .write_episode(&Episode {
+                task: task.to_string(),
+                group: "kitchen".into(),
+                success: e != 2,
+                source: format!("episode_{e:04}"),
+                start_time_ns: 0,
+                steps,
+            })
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    if annotate {
+        write_annotations(dir);
+    }
+}
+
+fn write_annotations(dir: &Path) {
+    std::fs::create_dir_all(dir.join("annotations")).unwrap();
+    let (mut ep, mut fr, mut px, mut null, mut conf, mut filled) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let (mut tep, mut tfr, mut tpx, mut tnorm, mut tframes, mut tvalid) =
+        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    for (e, (_, len)) in EPISODES.iter().enumerate() {
+        let (e, len) = (e as i64, *len as i64);
+        for f in 0..len {
+            ep.push(e);
+            fr.push(f);
+            let p = gripper_px(e, f);
+            px.extend(p.unwrap_or([0.0, 0.0]));
+            null.push(p.is_some());
+            conf.push(if p.is_some() { 0.9 } else { 0.0 });
+            filled.push(f == 5);
+            tep.push(e);
+            tfr.push(f);
+            for src in trace_frames(f, len) {
+                let q = gripper_px(e, src);
+                tpx.extend(q.unwrap_or([0.0, 0.0]));
+                let q = q.unwrap_or([0.0, 0.0]);
+                tnorm.extend([q[0] / 64.0, q[1] / 48.0]);
+                tframes.push(src as i32);
+                tvalid.push(gripper_px(e, src).is_some());
+            }
+        }
+    }
+    let n = ep.len();
+    let point = fixed_f32(px, 2);
+    let point = FixedSizeListArray::new(
+        Arc::new(Field::new("item", DataType::Float32, false)),
+        2,
+        point.values().clone(),
+        Some(null.into()),
+    );
+    let points = RecordBatch::try_new(
+        points_schema(),
+        vec![
+            Arc::new(Int64Array::from(ep)) as ArrayRef,
+            Arc::new(Int64Array::from(fr)),
+            Arc::new(StringArray::from(vec!["third_view"; n])),
+            Arc::new(point),
+            Arc::new(Float32Array::from(conf)),
+            Arc::new(StringArray::from(vec!["projection"; n])),
+            Arc::new(BooleanArray::from(filled)),
+        ],
+    )
+    .unwrap();
+    write_batch(&dir.join("annotations/points.parquet"), &points).unwrap();
+    let frames = FixedSizeListArray::new(
+        Arc::new(Field::new("item", DataType::Int32, false)),
+        K as i32,
+        Arc::new(Int32Array::from(tframes)),
+        None,
+    );
+    let valid = FixedSizeListArray::new(
+        Arc::new(Field::new("item", DataType::Boolean, false)),
+        K as i32,
+        Arc::new(BooleanArray::from(tvalid)),
+        None,
+    );
+    let traces = RecordBatch::try_new(
+        traces_schema(K),
+        vec![
+            Arc::new(Int64Array::from(tep)) as ArrayRef,
+            Arc::new(Int64Array::from(tfr)),
+            Arc::new(fixed_f32(tpx, 2 * K)),
+            Arc::new(fixed_f32(tnorm, 2 * K)),
+            Arc::new(frames),
+            Arc::new(valid),
+        ],
+    )
+    .unwrap();
+    write_batch(&dir.join("annotations/traces.parquet"), &traces).unwrap();
+    let episodes: Vec<_> = (0..EPISODES.len() as i64)
+        .map(|e| {
+            serde_json::json!({
+                "episode_index": e,
+                "low_confidence": 0,
+                "jump": if FLAGGED.contains(&e) { 2 } else { 0 },
+                "outside": 0,
+                "filled": 1,
+            })
+        })
+        .collect();
+    let json = serde_json::json!({
+        "method": "projection", "k": K, "camera": "third_view", "episodes": episodes,
+    });
+    std::fs::write(dir.join("annotations/annotation.json"), json.to_string()).unwrap();
+}
+
+/// Per recording (sorted by name, i.e. by episode): entity -> temporal rows, and the trace / gripper points per frame.
+const READ_RRD: &str = r#"
+import json, sys
+import rerun.experimental as rrx
+reader = rrx.RrdReader(sys.argv[1])
+out = {"blueprints": len(reader.blueprints()), "recordings": []}
+for store in reader.recordings():
+    rec = {"name": None, "rows": {}, "static": {}, "trace": {}, "trace_points": {}, "gripper": {}}
+    for chunk in reader.stream(store=store).to_chunks():
+        path = chunk.entity_path
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        if path == "/__properties":
+            for n in names:
+                if n.endswith(":name"):
+                    name = batch.column(n).to_pylist()[0]
+                    rec["name"] = name[0] if isinstance(name, list) else name
+            continue
+        key = "static" if chunk.is_static else "rows"
+        rec[key][path] = rec[key].get(path, 0) + chunk.num_rows
+        if chunk.is_static:
+            continue
+        frames = batch.column("frame_index").to_pylist()
+        for target, comp in (("trace", "LineStrips2D:strips"), ("trace_points", "Points2D:positions"), ("gripper", "Points2D:positions")):
+            want = {"trace": "/world/third_view/image/trace", "trace_points": "/world/third_view/image/trace_points", "gripper": "/world/third_view/image/gripper"}[target]
+            if path == want and comp in names:
+                for f, v in zip(frames, batch.column(comp).to_pylist()):
+                    rec[target][str(f)] = v
+    out["recordings"].append(rec)
+out["recordings"].sort(key=lambda r: r["name"] or "")
+print(json.dumps(out))
+"#;
+
+fn read_rrd(path: &Path) -> serde_json::Value {
+    let out = common::python(READ_RRD, &[path]);
+    serde_json::from_str(&out).unwrap()
+}
+
+fn view(args: &[&str]) -> std::process::Output {
+    let out = common::run(args);
+    assert!(
+        out.status.success(),
+        "tracekit {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn summary(out: &std::process::Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn recording_names(rrd: &serde_json::Value) -> Vec<String> {
+    rrd["recordings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["name"].as_str().unwrap_or("").to_string())
+        .collect()
+}
+
+#[test]
+fn rrd_holds_episodes_images_and_traces() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds, true);
+    let rrd = tmp.path().join("audit.rrd");
+    let out = view(&[
+        "view",
+        ds.to_str().unwrap(),
+        "--episodes",
+        "0..4",
+        "--save",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]);
+    let s = summary(&out);
+    assert_eq!(s["episodes"], serde_json::json!([0, 1, 2, 3]));
+    let total: usize = EPISODES.iter().map(|(_, n)| n).sum();
+    assert_eq!(s["frames"], total);
+    assert_eq!(s["images"], 2 * total);
+    assert_eq!(s["traces"], total);
+    let rrd_bytes = s["rrd_bytes"].as_u64().unwrap();
+    assert_eq!(rrd_bytes, std::fs::metadata(&rrd).unwrap().len());
+    // No temporary file is left beside the output.
+    let leftovers: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+
+    let read = read_rrd(&rrd);
+    assert!(
+        read["blueprints"].as_u64().unwrap() >= 1,
+        "no blueprint in the file"
+    );
+    let recordings = read["recordings"].as_array().unwrap();
+    assert_eq!(recordings.len(), EPISODES.len());
+    for (e, rec) in recordings.iter().enumerate() {
+        let (task, len) = EPISODES[e];
+        let name = rec["name"].as_str().unwrap();
+        assert!(
+            name.starts_with(&format!("episode {e:04}")) && name.contains(task),
+            "{name}"
+        );
+        let rows = &rec["rows"];
+        assert_eq!(
+            rows["/world/third_view/image/rgb"], len,
+            "episode {e}: {rows}"
+        );
+        assert_eq!(rows["/cameras/wrist/image"], len, "episode {e}");
+        assert_eq!(rows["/world/third_view/image/trace"], len, "episode {e}");
+        assert_eq!(rows["/state/position/ee_x"], len, "episode {e}");
+        assert_eq!(rows["/action/d_x"], len, "episode {e}");
+        assert_eq!(rows["/gripper/state"], len, "episode {e}");
+        assert_eq!(rows["/gripper/command"], len, "episode {e}");
+        assert_eq!(rows["/world/ee"], len, "episode {e}");
+        let statics = &rec["static"];
+        for entity in [
+            "/episode",
+            "/world/third_view",
+            "/world/third_view/image",
+            "/world/ee_path",
+        ] {
+            assert!(
+                statics[entity].as_u64().is_some_and(|n| n >= 1),
+                "episode {e}: no static {entity}: {statics}"
+            );
+        }
+        for f in 0..len as i64 {
+            // The trace: the valid points, shifted to Rerun's pixel space (+0.5), split at invalid ones.
+            let mut strips: Vec<Vec<[f64; 2]>> = vec![];
+            let mut current = vec![];
+            let mut points = vec![];
+            for src in trace_frames(f, len as i64) {
+                match gripper_px(e as i64, src) {
+                    Some(p) => {
+                        let p = [p[0] as f64 + 0.5, p[1] as f64 + 0.5];
+                        current.push(p);
+                        points.push(p);
+                    }
+                    None if !current.is_empty() => strips.push(std::mem::take(&mut current)),
+                    None => {}
+                }
+            }
+            if !current.is_empty() {
+                strips.push(current);
+            }
+            let logged: Vec<Vec<[f64; 2]>> =
+                serde_json::from_value(rec["trace"][f.to_string()].clone()).unwrap();
+            assert_eq!(logged, strips, "episode {e} frame {f}: trace strips");
+            let logged_points: Vec<[f64; 2]> =
+                serde_json::from_value(rec["trace_points"][f.to_string()].clone()).unwrap();
+            assert_eq!(logged_points, points, "episode {e} frame {f}: trace points");
+            let total: usize = logged.iter().map(Vec::len).sum();
+            let expected_valid = trace_frames(f, len as i64)
+                .iter()
+                .filter(|&&src| gripper_px(e as i64, src).is_some())
+                .count();
+            assert_eq!(total, expected_valid);
+            let gripper: Vec<[f64; 2]> =
+                serde_json::from_value(rec["gripper"][f.to_string()].clone()).unwrap();
+            let expected: Vec<[f64; 2]> = gripper_px(e as i64, f)
+                .map(|p| vec![[p[0] as f64 + 0.5, p[1] as f64 + 0.5]])
+                .unwrap_or_default();
+            assert_eq!(gripper, expected, "episode {e} frame {f}: gripper point");
+        }
+        // Every step of an episode without invalid points has all K points in one strip.
+        let full = (0..len as i64)
+            .filter(|f| {
+                rec["trace"][f.to_string()]
+                    .as_array()
+                    .is_some_and(|s| s.len() == 1 && s[0].as_array().unwrap().len() == K)
+            })
+            .count();
+        assert!(full > 0, "episode {e}: no trace with K points in one strip");
+    }
+}
+
+#[test]
+fn selects_by_task_and_by_flag() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    dataset(&ds, true);
+    let ds = ds.to_str().unwrap();
+    let rrd = tmp.path().join("task.rrd");
+    let out = view(&[
+        "view",
+        ds,
+        "--task",
+        TASK_B,
+        "--save",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(summary(&out)["episodes"], serde_json::json!([1, 3]));
+    let names = recording_names(&read_rrd(&rrd));
+    assert_eq!(names.len(), 2);
+    assert!(
+        names[0].starts_with("episode 0001") && names[1].starts_with("episode 0003"),
+        "{names:?}"
+    );
+
+    let flagged = tmp.path().join("flagged.rrd");
+    let out = view(&[
+        "view",
+        ds,
+        "--flagged",
+        "--save",
+        flagged.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(summary(&out)["episodes"], serde_json::json!(FLAGGED));
+    assert_eq!(recording_names(&read_rrd(&flagged)).len(), FLAGGED.len());
+
+    let both = tmp.path().join("both.rrd");
+    let out = view(&[
+        "view",
+        ds,
+        "--flagged",
+        "--task",
+        TASK_A,
+        "--save",
+        both.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(summary(&out)["episodes"], serde_json::json!([2]));
+
+    // Unknown task: an error listing the tasks, and no file.
+    let none = tmp.path().join("none.rrd");
+    let out = common::run(&[
+        "view",
+        ds,
+        "--task",
+        "stack the cups",
+        "--save",
+        none.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("stack the cups") && err.contains(TASK_A),
+        "{err}"
+    );
+    assert!(!none.exists());
+}
+
+#[test]
+fn bad_input_is_an_error_without_output() {
+    let tmp = tempfile::tempdir().unwrap();
+    let plain = tmp.path().join("plain");
+    dataset(&plain, false);
+    let rrd = tmp.path().join("out.rrd");
+    // --flagged needs annotations.
+    let out = common::run(&[
+        "view",
+        plain.to_str().unwrap(),
+        "--flagged",
+        "--save",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("tracekit annotate"));
+    // Without annotations the episodes still show (images, plots), without traces.
+    let out = view(&[
+        "view",
+        plain.to_str().unwrap(),
+        "--episodes",
+        "1",
+        "--save",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]);
+    let s = summary(&out);
+    assert_eq!(s["traces"], 0);
+    assert_eq!(s["images"], 2 * EPISODES[1].1);
+    std::fs::remove_file(&rrd).unwrap();
+
+    // A truncated annotation file: the error names it and nothing is written.
+    let ds = tmp.path().join("ds");
+    dataset(&ds, true);
+    let traces = ds.join("annotations/traces.parquet");
+    let bytes = std::fs::read(&traces).unwrap();
+    std::fs::write(&traces, &bytes[..bytes.len() / 2]).unwrap();
+    let out = common::run(&[
+        "view",
+        ds.to_str().unwrap(),
+        "--save",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("traces.parquet"));
+    assert!(!rrd.exists());
+    let names: Vec<_> = std::fs::read_dir(tmp.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.to_string_lossy().ends_with(".tmp")),
+        "{names:?}"
+    );
+
+    // An episode that does not exist.
+    let out = common::run(&[
+        "view",
+        ds.to_str().unwrap(),
+        "--episodes",
+        "9",
+        "--save",
+        rrd.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no episode 9"));
+}

@@ -195,6 +195,8 @@ impl EpisodeView<'_> {
             frames: n,
             ..LoggedEpisode::default()
         };
+        // The time of logging means nothing to an audit; the episode's own clocks do.
+        rec.set_log_time_enabled(false);
         self.log_static(rec)?;
         self.log_series(rec)?;
 
