@@ -1,1 +1,691 @@
-//! Tests: convert_bags.
+//! Tests: ROS 1 / ROS 2 bags through the embedded `rosbags`, checked against `rosbags` run in
+//! plain Python on the same files; LIBERO HDF5 and the robosuite agentview camera.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use tracekit_convert::messages::{Message, TimedMessage};
+use tracekit_convert::pipeline::{ConvertOptions, convert};
+use tracekit_convert::rosbag::{self, BagRecording, RosbagReader};
+use tracekit_schema::{DatasetReader, ImageFlip, StepProjection};
+
+use crate::common;
+
+fn ros1(name: &str) -> PathBuf {
+    common::shared_data().join("ros1").join(name)
+}
+
+fn ros2(name: &str) -> PathBuf {
+    common::shared_data().join("ros2").join(name)
+}
+
+/// All decodable messages of a bag.
+fn read_all(path: &Path) -> (BagRecording, Vec<TimedMessage>) {
+    use tracekit_convert::messages::Recording;
+    let mut bag = BagRecording::open(path).unwrap();
+    let topics: Vec<String> = bag
+        .topics()
+        .unwrap()
+        .into_iter()
+        .filter(|t| t.kind().is_some())
+        .map(|t| t.topic)
+        .collect();
+    let msgs: Vec<TimedMessage> = bag.messages(&topics).unwrap().map(|m| m.unwrap()).collect();
+    (bag, msgs)
+}
+
+fn topic_counts(bag: &mut BagRecording) -> BTreeMap<String, u64> {
+    use tracekit_convert::messages::Recording;
+    bag.topics()
+        .unwrap()
+        .into_iter()
+        .map(|t| (t.topic, t.message_count))
+        .collect()
+}
+
+/// Per-topic counts as plain-Python rosbags (low-level readers) reports them, as JSON.
+const PY_COUNTS: &str = r#"
+import json, sys
+from pathlib import Path
+p = Path(sys.argv[1])
+if p.suffix == '.bag':
+    from rosbags.rosbag1 import Reader
+else:
+    from rosbags.rosbag2 import Reader
+counts = {}
+with Reader(p) as r:
+    for c in r.connections:
+        counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
+print(json.dumps(counts))
+"#;
+
+fn python_counts(path: &Path) -> BTreeMap<String, u64> {
+    serde_json::from_str(&common::python(PY_COUNTS, &[path])).unwrap()
+}
+
+#[test]
+fn realsense_images_with_trailing_bytes_decode() {
+    let path = ros1("lerobot_realsense_test_rs.bag");
+    let (mut bag, msgs) = read_all(&path);
+    assert_eq!(bag.message_count(), 375);
+    assert_eq!(topic_counts(&mut bag), python_counts(&path));
+    // Plain Python: AnyReader refuses these Images; the generated deserialiser reads them
+    // and leaves the 4 extra bytes. Python writes each payload to a file to compare bytes.
+    let dir = tempfile::tempdir().unwrap();
+    let py = common::python(
+        r#"
+import sys, json
+from pathlib import Path
+from rosbags.rosbag1 import Reader
+from rosbags.typesys import Stores, get_typestore
+ts = get_typestore(Stores.ROS1_NOETIC)
+md = ts.get_msgdef('sensor_msgs/msg/Image')
+out = []
+with Reader(sys.argv[1]) as r:
+    conns = [c for c in r.connections if c.msgtype == 'sensor_msgs/msg/Image']
+    for i, (c, t, raw) in enumerate(r.messages(connections=conns)):
+        m, pos = md.deserialize_ros1(raw, 0, md.cls, ts)
+        data = Path(sys.argv[2]) / f'{i}.bin'
+        data.write_bytes(m.data.tobytes())
+        out.append([c.topic, t, m.width, m.height, m.encoding, m.step, len(raw) - pos, str(data)])
+print(json.dumps(out))
+"#,
+        &[&path, dir.path()],
+    );
+    let expected: Vec<(String, i64, u32, u32, String, u32, usize, String)> =
+        serde_json::from_str(&py).unwrap();
+    assert_eq!(expected.len(), 11);
+    assert!(
+        expected.iter().all(|e| e.6 == 4),
+        "each Image has 4 trailing bytes"
+    );
+    let images: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| match &m.message {
+            Message::Image(i) => Some((m, i)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(images.len(), expected.len());
+    for ((m, img), e) in images.iter().zip(&expected) {
+        assert_eq!(m.topic, e.0);
+        assert_eq!(m.log_time_ns, e.1);
+        assert_eq!(
+            (img.width, img.height, img.encoding.as_str(), img.step),
+            (e.2, e.3, e.4.as_str(), e.5)
+        );
+        assert!(
+            img.data == std::fs::read(&e.7).unwrap(),
+            "{} at {}: pixel data differs",
+            m.topic,
+            m.log_time_ns
+        );
+    }
+    let color = images
+        .iter()
+        .filter(|(m, _)| m.topic.contains("Color"))
+        .count();
+    assert_eq!(color, 5);
+    let (_, trailing) = bag.stats().unwrap();
+    assert_eq!(trailing.iter().map(|t| t.1).sum::<u64>(), 11);
+    // CameraInfo decodes too (2 of them).
+    let infos = msgs
+        .iter()
+        .filter(|m| matches!(m.message, Message::CameraInfo(_)))
+        .count();
+    assert_eq!(infos, 2);
+}
+
+#[test]
+fn pr2_joint_states_with_old_header_definition() {
+    let path = ros1("pr2_joint_states_indexed.bag");
+    let (_, msgs) = read_all(&path);
+    assert_eq!(msgs.len(), 1598);
+    let py = common::python(
+        r#"
+import sys, json
+from rosbags.rosbag1 import Reader
+from rosbags.typesys import Stores, get_typestore
+ts = get_typestore(Stores.ROS1_NOETIC)
+out = []
+with Reader(sys.argv[1]) as r:
+    for i, (c, t, raw) in enumerate(r.messages()):
+        if i in (0, 799, 1597):
+            m = ts.deserialize_ros1(raw, 'sensor_msgs/msg/JointState')
+            out.append([i, t, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, list(m.name),
+                        m.position.tolist(), m.velocity.tolist()])
+print(json.dumps(out))
+"#,
+        &[&path],
+    );
+    let expected: Vec<(usize, i64, i64, Vec<String>, Vec<f64>, Vec<f64>)> =
+        serde_json::from_str(&py).unwrap();
+    for (i, t, stamp, names, pos, vel) in expected {
+        let m = &msgs[i];
+        assert_eq!(m.topic, "joint_states");
+        assert_eq!(m.log_time_ns, t);
+        let Message::JointState(j) = &m.message else {
+            panic!("not a JointState")
+        };
+        assert_eq!(j.header.stamp_ns, stamp);
+        assert_eq!(j.name.len(), 42);
+        assert_eq!(j.name, names);
+        assert_eq!(j.position, pos);
+        assert_eq!(j.velocity, vel);
+    }
+}
+
+#[test]
+fn turtlesim_compressions_give_the_same_messages() {
+    let plain = ros1("rosbagjs_turtlesim_example.bag");
+    let (mut bag, reference) = read_all(&plain);
+    assert_eq!(topic_counts(&mut bag), python_counts(&plain));
+    assert_eq!(bag.message_count(), 8647);
+    // /tf (tf/tfMessage, two connections) and /tf_static (tf2_msgs/TFMessage) are read.
+    assert_eq!(reference.len(), 1344 * 2 + 1);
+    for name in [
+        "rosbagjs_turtlesim_example-bz2.bag",
+        "rosbagjs_turtlesim_example-lz4.bag",
+    ] {
+        let (_, msgs) = read_all(&ros1(name));
+        assert_eq!(msgs, reference, "{name}");
+    }
+    // A value against plain Python.
+    let py = common::python(
+        r#"
+import sys, json
+from rosbags.highlevel import AnyReader
+from pathlib import Path
+with AnyReader([Path(sys.argv[1])]) as r:
+    conns = [c for c in r.connections if c.topic == '/tf']
+    for c, t, raw in r.messages(connections=conns):
+        m = r.deserialize(raw, c.msgtype)
+        tr = m.transforms[0]
+        print(json.dumps([t, tr.header.frame_id, tr.child_frame_id, tr.transform.translation.x,
+                          tr.transform.rotation.w]))
+        break
+"#,
+        &[&plain],
+    );
+    let (t, parent, child, x, w): (i64, String, String, f64, f64) =
+        serde_json::from_str(py.trim()).unwrap();
+    let first_tf = reference.iter().find(|m| m.topic == "/tf").unwrap();
+    assert_eq!(first_tf.log_time_ns, t);
+    let Message::TfMessage(tf) = &first_tf.message else {
+        panic!("not a TFMessage")
+    };
+    assert_eq!(tf.transforms[0].header.frame_id, parent);
+    assert_eq!(tf.transforms[0].child_frame_id, child);
+    assert_eq!(tf.transforms[0].transform.position[0], x);
+    assert_eq!(tf.transforms[0].transform.orientation[3], w);
+}
+
+#[test]
+fn a_bag_without_messages_is_a_clear_error() {
+    let path = ros1("rosbagjs_no-messages.bag");
+    let err = rosbag::open_recording(&path).err().unwrap().to_string();
+    assert!(err.contains("no messages"), "{err}");
+    assert!(err.contains("rosbagjs_no-messages.bag"), "{err}");
+}
+
+#[test]
+fn ros2_talker_sqlite3_and_mcap_storage_agree() {
+    let (mut sq, a) = read_all(&ros2("rosbag2_talker_sqlite3"));
+    let (mut mc, b) = read_all(&ros2("rosbag2_talker_mcap"));
+    assert_eq!(a.len(), 10);
+    assert_eq!(a, b);
+    assert_eq!(topic_counts(&mut sq), topic_counts(&mut mc));
+    assert_eq!(
+        topic_counts(&mut sq),
+        python_counts(&ros2("rosbag2_talker_sqlite3"))
+    );
+    // The strings, against plain Python reading the storage file directly.
+    let py = common::python(
+        r#"
+import sys, json
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+ts = get_typestore(Stores.LATEST)
+out = []
+with Reader(sys.argv[1]) as r:
+    conns = [c for c in r.connections if c.topic == '/topic']
+    for c, t, raw in r.messages(connections=conns):
+        out.append([t, ts.deserialize_cdr(raw, c.msgtype).data])
+print(json.dumps(out))
+"#,
+        &[&ros2("rosbag2_talker_sqlite3/talker.db3")],
+    );
+    let expected: Vec<(i64, String)> = serde_json::from_str(&py).unwrap();
+    assert_eq!(expected.len(), 10);
+    let got: Vec<(i64, String)> = a
+        .iter()
+        .map(|m| match &m.message {
+            Message::String(s) => (m.log_time_ns, s.data.clone()),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(got, expected);
+    assert_eq!(got[0].1, "Hello, world! 0");
+}
+
+#[test]
+fn a_bare_db3_without_metadata_reads() {
+    let path = ros2("foxglove_chatter_bare.db3");
+    let (bag, msgs) = read_all(&path);
+    assert_eq!(bag.kind(), rosbag::BagKind::Ros2Db3);
+    let py = common::python(
+        r#"
+import sys, json
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.LATEST)) as r:
+    print(json.dumps([[t, r.deserialize(raw, c.msgtype).data] for c, t, raw in r.messages()]))
+"#,
+        &[&path],
+    );
+    let expected: Vec<(i64, String)> = serde_json::from_str(&py).unwrap();
+    assert_eq!(expected.len(), 7);
+    let got: Vec<(i64, String)> = msgs
+        .iter()
+        .map(|m| match &m.message {
+            Message::String(s) => (m.log_time_ns, s.data.clone()),
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(got, expected);
+}
+
+#[test]
+fn unparseable_service_events_are_skipped_and_named() {
+    use tracekit_convert::messages::Recording;
+    let path = ros2("rosbag2_topics_and_service_events_mcap");
+    let mut bag = BagRecording::open(&path).unwrap();
+    let skipped = bag.skipped();
+    let events: Vec<_> = skipped
+        .iter()
+        .filter(|s| s.reason.starts_with("cannot parse"))
+        .collect();
+    assert_eq!(events.len(), 2, "{skipped:?}");
+    assert!(
+        events
+            .iter()
+            .all(|s| s.topic.ends_with("/_service_event") && s.messages == 4)
+    );
+    assert!(
+        skipped
+            .iter()
+            .any(|s| s.topic == "/test_topic1" && s.reason.contains("not a message type"))
+    );
+    let err = bag
+        .messages(&["/test_service1/_service_event".to_string()])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("/test_service1/_service_event") && err.contains("cannot parse"),
+        "{err}"
+    );
+    assert_eq!(topic_counts(&mut bag), python_counts(&path));
+}
+
+#[test]
+fn rosbag2_cdr_test_folders_list_their_topics() {
+    for name in [
+        "rosbag2_cdr_test_sqlite3",
+        "rosbag2_cdr_test_mcap",
+        "rosbag2_test_bag_for_seek_mcap",
+    ] {
+        let path = ros2(name);
+        let mut bag = BagRecording::open(&path).unwrap();
+        assert_eq!(topic_counts(&mut bag), python_counts(&path), "{name}");
+    }
+}
+
+#[test]
+fn written_ros1_bags_read_back_in_rust_and_python() {
+    use tracekit_convert::messages::*;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("out.bag");
+    let header = |t: i64| Header {
+        stamp_ns: t,
+        frame_id: "base".into(),
+    };
+    let mut msgs = vec![TimedMessage {
+        topic: "/task".into(),
+        log_time_ns: 1_000,
+        message: Message::String(StdString {
+            data: "put the hippo in the red box".into(),
+        }),
+    }];
+    msgs.push(TimedMessage {
+        topic: "/tf_static".into(),
+        log_time_ns: 1_000,
+        message: Message::TfMessage(TfMessage {
+            transforms: vec![TransformStamped {
+                header: header(1_000),
+                child_frame_id: "third_view_optical".into(),
+                transform: RawPose {
+                    position: [0.5, -0.1, 0.8],
+                    orientation: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476],
+                },
+            }],
+        }),
+    });
+    for i in 0..5i64 {
+        let t = 1_000_000_000 + i * 33_333_333;
+        msgs.push(TimedMessage {
+            topic: "/camera/third_view/image/compressed".into(),
+            log_time_ns: t,
+            message: Message::CompressedImage(CompressedImage {
+                header: header(t),
+                format: "jpeg".into(),
+                data: vec![0xff, 0xd8, 0xff, i as u8, 1, 2, 3],
+            }),
+        });
+        msgs.push(TimedMessage {
+            topic: "/ee_pose".into(),
+            log_time_ns: t + 1,
+            message: Message::PoseStamped(PoseStamped {
+                header: header(t + 1),
+                pose: RawPose {
+                    position: [0.1 * i as f64, 0.2, 0.3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+            }),
+        });
+        msgs.push(TimedMessage {
+            topic: "/gripper/joint_states".into(),
+            log_time_ns: t + 2,
+            message: Message::JointState(JointState {
+                header: header(t + 2),
+                name: vec!["gripper_finger_joint".into()],
+                position: vec![0.04 - 0.01 * i as f64],
+                velocity: vec![0.0],
+                effort: vec![],
+            }),
+        });
+    }
+    msgs.push(TimedMessage {
+        topic: "/camera/third_view/camera_info".into(),
+        log_time_ns: 2_000_000_000,
+        message: Message::CameraInfo(CameraInfo {
+            header: header(2_000_000_000),
+            width: 320,
+            height: 240,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.1, 0.0, 0.0, 0.0, 0.0],
+            k: [250.0, 0.0, 159.5, 0.0, 250.0, 119.5, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [
+                250.0, 0.0, 159.5, 0.0, 0.0, 250.0, 119.5, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+        }),
+    });
+    assert_eq!(rosbag::write_ros1_bag(&path, &msgs).unwrap(), msgs.len());
+    let (_, back) = read_all(&path);
+    let mut want = msgs.clone();
+    want.sort_by_key(|m| m.log_time_ns);
+    let mut got = back;
+    got.sort_by_key(|m| m.log_time_ns);
+    assert_eq!(got, want);
+    // Plain-Python AnyReader reads it with the types the converter expects.
+    let py = common::python(
+        r#"
+import sys, json
+from pathlib import Path
+from rosbags.highlevel import AnyReader
+with AnyReader([Path(sys.argv[1])]) as r:
+    out = {c.topic: [c.msgtype, c.msgcount] for c in r.connections}
+    for c, t, raw in r.messages():
+        r.deserialize(raw, c.msgtype)
+print(json.dumps(out))
+"#,
+        &[&path],
+    );
+    let py: BTreeMap<String, (String, u64)> = serde_json::from_str(&py).unwrap();
+    assert_eq!(py["/tf_static"], ("tf2_msgs/msg/TFMessage".to_string(), 1));
+    assert_eq!(
+        py["/ee_pose"],
+        ("geometry_msgs/msg/PoseStamped".to_string(), 5)
+    );
+    assert_eq!(py.len(), 6);
+}
+
+#[test]
+fn robosuite_agentview_camera_known_numbers() {
+    let path = common::shared_data().join("hdf5/robosuite_lift_panda_demo.hdf5");
+    // <camera name="agentview" pos="0.5 0 1.35" quat="0.653098 0.271041 0.271041 0.653098"/>, no fovy (45 deg).
+    let cam =
+        tracekit_convert::hdf5::agentview_camera(&path, "demo_1", 128, 128, ImageFlip::Vertical)
+            .unwrap();
+    // f = 0.5 * 128 / tan(22.5 deg) = 64 / 0.41421356 = 154.5097
+    assert!(
+        (cam.intrinsics.fx - 154.5097).abs() < 1e-3,
+        "{:?}",
+        cam.intrinsics
+    );
+    assert_eq!(cam.intrinsics.fx, cam.intrinsics.fy);
+    assert_eq!((cam.intrinsics.cx, cam.intrinsics.cy), (63.5, 63.5));
+    assert_eq!(cam.flip, ImageFlip::Vertical);
+    let pose = cam.base_from_camera.unwrap();
+    assert_eq!(pose.xyz(), [0.5, 0.0, 1.35]);
+    // By hand from the quaternion (w, x, y, z): MuJoCo camera axes in the world are
+    // x = (0, 1, 0), y (up) = (-0.7062, 0, 0.7081), z (backwards) = (0.7081, 0, 0.7062).
+    // The OpenCV optical frame: x = (0, 1, 0), y = -y_mj = (0.7062, 0, -0.7081),
+    // z = -z_mj = (-0.7081, 0, -0.7062) (looking back at the robot and down, 45 degrees).
+    let r = pose.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    let expect = [
+        [0.0, 0.7062, -0.7081],
+        [1.0, 0.0, 0.0],
+        [0.0, -0.7081, -0.7062],
+    ];
+    for (i, row) in expect.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            assert!(
+                (m[(i, j)] - v).abs() < 1e-3,
+                "R[{i},{j}] = {} (want {v})",
+                m[(i, j)]
+            );
+        }
+    }
+    // The table top centre (0, 0, 0.8): d = (-0.5, 0, -0.55) from the camera; in the optical
+    // frame x = 0, y = 0.7062*-0.5 + -0.7081*-0.55 = 0.03634, z = 0.7081*0.5 + 0.7062*0.55 = 0.74247:
+    // v = 63.5 + 154.51 * 0.03634 / 0.74247 = 71.06, stored upside down: 127 - 71.06 = 55.94.
+    let table = tracekit_schema::Pose::from_xyz_xyzw([0.0, 0.0, 0.8], [0.0, 0.0, 0.0, 1.0])
+        .unwrap()
+        .position;
+    let px = cam.project(&table).unwrap();
+    assert!((px.x - 63.5).abs() < 1e-3, "{px}");
+    assert!((px.y - 55.94).abs() < 0.02, "{px}");
+    // The raw robosuite demo has no observations: reading it as episodes is a named error.
+    let err = tracekit_convert::hdf5::open_episodes(&path, Default::default())
+        .unwrap()
+        .next()
+        .unwrap()
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("no obs group") && err.contains("robosuite_lift_panda_demo.hdf5"),
+        "{err}"
+    );
+}
+
+/// Steps of every episode, with the columns that must agree between twins.
+fn dataset_steps(dir: &Path) -> Vec<(String, Vec<(i64, [f32; 8], [f32; 7], Vec<Vec<u8>>)>)> {
+    let reader = DatasetReader::open(dir).unwrap();
+    let tasks: BTreeMap<i64, String> = reader
+        .tasks()
+        .iter()
+        .map(|t| (t.task_index, t.task.clone()))
+        .collect();
+    reader
+        .episodes()
+        .iter()
+        .map(|e| {
+            let steps = reader
+                .read_steps(e.episode_index, &StepProjection::all())
+                .unwrap()
+                .into_iter()
+                .map(|s| {
+                    (
+                        s.time_ns,
+                        s.state,
+                        s.action,
+                        s.images.into_iter().map(|i| i.bytes).collect(),
+                    )
+                })
+                .collect();
+            (tasks[&e.task_index].clone(), steps)
+        })
+        .collect()
+}
+
+fn synth(out: &Path, format: &str) {
+    let out_s = out.to_str().unwrap();
+    let o = common::run(&[
+        "synth",
+        "--out",
+        out_s,
+        "--episodes",
+        "2",
+        "--seed",
+        "7",
+        "--format",
+        format,
+        "--size",
+        "96x72",
+    ]);
+    assert!(
+        o.status.success(),
+        "synth {format}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+#[test]
+fn synthetic_ros1_bags_convert_like_their_mcap_twins() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mcap, bags) = (dir.path().join("mcap"), dir.path().join("ros1"));
+    synth(&mcap, "mcap");
+    synth(&bags, "ros1");
+    let options = ConvertOptions::new().reader(Arc::new(RosbagReader));
+    let a = dir.path().join("a");
+    let b = dir.path().join("b");
+    let sa = convert(&[mcap], &a, &options).unwrap();
+    let sb = convert(&[bags], &b, &options).unwrap();
+    assert_eq!(sa.episodes_written, 2);
+    assert_eq!(sb.episodes_written, 2);
+    assert_eq!(sa.noops_removed, sb.noops_removed);
+    let (ea, eb) = (dataset_steps(&a), dataset_steps(&b));
+    assert_eq!(ea.len(), eb.len());
+    for (x, y) in ea.iter().zip(&eb) {
+        assert_eq!(x.0, y.0, "task labels");
+        assert!(x.1.len() > 10);
+        assert_eq!(x.1, y.1, "steps of {}", x.0);
+    }
+    let ma = DatasetReader::open(&a).unwrap().meta().clone();
+    let mb = DatasetReader::open(&b).unwrap().meta().clone();
+    assert_eq!(ma.cameras, mb.cameras);
+}
+
+#[test]
+fn libero_files_convert_to_their_known_steps() {
+    use tracekit_convert::hdf5::{
+        Hdf5Reader, LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter,
+    };
+    use tracekit_schema::{Camera, Pose};
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir
+        .path()
+        .join("KITCHEN_SCENE1_put_the_black_bowl_on_the_plate_demo.hdf5");
+    let calibration = Camera::from_fovy(64, 48, 0.9).with_base_from_camera(
+        Pose::from_xyz_xyzw([0.6, 0.0, 1.2], [0.653098, 0.271041, 0.271041, 0.653098]).unwrap(),
+    );
+    // The language instruction is in problem_info; the file name says something else on purpose.
+    let mut writer = LiberoWriter::create(
+        &file,
+        LiberoWriteOptions::new("put the bowl on the plate")
+            .camera(calibration)
+            .fps(20.0),
+    )
+    .unwrap();
+    let mut truth = Vec::new();
+    for (demo, success) in [(0usize, true), (1, false), (2, true)] {
+        let steps: Vec<LiberoStep> = (0..12)
+            .map(|i| {
+                let mut img = image::RgbImage::from_pixel(64, 48, image::Rgb([10, 20, 30]));
+                img.put_pixel(i as u32, (demo * 3) as u32, image::Rgb([230, 40, 210]));
+                // Steps 4 and 5 hold still: the no-op filter drops one of them.
+                let k = if i == 5 { 4.0 } else { i as f64 };
+                let angle = 0.05 * k;
+                LiberoStep {
+                    ee_pose: Pose::from_xyz_xyzw(
+                        [0.01 * k, 0.1 + 0.001 * demo as f64, 0.9 - 0.005 * k],
+                        [0.0, (angle / 2.0).sin(), 0.0, (angle / 2.0).cos()],
+                    )
+                    .unwrap(),
+                    gripper: if i >= 8 { 1.0 } else { 0.0 },
+                    joints: vec![0.1 * i as f64; 7],
+                    action: [0.0; 7],
+                    agentview: img.clone(),
+                    eye_in_hand: image::imageops::flip_horizontal(&img),
+                }
+            })
+            .collect();
+        truth.push(steps.clone());
+        writer.write_demo(&LiberoDemo { steps, success }).unwrap();
+    }
+    writer.finish().unwrap();
+
+    let out = dir.path().join("ds");
+    let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
+    let summary = convert(&[file.clone()], &out, &options).unwrap();
+    assert_eq!(
+        summary.episodes_written, 2,
+        "the failed demo (dones all 0) is dropped"
+    );
+    assert_eq!(summary.failed_demos_dropped, 1);
+    assert_eq!(summary.noops_removed, 2, "one still step per kept demo");
+    let reader = DatasetReader::open(&out).unwrap();
+    assert_eq!(reader.meta().fps, 20.0);
+    let third = reader.meta().third_view().unwrap();
+    let cal = third.calibration.unwrap();
+    assert_eq!(cal.flip, ImageFlip::Vertical);
+    assert!((cal.intrinsics.fy - calibration.intrinsics.fy).abs() < 1e-6);
+    assert_eq!(reader.tasks().len(), 1);
+    assert_eq!(reader.tasks()[0].task, "put the bowl on the plate");
+    let episodes = dataset_steps(&out);
+    for ((_, steps), demo) in episodes.iter().zip([&truth[0], &truth[2]]) {
+        assert_eq!(steps.len(), 11);
+        // Step 4's motion to step 5 is none: the filter drops step 4.
+        let kept: Vec<&LiberoStep> = demo
+            .iter()
+            .enumerate()
+            .filter(|(i, _)| *i != 4)
+            .map(|(_, s)| s)
+            .collect();
+        for (j, ((time_ns, state, action, images), s)) in steps.iter().zip(&kept).enumerate() {
+            let xyz = s.ee_pose.xyz();
+            for k in 0..3 {
+                assert!((state[k] as f64 - xyz[k]).abs() < 1e-6, "step {j}");
+            }
+            assert_eq!(state[7] as f64, s.gripper);
+            if j + 1 < kept.len() {
+                let next = kept[j + 1].ee_pose.xyz();
+                assert!((action[0] as f64 - (next[0] - xyz[0])).abs() < 1e-6);
+                assert_eq!(action[6] as f64, kept[j + 1].gripper);
+            }
+            assert!(*time_ns >= 0);
+            // The stored frame is the pinhole image upside down.
+            let png = image::load_from_memory(&images[0]).unwrap().to_rgb8();
+            assert!(
+                png == image::imageops::flip_vertical(&s.agentview),
+                "step {j}: stored frame"
+            );
+        }
+    }
+}

@@ -48,6 +48,8 @@ use crate::messages::{
     PoseStamped, RawPose, Recording, StdString, TfMessage, TimedMessage, TopicInfo,
     TransformStamped,
 };
+use crate::pipeline::{Reader, Source};
+use crate::profile::Profile;
 use crate::python::{self, PythonError};
 
 const BRIDGE_SOURCE: &str = include_str!("rosbag.py");
@@ -119,6 +121,24 @@ pub fn is_ros_bag(path: &Path) -> bool {
 /// Open a ROS bag as a [`Recording`] (see the module docs).
 pub fn open_recording(path: &Path) -> Result<Box<dyn Recording>> {
     Ok(Box::new(BagRecording::open(path)?))
+}
+
+/// The pipeline's ROS bag reader: `.bag` files, `.db3` files and rosbag2 folders.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RosbagReader;
+
+impl Reader for RosbagReader {
+    fn name(&self) -> &'static str {
+        "rosbag"
+    }
+
+    fn accepts(&self, path: &Path) -> bool {
+        is_ros_bag(path) && (path.is_dir() || path.is_file())
+    }
+
+    fn open(&self, path: &Path, _profile: Option<&Profile>) -> Result<Source> {
+        Ok(Source::Recording(open_recording(path)?))
+    }
 }
 
 /// A topic of a bag the reader will not decode, and why.
