@@ -1,1 +1,442 @@
-//! Tests: annotate.
+//! Tests: the annotation stage (`tracekit annotate`): projection into the sidecar, traces
+//! checked by an independent reader, resume after an interrupted run, sharded runs merged,
+//! validation of annotations, and projection against the synthetic recorder's ground truth.
+
+use std::path::{Path, PathBuf};
+
+use tracekit_annotate::error::Error;
+use tracekit_annotate::method::{EpisodeInput, FramePoint, PointMethod};
+use tracekit_annotate::projection::{Projection, ProjectionOptions};
+use tracekit_annotate::stage::{self, StageOptions};
+use tracekit_schema::annotations::{
+    Annotations, AnnotationsWriter, EpisodeTraces, validate_annotations,
+};
+use tracekit_schema::{
+    Camera, CameraMeta, CameraRole, DatasetMeta, DatasetReader, DatasetWriter, EncodedImage,
+    Episode, Pose, Step, WriterOptions,
+};
+
+use crate::common;
+
+fn png() -> Vec<u8> {
+    let img = image::RgbImage::from_pixel(320, 240, image::Rgb([90, 120, 60]));
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
+/// A camera 1.2 m above the table looking straight down.
+fn overhead() -> Camera {
+    // Half a turn about x: optical z points down, optical y along -y.
+    let base_from_camera = Pose::from_xyz_xyzw([0.4, 0.0, 1.2], [1.0, 0.0, 0.0, 0.0]).unwrap();
+    Camera::pinhole(320, 240, 260.0, 260.0, 159.5, 119.5).with_base_from_camera(base_from_camera)
+}
+
+/// A dataset of `episodes` episodes whose end effector sweeps across the table; every third
+/// episode leaves the image for a few frames at its end.
+fn make_dataset(dir: &Path, episodes: usize, calibrated: bool) -> PathBuf {
+    let image = png();
+    let cameras = vec![CameraMeta {
+        name: "third_view".into(),
+        role: CameraRole::ThirdView,
+        width: 320,
+        height: 240,
+        encoding: "png".into(),
+        calibration: calibrated.then(overhead),
+    }];
+    let mut writer =
+        DatasetWriter::create(dir, DatasetMeta::new(30.0, cameras), WriterOptions::new()).unwrap();
+    for e in 0..episodes {
+        let len = 20 + 7 * e;
+        let steps = (0..len)
+            .map(|i| {
+                let s = i as f32 / (len - 1) as f32;
+                let far = if e % 3 == 2 && i + 3 >= len { 2.0 } else { 0.0 };
+                Step {
+                    timestamp: i as f64 / 30.0,
+                    time_ns: 1_000_000_000 + i as i64 * 33_333_333,
+                    images: vec![EncodedImage {
+                        bytes: image.clone(),
+                        path: None,
+                    }],
+                    state: [
+                        0.25 + 0.3 * s + far,
+                        -0.15 + 0.02 * e as f32 + 0.2 * s,
+                        0.1 + 0.05 * (s * 6.0).sin(),
+                        0.0,
+                        0.0,
+                        0.0,
+                        1.0,
+                        if s > 0.5 { 1.0 } else { 0.0 },
+                    ],
+                    action: [0.0; 7],
+                    joints: None,
+                }
+            })
+            .collect();
+        writer
+            .write_episode(&Episode {
+                task: format!("task {}", e % 2),
+                group: "table".into(),
+                success: true,
+                source: format!("rec_{e}"),
+                start_time_ns: 1_000_000_000,
+                steps,
+            })
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    dir.to_path_buf()
+}
+
+fn annotation_files(dataset: &Path) -> Vec<(String, Vec<u8>)> {
+    ["points.parquet", "traces.parquet", "annotation.json"]
+        .iter()
+        .map(|n| {
+            let path = dataset.join("annotations").join(n);
+            (
+                n.to_string(),
+                std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+            )
+        })
+        .collect()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+fn run_ok(args: &[&str]) -> String {
+    let out = common::run(args);
+    assert!(
+        out.status.success(),
+        "tracekit {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn cli_projection_writes_traces_that_pyarrow_reads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = make_dataset(&tmp.path().join("ds"), 6, true);
+    let ds_s = ds.to_str().unwrap();
+    let out = run_ok(&["annotate", ds_s, "--json"]);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let frames: u64 = (0..6).map(|e| 20 + 7 * e).sum();
+    assert_eq!(summary["frames"], frames);
+    assert_eq!(summary["episodes"], 6);
+    assert_eq!(summary["k"], 5);
+    // Episodes 2 and 5 leave the image for their last 3 frames: flagged, not filled.
+    assert_eq!(summary["outside_frames"], 6);
+    assert_eq!(summary["filled_frames"], 0);
+    let flagged: Vec<&String> = summary["flagged"].as_object().unwrap().keys().collect();
+    assert_eq!(flagged, ["2", "5"]);
+
+    // The files as any Parquet reader sees them; the frames recomputed with numpy's linspace,
+    // the pixels recomputed from the state with the camera matrix, in Python.
+    let check = r#"
+import sys, json, numpy as np, pyarrow.parquet as pq
+ds = sys.argv[1]
+pts = pq.read_table(ds + "/annotations/points.parquet").to_pydict()
+tr = pq.read_table(ds + "/annotations/traces.parquet")
+assert tr.schema.field("trace_px").type.list_size == 10, tr.schema
+tr = tr.to_pydict()
+steps = pq.read_table(ds + "/steps/part-00000.parquet", columns=["episode_index", "frame_index", "observation.state"]).to_pydict()
+pix = {}
+for e, f, p in zip(pts["episode_index"], pts["frame_index"], pts["point_px"]):
+    pix[(e, f)] = p
+lengths = {}
+for e in pts["episode_index"]:
+    lengths[e] = lengths.get(e, 0) + 1
+worst = 0.0
+for e, f, s in zip(steps["episode_index"], steps["frame_index"], steps["observation.state"]):
+    # camera at (0.4, 0, 1.2) looking down: x_c = x - 0.4, y_c = -y, z_c = 1.2 - z
+    x, y, z = s[0] - 0.4, -s[1], 1.2 - s[2]
+    u, v = 260 * x / z + 159.5, 260 * y / z + 119.5
+    p = pix[(e, f)]
+    inside = -0.5 <= u < 319.5 and -0.5 <= v < 239.5
+    assert (p is not None) == inside, (e, f, p, u, v)
+    if p is not None:
+        worst = max(worst, abs(p[0] - u), abs(p[1] - v))
+mismatch = 0
+for e, t, px, fr, va in zip(tr["episode_index"], tr["frame_index"], tr["trace_px"], tr["trace_frames"], tr["trace_valid"]):
+    T = lengths[e]
+    want = list(t + np.linspace(0, T - t - 1, 5, dtype=int))
+    if fr != want:
+        mismatch += 1
+    for k in range(5):
+        p = pix[(e, fr[k])]
+        assert va[k] == (p is not None)
+        if va[k]:
+            assert px[2 * k] == p[0] and px[2 * k + 1] == p[1]
+        else:
+            assert px[2 * k] != px[2 * k]  # NaN
+print(json.dumps({"rows": len(tr["frame_index"]), "worst_px": worst, "mismatch": mismatch}))
+"#;
+    let result: serde_json::Value =
+        serde_json::from_str(common::python(check, &[&ds]).trim()).unwrap();
+    assert_eq!(result["rows"], frames);
+    assert_eq!(result["mismatch"], 0);
+    assert!(result["worst_px"].as_f64().unwrap() < 1e-3, "{result}");
+
+    // The dataset with its annotations validates.
+    let out = common::run(&["validate", ds_s]);
+    assert!(
+        out.status.success(),
+        "validate: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // K other than 5 and a selection.
+    let ds2 = make_dataset(&tmp.path().join("ds2"), 4, true);
+    run_ok(&[
+        "annotate",
+        ds2.to_str().unwrap(),
+        "--points",
+        "3",
+        "--episodes",
+        "1..=2",
+    ]);
+    let ann = Annotations::open(&ds2).unwrap();
+    assert_eq!(ann.meta().k, 3);
+    let eps: Vec<i64> = ann
+        .meta()
+        .episodes
+        .iter()
+        .map(|q| q.episode_index)
+        .collect();
+    assert_eq!(eps, [1, 2]);
+    let traces = ann.traces(1).unwrap();
+    assert_eq!(traces.len(), 27);
+    assert_eq!(traces.step_frames(0), [0, 13, 26]);
+    assert_eq!(traces.step_frames(25), [25, 25, 26]);
+}
+
+#[test]
+fn missing_calibration_is_a_clear_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = make_dataset(&tmp.path().join("ds"), 1, false);
+    let out = common::run(&["annotate", ds.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("`third_view`") && err.contains("no calibration"),
+        "{err}"
+    );
+    assert!(
+        err.contains("--method model") && err.contains("--method fit"),
+        "{err}"
+    );
+    assert!(!ds.join("annotations/points.parquet").exists());
+    // Bad options fail before any work.
+    for args in [
+        vec!["--points", "1"],
+        vec!["--shard", "3/3"],
+        vec!["--episodes", "7"],
+        vec!["--method", "model"],
+    ] {
+        let mut full = vec!["annotate", ds.to_str().unwrap()];
+        full.extend(args.iter().copied());
+        let out = common::run(&full);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
+    }
+}
+
+/// Projection that fails on one episode, as a crash or a kill would stop a run part-way.
+struct FailOn {
+    inner: Projection,
+    episode: i64,
+}
+
+impl PointMethod for FailOn {
+    fn name(&self) -> &str {
+        self.inner.name()
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn points(
+        &self,
+        episode: &EpisodeInput<'_>,
+    ) -> tracekit_annotate::error::Result<Vec<FramePoint>> {
+        if episode.episode_index() == self.episode {
+            return Err(Error::Method {
+                method: "projection".into(),
+                episode: self.episode,
+                message: "interrupted".into(),
+            });
+        }
+        self.inner.points(episode)
+    }
+    fn info(&self) -> serde_json::Value {
+        self.inner.info()
+    }
+}
+
+fn projection(reader: &DatasetReader) -> Projection {
+    let camera = stage::camera_of(reader, None).unwrap();
+    Projection::new(reader.dir(), camera, &ProjectionOptions::new()).unwrap()
+}
+
+#[test]
+fn an_interrupted_run_resumes_to_the_same_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fresh = make_dataset(&tmp.path().join("fresh"), 9, true);
+    let resumed = tmp.path().join("resumed");
+    copy_dir(&fresh, &resumed);
+
+    let reader = DatasetReader::open(&fresh).unwrap();
+    let options = StageOptions::new().threads(2);
+    stage::annotate(&reader, &projection(&reader), &options, &()).unwrap();
+    let expected = annotation_files(&fresh);
+
+    let reader = DatasetReader::open(&resumed).unwrap();
+    let failing = FailOn {
+        inner: projection(&reader),
+        episode: 6,
+    };
+    let err = stage::annotate(&reader, &failing, &StageOptions::new().threads(1), &()).unwrap_err();
+    assert!(err.to_string().contains("episode 6"), "{err}");
+    // No annotation files yet; finished episodes kept in the work folder.
+    assert!(!resumed.join("annotations/points.parquet").exists());
+    let work = resumed.join("annotations/work");
+    let kept = std::fs::read_dir(&work)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("ep-")
+        })
+        .count();
+    assert!(kept >= 1, "finished episodes are kept");
+    // A kill in the middle of writing leaves a temporary file and, at worst, a damaged
+    // episode file: both are ignored and redone.
+    let damaged = work.join("ep-00000008.parquet");
+    let intact = kept - usize::from(damaged.exists());
+    std::fs::write(work.join(".ep-00000007.parquet.999.tmp"), b"half").unwrap();
+    std::fs::write(&damaged, b"PAR1 not really").unwrap();
+
+    let summary = stage::annotate(&reader, &projection(&reader), &options, &()).unwrap();
+    assert_eq!(summary.resumed_episodes, intact);
+    assert!(summary.resumed_episodes >= 1);
+    assert_eq!(annotation_files(&resumed), expected);
+    assert!(!work.exists(), "the work folder is removed at the end");
+
+    // Other settings do not reuse stale work: a run with K = 4 after an interrupted K = 5 run.
+    let err = stage::annotate(&reader, &failing, &StageOptions::new(), &());
+    assert!(err.is_err());
+    let summary = stage::annotate(
+        &reader,
+        &projection(&reader),
+        &StageOptions::new().points(4),
+        &(),
+    )
+    .unwrap();
+    assert_eq!(summary.resumed_episodes, 0);
+    assert_eq!(Annotations::open(&resumed).unwrap().meta().k, 4);
+}
+
+#[test]
+fn three_shards_merge_into_the_files_of_one_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let single = make_dataset(&tmp.path().join("single"), 8, true);
+    let sharded = tmp.path().join("sharded");
+    copy_dir(&single, &sharded);
+    let sharded_s = sharded.to_str().unwrap();
+    run_ok(&["annotate", single.to_str().unwrap()]);
+
+    // Merging before every shard is done is refused.
+    run_ok(&["annotate", sharded_s, "--shard", "0/3"]);
+    let out = common::run(&["annotate", sharded_s, "--merge"]);
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("shards [1, 2] of 3 are missing"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    run_ok(&["annotate", sharded_s, "--shard", "2/3"]);
+    run_ok(&["annotate", sharded_s, "--shard", "1/3"]);
+    // Disjoint outputs, one folder per shard.
+    let mut all = Vec::new();
+    for i in 0..3 {
+        let ann =
+            Annotations::open_dir(&sharded.join(format!("annotations/shard-{i:05}-of-00003")))
+                .unwrap();
+        all.extend(ann.meta().episodes.iter().map(|q| q.episode_index));
+    }
+    all.sort();
+    assert_eq!(all, (0..8).collect::<Vec<i64>>());
+    let out = run_ok(&["annotate", sharded_s, "--merge", "--json"]);
+    let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["episodes"], 8);
+    assert_eq!(annotation_files(&sharded), annotation_files(&single));
+    assert!(!sharded.join("annotations/shard-00000-of-00003").exists());
+}
+
+#[test]
+fn validation_finds_inconsistent_annotations() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = make_dataset(&tmp.path().join("ds"), 3, true);
+    let reader = DatasetReader::open(&ds).unwrap();
+    stage::annotate(&reader, &projection(&reader), &StageOptions::new(), &()).unwrap();
+    assert_eq!(validate_annotations(&reader), []);
+
+    // Rewrite the annotations with a wrong mask, a frame past the end, and one episode missing.
+    let ann = Annotations::open(&ds).unwrap();
+    let mut meta = ann.meta().clone();
+    meta.episodes.clear();
+    let episodes: Vec<_> = ann.iter_episodes().unwrap().map(|r| r.unwrap()).collect();
+    let mut writer = AnnotationsWriter::create(&ds.join("annotations"), meta).unwrap();
+    for (points, traces, quality) in episodes.into_iter().take(2) {
+        let mut traces: EpisodeTraces = traces;
+        if points.episode_index == 0 {
+            traces.valid[1] = !traces.valid[1];
+            traces.frames[7] = 99;
+        }
+        writer.write_episode(&points, &traces, quality).unwrap();
+    }
+    writer.finish().unwrap();
+    let problems = validate_annotations(&reader);
+    let text: Vec<String> = problems
+        .iter()
+        .map(|p| {
+            format!(
+                "{} {:?} {:?} {:?}: {}",
+                p.file, p.episode, p.frame, p.column, p.message
+            )
+        })
+        .collect();
+    let has = |needle: &str| text.iter().any(|t| t.contains(needle));
+    assert!(has("marked invalid but frame"), "{text:#?}");
+    assert!(has("refers to frame 99, past the episode"), "{text:#?}");
+    assert!(
+        has("Some(2) None None: episode has no annotations"),
+        "{text:#?}"
+    );
+    // And `tracekit validate` fails on it.
+    let out = common::run(&["validate", ds.to_str().unwrap()]);
+    assert!(!out.status.success());
+
+    // A traces file that no longer matches annotation.json (an interrupted write).
+    std::fs::write(ds.join("annotations/traces.parquet"), b"PAR1").unwrap();
+    let problems = validate_annotations(&reader);
+    assert!(
+        problems.iter().any(|p| p.message.contains("interrupted")),
+        "{problems:?}"
+    );
+}

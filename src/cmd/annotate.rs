@@ -2,6 +2,18 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use indicatif::ProgressBar;
+use tracekit_annotate::fit::{FitMethod, FitOptions};
+use tracekit_annotate::import::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
+use tracekit_annotate::method::PointMethod;
+use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+use tracekit_annotate::projection::{Projection, ProjectionOptions, parse_tool_offset};
+use tracekit_annotate::quality::QualityOptions;
+use tracekit_annotate::stage::{self, Progress, Shard, StageOptions, Summary};
+use tracekit_schema::DatasetReader;
 
 /// Which gripper-pixel method to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -78,6 +90,218 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    super::not_implemented("annotate")
+/// The progress bar as the stage's progress sink.
+struct Bar(ProgressBar);
+
+impl Progress for Bar {
+    fn start(&self, total: u64, done: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+    }
+    fn advance(&self) {
+        self.0.inc(1);
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let started = Instant::now();
+    let reader = DatasetReader::open(&args.dataset)
+        .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
+    let bar = Bar(super::progress(0, "annotate", args.json));
+    if args.merge {
+        let summary = stage::merge(&reader, &bar)
+            .with_context(|| format!("merging the shards of {}", args.dataset.display()))?;
+        bar.0.finish_and_clear();
+        report(&summary, None, started, args.json)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+
+    let mut options = StageOptions::new()
+        .points(args.points)
+        .quality(QualityOptions::new().max_gap(args.max_gap));
+    if let Some(camera) = &args.camera {
+        options = options.camera(camera.clone());
+    }
+    if let Some(list) = &args.episodes {
+        options = options.episodes(stage::parse_episodes(list)?);
+    }
+    if let Some(shard) = &args.shard {
+        options = options.shard(Shard::parse(shard)?);
+    }
+    if let Some(threads) = args.threads {
+        options = options.threads(threads);
+    }
+
+    let (method, import_report) = build_method(&args, &reader)?;
+    let summary = stage::annotate(&reader, method.as_ref(), &options, &bar)
+        .with_context(|| format!("annotating {}", args.dataset.display()))?;
+    bar.0.finish_and_clear();
+    report(&summary, import_report.as_ref(), started, args.json)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn build_method(
+    args: &Args,
+    reader: &DatasetReader,
+) -> anyhow::Result<(Box<dyn PointMethod>, Option<ImportReport>)> {
+    if args.tool_offset.is_some() && args.method != MethodArg::Projection {
+        bail!("--tool-offset applies to --method projection only");
+    }
+    let imported = match &args.import_points {
+        Some(file) => {
+            let units = match args.import_scale {
+                ImportScaleArg::Px => PointUnits::Pixels,
+                ImportScaleArg::Norm => PointUnits::Normalized,
+            };
+            let points = ImportedPoints::load(file, &ImportOptions::new().units(units))
+                .with_context(|| format!("reading points {}", file.display()))?;
+            let report = points
+                .report(reader)
+                .with_context(|| format!("matching {} to the dataset", file.display()))?;
+            if report.unmatched() > 0 {
+                tracing::warn!(
+                    file = %file.display(),
+                    unknown_episodes = report.unknown_episodes.len(),
+                    unknown_frames = report.unknown_frames.len(),
+                    "imported rows refer to no frame of the dataset"
+                );
+            }
+            Some((points, report))
+        }
+        None => None,
+    };
+    let pointer = || -> anyhow::Result<PointerMethod> {
+        let Some(model) = &args.model else {
+            bail!(
+                "--method {} needs --model POINTER.onnx (or --import-points FILE)",
+                if args.method == MethodArg::Fit {
+                    "fit"
+                } else {
+                    "model"
+                }
+            );
+        };
+        let mut opts = PointerOptions::new().card(args.card.clone());
+        if let Some(batch) = args.batch {
+            opts = opts.batch(batch);
+        }
+        if let Some(threads) = args.threads {
+            opts = opts.threads(threads);
+        }
+        PointerMethod::load(model, &opts)
+            .with_context(|| format!("loading model {}", model.display()))
+    };
+    Ok(match args.method {
+        MethodArg::Projection => match imported {
+            Some((points, report)) => (Box::new(points), Some(report)),
+            None => {
+                let camera = stage::camera_of(reader, args.camera.as_deref())?;
+                let mut opts = ProjectionOptions::new();
+                if let Some(offset) = &args.tool_offset {
+                    opts = opts.tool_offset(parse_tool_offset(offset)?);
+                }
+                (
+                    Box::new(Projection::new(reader.dir(), camera, &opts)?),
+                    None,
+                )
+            }
+        },
+        MethodArg::Model => {
+            if imported.is_some() {
+                bail!("--import-points and --method model are two sources of points: choose one");
+            }
+            (Box::new(pointer()?), None)
+        }
+        MethodArg::Fit => {
+            let mut opts = FitOptions::new();
+            if let Some(frames) = args.fit_frames {
+                opts = opts.frames(frames);
+            }
+            match imported {
+                Some((points, report)) => (
+                    Box::new(
+                        FitMethod::prepare(reader, &points, &opts).context("fitting the camera")?,
+                    ),
+                    Some(report),
+                ),
+                None => {
+                    let inner = pointer()?;
+                    (
+                        Box::new(
+                            FitMethod::prepare(reader, &inner, &opts)
+                                .context("fitting the camera")?,
+                        ),
+                        None,
+                    )
+                }
+            }
+        }
+    })
+}
+
+fn report(
+    summary: &Summary,
+    import: Option<&ImportReport>,
+    started: Instant,
+    json: bool,
+) -> anyhow::Result<()> {
+    let secs = started.elapsed().as_secs_f64();
+    if json {
+        let mut value = serde_json::to_value(summary)?;
+        value["elapsed_secs"] = serde_json::json!(secs);
+        value["frames_per_sec"] = serde_json::json!(summary.frames as f64 / secs.max(1e-9));
+        if let Some(import) = import {
+            value["import"] = serde_json::to_value(import)?;
+        }
+        super::say(serde_json::to_string_pretty(&value)?);
+        return Ok(());
+    }
+    let what = match summary.shard {
+        Some(s) => format!("shard {}/{}: ", s.index, s.count),
+        None => String::new(),
+    };
+    let resumed = if summary.resumed_episodes > 0 {
+        format!(" ({} resumed)", summary.resumed_episodes)
+    } else {
+        String::new()
+    };
+    let flagged = if summary.flagged.is_empty() {
+        "no episode flagged".to_string()
+    } else {
+        let first: Vec<String> = summary
+            .flagged
+            .keys()
+            .take(8)
+            .map(|e| e.to_string())
+            .collect();
+        format!(
+            "{} episodes flagged ({}{})",
+            summary.flagged.len(),
+            first.join(", "),
+            if summary.flagged.len() > 8 {
+                ", .."
+            } else {
+                ""
+            }
+        )
+    };
+    let unmatched = match import {
+        Some(r) if r.unmatched() > 0 => {
+            format!(", {} imported rows matched no frame", r.unmatched())
+        }
+        _ => String::new(),
+    };
+    super::say(format!(
+        "{what}annotated {} episodes{resumed}, {} frames with {} (K = {}) in {:.1} s: {:.1}% valid, {} filled, {}{unmatched} -> {}",
+        summary.episodes,
+        summary.frames,
+        summary.method,
+        summary.k,
+        secs,
+        100.0 * summary.valid_fraction,
+        summary.filled_frames,
+        flagged,
+        summary.output.display()
+    ));
+    Ok(())
 }
