@@ -23,6 +23,11 @@ use crate::messages::RawPose;
 /// Norm below which a step's motion counts as none (DESIGN.md).
 pub const NOOP_THRESHOLD: f64 = 1e-4;
 
+/// Gripper commands closer than this (on the 0 open..1 closed scale) count as equal in the no-op
+/// filter: a gripper stream sampled off the camera clock is interpolated, and that alone must not
+/// make a paused step look like a new command.
+pub const GRIPPER_EQUAL_TOLERANCE: f64 = 0.01;
+
 /// One frame of an episode, aligned to the third-view camera.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RawFrame {
@@ -116,16 +121,19 @@ fn actions(poses: &[Pose], grippers: &[f64]) -> Vec<[f64; 7]> {
 }
 
 /// Indices of the steps the no-op filter keeps (DESIGN.md): a step whose motion norm is below
-/// [`NOOP_THRESHOLD`] and whose gripper command equals the previous kept step's is dropped.
+/// [`NOOP_THRESHOLD`] and whose gripper command equals the previous kept step's (within
+/// [`GRIPPER_EQUAL_TOLERANCE`]) is dropped.
 /// The first step is always kept, and so is the last: its zero motion is the episode's end by
 /// construction, not a pause.
 pub fn noop_keep_mask(actions: &[[f64; 7]]) -> Vec<bool> {
     let mut keep = Vec::with_capacity(actions.len());
-    let mut last_cmd: Option<f32> = None;
+    let mut last_cmd: Option<f64> = None;
     for (i, a) in actions.iter().enumerate() {
         let motion = a[..6].iter().map(|v| v * v).sum::<f64>().sqrt();
-        let cmd = a[6] as f32;
-        let is_noop = i + 1 < actions.len() && motion < NOOP_THRESHOLD && last_cmd == Some(cmd);
+        let cmd = a[6];
+        let is_noop = i + 1 < actions.len()
+            && motion < NOOP_THRESHOLD
+            && last_cmd.is_some_and(|last| (cmd - last).abs() <= GRIPPER_EQUAL_TOLERANCE);
         keep.push(!is_noop);
         if !is_noop {
             last_cmd = Some(cmd);
@@ -532,6 +540,24 @@ mod tests {
             ..img
         };
         assert!(encode_raw_image(&short, ImageCodec::Png).is_err());
+    }
+
+    #[test]
+    fn gripper_interpolation_jitter_is_not_a_command() {
+        let frames = vec![
+            frame(0, 0.0, 0.30),
+            frame(1, 0.01, 0.300),
+            frame(2, 0.01, 0.305),
+            frame(3, 0.01, 0.305),
+            frame(4, 0.01, 0.5),
+            frame(5, 0.02, 0.5),
+        ];
+        // step 1 (cmd 0.305, previous kept cmd 0.300) and step 2 (cmd 0.305) are pauses;
+        // step 3's command 0.5 is a real change.
+        let built = build_episode(raw(frames), &EpisodeOptions::new()).unwrap();
+        assert_eq!(built.noops_removed, 2);
+        let kept: Vec<i64> = built.episode.steps.iter().map(|s| s.time_ns).collect();
+        assert_eq!(kept, vec![0, 3, 4, 5]);
     }
 
     #[test]

@@ -1,11 +1,170 @@
-//! `tracekit convert`.
+//! `tracekit convert`: recordings (MCAP, ROS bags, LIBERO HDF5) into one tracekit dataset.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
 
-/// Arguments of `tracekit convert`.
+use anyhow::Context;
+use tracekit_convert::episode::ImageCodec;
+use tracekit_convert::error::Result as ConvertResult;
+use tracekit_convert::pipeline::{ConvertOptions, Progress, Reader, Source, convert};
+use tracekit_convert::profile::{CameraRoleName, Profile};
+
+/// Convert recordings into a tracekit dataset. Files are converted in parallel; episodes are
+/// written in input order. Re-running with the same output skips recordings already in it.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Recordings: `.mcap` files, ROS 1 `.bag` files, ROS 2 bag folders or `.db3` files,
+    /// LIBERO `.hdf5` files, or folders holding them.
+    #[arg(required = true)]
+    recordings: Vec<PathBuf>,
+    /// The dataset directory to write (or to continue).
+    #[arg(long)]
+    out: PathBuf,
+    /// Profile (TOML) mapping topics to cameras, pose, gripper, task (default: the synthetic
+    /// recordings' layout, else one suggested from the topics; see `tracekit inspect`).
+    #[arg(long)]
+    profile: Option<PathBuf>,
+    /// Stop at the first recording that fails instead of skipping it.
+    #[arg(long)]
+    fail_fast: bool,
+    /// Keep episodes that lose more frames in alignment than the profile allows.
+    #[arg(long)]
+    allow_gaps: bool,
+    /// Keep steps without motion or gripper change (the no-op filter is on by default).
+    #[arg(long)]
+    keep_noops: bool,
+    /// Keep demos flagged as failed (written with success = false).
+    #[arg(long)]
+    keep_failed: bool,
+    /// A file listing failed demos (file names or stems, one per line; `#` comments).
+    #[arg(long)]
+    failed_list: Option<PathBuf>,
+    /// How raw (uncompressed) images are encoded; compressed images are stored as they are.
+    #[arg(long, value_enum, default_value = "png")]
+    image_codec: Codec,
+    /// JPEG quality for `--image-codec jpeg`.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
+    /// Start a new steps part file after this many MiB.
+    #[arg(long, default_value_t = 256)]
+    part_size_mb: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    super::not_implemented("convert")
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Codec {
+    Png,
+    Jpeg,
+}
+
+/// ROS 1 bags and ROS 2 bag folders through the embedded `rosbags` reader.
+struct BagReader;
+
+impl Reader for BagReader {
+    fn name(&self) -> &'static str {
+        "rosbag"
+    }
+    fn accepts(&self, path: &Path) -> bool {
+        tracekit_convert::rosbag::is_ros_bag(path)
+    }
+    fn open(&self, path: &Path, _profile: Option<&Profile>) -> ConvertResult<Source> {
+        Ok(Source::Recording(tracekit_convert::rosbag::open_recording(
+            path,
+        )?))
+    }
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if let Some(jobs) = args.jobs {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(jobs.max(1))
+            .build_global()
+            .context("setting up the worker threads")?;
+    }
+    let codec = match args.image_codec {
+        Codec::Png => ImageCodec::Png,
+        Codec::Jpeg => ImageCodec::Jpeg(args.jpeg_quality),
+    };
+    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let mut options = ConvertOptions::new()
+        .keep_noops(args.keep_noops)
+        .keep_failed(args.keep_failed)
+        .allow_gaps(args.allow_gaps)
+        .fail_fast(args.fail_fast)
+        .image_codec(codec)
+        .part_size_bytes(args.part_size_mb.max(1) * 1024 * 1024)
+        .command(command)
+        .reader(Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()))
+        .reader(Arc::new(BagReader));
+    if let Some(path) = &args.profile {
+        let profile = Profile::load(path)?;
+        if !profile
+            .cameras
+            .iter()
+            .any(|c| c.role == CameraRoleName::ThirdView)
+        {
+            anyhow::bail!("profile {}: no third_view camera", path.display());
+        }
+        options = options.profile(profile);
+    }
+    if let Some(path) = &args.failed_list {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading the failed-demo list {}", path.display()))?;
+        let names = text
+            .lines()
+            .map(|l| l.split('#').next().unwrap_or("").trim().to_string())
+            .filter(|l| !l.is_empty());
+        options = options.failed_list(names);
+    }
+    let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, &default_and_extra())?;
+    let bar = super::progress(inputs.len() as u64, "convert", args.json);
+    let ticker = bar.clone();
+    options = options.on_progress(move |p| match p {
+        Progress::InputDone { .. } => ticker.inc(1),
+    });
+    let started = std::time::Instant::now();
+    let result = convert(&args.recordings, &args.out, &options);
+    bar.finish_and_clear();
+    let summary = result.with_context(|| format!("converting into {}", args.out.display()))?;
+    let secs = started.elapsed().as_secs_f64();
+    if args.json {
+        super::say(serde_json::to_string_pretty(&serde_json::json!({
+            "summary": summary,
+            "seconds": secs,
+        }))?);
+    } else {
+        for f in &summary.failures {
+            super::say(format!("skipped {}: {}", f.path, f.error));
+        }
+        super::say(format!(
+            "{}: {} episodes ({} steps) written from {} recordings in {:.1} s; {} already there, {} failed, {} failed demos left out, {} no-op steps removed, {} of {} frames dropped in alignment",
+            summary.out,
+            summary.episodes_written,
+            summary.steps_written,
+            summary.inputs,
+            secs,
+            summary.skipped_existing,
+            summary.failures.len(),
+            summary.failed_demos_dropped,
+            summary.noops_removed,
+            summary.frames_dropped,
+            summary.frames_read,
+        ));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn default_and_extra() -> Vec<Arc<dyn Reader>> {
+    let mut readers: Vec<Arc<dyn Reader>> = vec![
+        Arc::new(BagReader),
+        Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()),
+    ];
+    readers.extend(tracekit_convert::pipeline::default_readers());
+    readers
 }

@@ -1,11 +1,80 @@
-//! `tracekit inspect`.
+//! `tracekit inspect`: what a recording holds, and the profile `convert` would use.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-/// Arguments of `tracekit inspect`.
-#[derive(clap::Args)]
-pub struct Args {}
+use anyhow::Context;
+use tracekit_convert::inspect::inspect;
+use tracekit_convert::mcap::McapRecording;
+use tracekit_convert::messages::Recording;
 
-pub fn run(_args: Args) -> anyhow::Result<ExitCode> {
-    super::not_implemented("inspect")
+/// Topics, message types, counts, rates and duration of a recording, and a suggested profile
+/// (which topic looks like the third-view camera, the wrist camera, the pose, the gripper).
+#[derive(clap::Args)]
+pub struct Args {
+    /// An `.mcap` file, a ROS 1 `.bag`, or a ROS 2 bag folder / `.db3` file.
+    recording: PathBuf,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
+    if tracekit_convert::rosbag::is_ros_bag(path) {
+        return Ok(tracekit_convert::rosbag::open_recording(path)?);
+    }
+    Ok(Box::new(McapRecording::open(path)?))
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let mut recording =
+        open(&args.recording).with_context(|| format!("opening {}", args.recording.display()))?;
+    let summary = inspect(recording.as_mut())
+        .with_context(|| format!("reading {}", args.recording.display()))?;
+    if args.json {
+        super::say(serde_json::to_string_pretty(&summary)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    super::say(format!(
+        "{}: {} bytes, {} messages, {:.3} s",
+        summary.path, summary.size_bytes, summary.message_count, summary.duration_secs
+    ));
+    let width = summary
+        .topics
+        .iter()
+        .map(|t| t.info.topic.len())
+        .max()
+        .unwrap_or(5)
+        .max(5);
+    super::say(format!(
+        "  {:width$}  {:40} {:>8} {:>9}  role",
+        "topic", "type", "count", "rate Hz"
+    ));
+    for t in &summary.topics {
+        let rate = t
+            .rate_hz
+            .map(|r| format!("{r:.2}"))
+            .unwrap_or_else(|| "-".into());
+        let ty = if t.decodable {
+            t.info.message_type.clone()
+        } else {
+            format!("{} [{}]", t.info.message_type, t.info.encoding)
+        };
+        super::say(format!(
+            "  {:width$}  {:40} {:>8} {:>9}  {}",
+            t.info.topic,
+            ty,
+            t.info.message_count,
+            rate,
+            t.role.as_deref().unwrap_or("")
+        ));
+    }
+    match (&summary.suggested_profile, &summary.suggestion_problem) {
+        (Some(p), _) => super::say(format!(
+            "\nsuggested profile (save as a .toml for --profile):\n{p}"
+        )),
+        (None, Some(why)) => super::say(format!("\nno profile suggested: {why}")),
+        _ => {}
+    }
+    Ok(ExitCode::SUCCESS)
 }
