@@ -7,16 +7,11 @@
 #![allow(clippy::print_stdout, clippy::unwrap_used)]
 
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
-use arrow::array::{
-    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, Int64Array, RecordBatch,
-    StringArray,
+use tracekit_schema::annotations::{
+    AnnotationMeta, AnnotationsWriter, EpisodePoints, EpisodeQuality, EpisodeTraces,
 };
-use arrow::datatypes::{DataType, Field};
-use tracekit_schema::format::{points_schema, traces_schema};
-use tracekit_schema::write::{fixed_f32, write_batch};
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, DatasetMeta, DatasetWriter, EncodedImage, Episode, Pose, Step,
     WriterOptions,
@@ -109,62 +104,43 @@ fn build(dir: &Path, episodes: usize, frames: usize, width: u32, height: u32) {
     }
     writer.finish().unwrap();
 
-    std::fs::create_dir_all(dir.join("annotations")).unwrap();
+    let meta = AnnotationMeta::new("projection", K, "third_view", width, height);
+    let mut writer = AnnotationsWriter::create(&dir.join("annotations"), meta).unwrap();
     let px = |f: i64| [20.0 + f as f32, 30.0 + 0.5 * f as f32];
-    let (mut ep, mut fr, mut pts, mut tpx, mut tfr) = (vec![], vec![], vec![], vec![], vec![]);
     for e in 0..episodes as i64 {
         let len = frames as i64;
+        let points = EpisodePoints {
+            episode_index: e,
+            point_px: (0..len).map(|f| Some(px(f))).collect(),
+            confidence: vec![0.9; frames],
+            filled: vec![false; frames],
+        };
+        let mut traces = EpisodeTraces {
+            episode_index: e,
+            k: K,
+            ..EpisodeTraces::default()
+        };
         for f in 0..len {
-            ep.push(e);
-            fr.push(f);
-            pts.extend(px(f));
             for k in 0..K as i64 {
                 let src = f + k * (len - 1 - f) / (K as i64 - 1);
-                tpx.extend(px(src));
-                tfr.push(src as i32);
+                let p = px(src);
+                traces.px.extend(p);
+                traces
+                    .norm
+                    .extend([p[0] / width as f32, p[1] / height as f32]);
+                traces.frames.push(src as i32);
+                traces.valid.push(true);
             }
         }
+        let quality = EpisodeQuality {
+            episode_index: e,
+            frames: len,
+            valid: len,
+            ..EpisodeQuality::default()
+        };
+        writer.write_episode(&points, &traces, quality).unwrap();
     }
-    let n = ep.len();
-    let points = RecordBatch::try_new(
-        points_schema(),
-        vec![
-            Arc::new(Int64Array::from(ep.clone())) as ArrayRef,
-            Arc::new(Int64Array::from(fr.clone())),
-            Arc::new(StringArray::from(vec!["third_view"; n])),
-            Arc::new(fixed_f32(pts, 2)),
-            Arc::new(Float32Array::from(vec![0.9f32; n])),
-            Arc::new(StringArray::from(vec!["projection"; n])),
-            Arc::new(BooleanArray::from(vec![false; n])),
-        ],
-    )
-    .unwrap();
-    write_batch(&dir.join("annotations/points.parquet"), &points).unwrap();
-    let norm: Vec<f32> = tpx.iter().map(|v| v / width as f32).collect();
-    let list = |values: ArrayRef, ty: DataType| {
-        FixedSizeListArray::new(
-            Arc::new(Field::new("item", ty, false)),
-            K as i32,
-            values,
-            None,
-        )
-    };
-    let traces = RecordBatch::try_new(
-        traces_schema(K),
-        vec![
-            Arc::new(Int64Array::from(ep)) as ArrayRef,
-            Arc::new(Int64Array::from(fr)),
-            Arc::new(fixed_f32(tpx, 2 * K)),
-            Arc::new(fixed_f32(norm, 2 * K)),
-            Arc::new(list(Arc::new(Int32Array::from(tfr)), DataType::Int32)),
-            Arc::new(list(
-                Arc::new(BooleanArray::from(vec![true; n * K])),
-                DataType::Boolean,
-            )),
-        ],
-    )
-    .unwrap();
-    write_batch(&dir.join("annotations/traces.parquet"), &traces).unwrap();
+    writer.finish().unwrap();
 }
 
 fn main() {

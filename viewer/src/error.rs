@@ -17,18 +17,6 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: not a readable Parquet file: {source}")]
-    Parquet {
-        path: PathBuf,
-        #[source]
-        source: parquet::errors::ParquetError,
-    },
-    #[error("{path}: invalid JSON: {source}")]
-    Json {
-        path: PathBuf,
-        #[source]
-        source: serde_json::Error,
-    },
     /// A column is missing or has an unexpected type or value.
     #[error("{path}: column `{column}`: {message}")]
     Column {

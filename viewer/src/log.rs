@@ -488,11 +488,17 @@ impl EpisodeView<'_> {
 
 fn flag_lines(flags: &EpisodeFlags) -> String {
     format!(
-        "- flagged: **{}**\n- low-confidence frames: {}\n- jumps: {}\n- points outside the image: {}\n- filled frames: {}\n",
-        if flags.is_flagged() { "yes" } else { "no" },
+        "- flagged: **{}**\n- low-confidence frames: {}\n- jumps: {}\n- points outside the image: {}\n- rejected points: {}\n- frames left in gaps: {}\n- filled frames: {}\n",
+        if flags.is_flagged() {
+            format!("yes ({})", flags.names.join(", "))
+        } else {
+            "no".to_string()
+        },
         flags.low_confidence,
         flags.jump,
         flags.outside,
+        flags.rejected,
+        flags.gap,
         flags.filled
     )
 }

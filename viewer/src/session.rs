@@ -1,7 +1,6 @@
 //! A viewing session: select episodes, read them one at a time, log each into its own Rerun
 //! recording, and send the recordings to a file, a running viewer or a spawned one.
 
-use std::collections::BTreeSet;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -138,11 +137,6 @@ pub fn view(
             .collect::<Result<_>>()?,
     };
     let camera_names: Vec<String> = cameras.iter().map(|c| c.name.clone()).collect();
-    let wanted: BTreeSet<i64> = episodes.iter().copied().collect();
-    let mut per_episode = match &annotations {
-        Some(a) => a.load(&wanted)?,
-        None => Default::default(),
-    };
     let info = annotations.as_ref().map(|a| a.info());
     let calibration = meta
         .third_view()
@@ -161,7 +155,10 @@ pub fn view(
             .map(|t| t.task.as_str())
             .unwrap_or("");
         let frames = EpisodeFrames::read(&reader, episode, &camera_names)?;
-        let episode_annotations = per_episode.remove(&episode);
+        let episode_annotations = match &annotations {
+            Some(a) => a.load(episode)?,
+            None => None,
+        };
         let name = format!(
             "episode {episode:04} · {} · {}",
             task,
