@@ -9,16 +9,23 @@ operators, so it runs through ONNX Runtime like any other pointing model:
     -> per-pixel magenta membership in 0..1, invariant to shading: the chroma
        (min(R,B) - G) / max(R,G,B), the red/blue balance |R-B| / max and the brightness max
        each pass a soft ramp and the three are multiplied
-    -> two 5x5 box filters (a 9x9 triangular blur): the heatmap peaks at the centre of the
-       densest patch of gripper colour, the palm, rather than on a thin finger
+    -> a 33x33 matched filter (ONNX Conv): the mean gripper-membership patch around the
+       true tool point over training frames, normalised to sum 1. The palm centre (the tool
+       point) is not the centroid of the gripper colour: the fingers hang below it and the
+       dark arm link sits above, and the template encodes exactly that shape prior, averaged
+       over the poses, openings and distances of the training frames
   heatmap [N,1,H,W]
 
 The card (models/gripper_pointer.toml, also embedded as the metadata entry `tracekit.card`)
 tells tracekit to take the heatmap's argmax and refine it with a centroid in a small window.
 
-Deterministic: the same script gives byte-identical files.
+Training frames are a synthetic recording set with ground truth (`tracekit synth`); the
+shipped model was built from seed 1000 (5 episodes), and the tests measure it on other
+seeds. Deterministic: the same recordings give byte-identical files.
 
-Usage: .venv/bin/python scripts/build_pointer.py [--out models/gripper_pointer.onnx]
+Usage:
+  tracekit synth --out /tmp/pointer_train --episodes 5 --seed 1000
+  .venv/bin/python scripts/build_pointer.py --train /tmp/pointer_train [--out models/gripper_pointer.onnx]
 """
 
 import argparse
@@ -32,14 +39,14 @@ from onnx import TensorProto, helper, numpy_helper
 CHROMA = (0.30, 0.50)  # (min(R,B) - G) / max: magenta (230,40,210) gives 0.74 at any shading
 BALANCE = (0.45, 0.25)  # |R - B| / max, decreasing ramp: magenta 0.09, violet/blue/red 0.5..1
 BRIGHT = (0.10, 0.20)  # max(R,G,B): very dark pixels have unreliable hue after JPEG
-BLUR = 5  # box size of each of the two blur passes
+RADIUS = 16  # the matched filter is (2 RADIUS + 1) square
 EPS = 1e-3
 
 CARD = """\
 # Model card of the default gripper pointer (built by scripts/build_pointer.py).
 [model]
 name = "gripper_pointer"
-description = "Magenta gripper colour heatmap in ONNX operators (chroma, balance, brightness ramps; 9x9 blur)"
+description = "Magenta gripper colour membership (chroma, balance, brightness ramps) and a 33x33 matched filter of the gripper around its tool point, in ONNX operators"
 
 [input]
 name = "image"
@@ -56,8 +63,8 @@ name = "heatmap"
 layout = "NCHW"
 channel = 0
 decode = "argmax"
-refine_radius = 4
-min_score = 0.15
+refine_radius = 2
+min_score = 0.05
 """
 
 
@@ -74,7 +81,7 @@ def ramp(nodes, inits, x, lo, hi, out):
     nodes.append(helper.make_node("Clip", [f"{out}_s", "zero", "one"], [out]))
 
 
-def build():
+def build(template):
     nodes, inits = [], []
     inits += [const("zero", 0.0), const("one", 1.0), const("eps", EPS)]
     for i, c in enumerate("rgb"):
@@ -96,20 +103,12 @@ def build():
     ramp(nodes, inits, "vmax", *BRIGHT, "m_bright")
     nodes.append(helper.make_node("Mul", ["m_chroma", "m_balance"], ["m_cb"]))
     nodes.append(helper.make_node("Mul", ["m_cb", "m_bright"], ["score"]))
-    pad = BLUR // 2
-    for i, (src, dst) in enumerate([("score", "blur1"), ("blur1", "heatmap")]):
-        nodes.append(
-            helper.make_node(
-                "AveragePool",
-                [src],
-                [dst],
-                name=f"blur{i}",
-                kernel_shape=[BLUR, BLUR],
-                pads=[pad, pad, pad, pad],
-                strides=[1, 1],
-                count_include_pad=1,
-            )
+    inits.append(numpy_helper.from_array(template.astype(np.float32)[None, None], "template"))
+    nodes.append(
+        helper.make_node(
+            "Conv", ["score", "template"], ["heatmap"], name="matched_filter", pads=[RADIUS] * 4
         )
+    )
     graph = helper.make_graph(
         nodes,
         "gripper_pointer",
@@ -130,13 +129,70 @@ def build():
     return model
 
 
+def membership_graph():
+    """The per-pixel membership part alone (output `score`), to build the template with."""
+    model = build(np.zeros((2 * RADIUS + 1, 2 * RADIUS + 1), np.float32))
+    del model.graph.output[:]
+    model.graph.output.extend(
+        [helper.make_tensor_value_info("score", TensorProto.FLOAT, ["N", 1, "H", "W"])]
+    )
+    return model
+
+
+def training_frames(rec):
+    """Third-view frames of a synthetic recording set with their true tool pixels."""
+    import io
+
+    import pyarrow.parquet as pq
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from PIL import Image
+
+    truth = pq.read_table(rec / "ground_truth.parquet").to_pylist()
+    by_key = {(r["episode"], r["time_ns"]): r for r in truth}
+    for path in sorted(rec.glob("episode_*.mcap")):
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _, _, _, msg in reader.iter_decoded_messages(
+                topics=["/camera/third_view/image/compressed"]
+            ):
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                row = by_key.get((path.stem, stamp))
+                if row is None or not row["visible"] or row["point_px"] is None:
+                    continue
+                image = np.asarray(Image.open(io.BytesIO(bytes(msg.data))).convert("RGB"))
+                yield image, row["point_px"]
+
+
+def mean_template(rec):
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(
+        membership_graph().SerializeToString(), providers=["CPUExecutionProvider"]
+    )
+    acc = np.zeros((2 * RADIUS + 1, 2 * RADIUS + 1), np.float64)
+    n = 0
+    for image, (x, y) in training_frames(rec):
+        score = session.run(None, {"image": image.astype(np.float32).transpose(2, 0, 1)[None] / 255.0})[0][0, 0]
+        x, y = int(round(x)), int(round(y))
+        if RADIUS <= x < score.shape[1] - RADIUS and RADIUS <= y < score.shape[0] - RADIUS:
+            acc += score[y - RADIUS : y + RADIUS + 1, x - RADIUS : x + RADIUS + 1]
+            n += 1
+    if n < 50:
+        raise SystemExit(f"only {n} usable training frames in {rec}; synthesise more episodes")
+    template = acc / acc.sum()
+    print(f"template from {n} frames of {rec}")
+    return template
+
+
 def main():
     root = pathlib.Path(__file__).resolve().parent.parent
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--train", type=pathlib.Path, required=True, help="a `tracekit synth` output directory")
     ap.add_argument("--out", type=pathlib.Path, default=root / "models" / "gripper_pointer.onnx")
     args = ap.parse_args()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    model = build()
+    model = build(mean_template(args.train))
     tmp = args.out.with_suffix(".onnx.tmp")
     tmp.write_bytes(model.SerializeToString())
     tmp.replace(args.out)

@@ -24,6 +24,8 @@ use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 
 use crate::card::{CardError, FrameTransform, Layout, METADATA_KEY, ModelCard};
+use crate::error::Error;
+use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// Errors of the ONNX pointer; every variant names the model (and the tensor, where one is
 /// involved).
@@ -643,4 +645,84 @@ fn check_card(
         }
     }
     Ok((batch, fixed))
+}
+
+impl PointerError {
+    /// The error in the annotation stage's terms, placed at `episode`'s frame `frame`.
+    fn into_stage(self, model: &str, episode: &EpisodeInput<'_>, frames: &[i64]) -> Error {
+        match self {
+            PointerError::Image { frame, message } => Error::Image {
+                episode: episode.episode_index(),
+                frame: frames.get(frame).copied().unwrap_or(frame as i64),
+                camera: episode.camera.name.clone(),
+                message,
+            },
+            PointerError::NonFinite { tensor, frame, .. } => Error::Model {
+                model: PathBuf::from(model),
+                tensor: Some(tensor),
+                message: format!(
+                    "output is not finite (NaN or infinity) for episode {} frame {}",
+                    episode.episode_index(),
+                    frames.get(frame).copied().unwrap_or(frame as i64)
+                ),
+            },
+            PointerError::Tensor {
+                tensor, message, ..
+            } => Error::Model {
+                model: PathBuf::from(model),
+                tensor: Some(tensor),
+                message,
+            },
+            other => Error::Model {
+                model: PathBuf::from(model),
+                tensor: None,
+                message: other.to_string(),
+            },
+        }
+    }
+}
+
+impl PointMethod for PointerMethod {
+    fn name(&self) -> &str {
+        "model"
+    }
+
+    fn needs_images(&self) -> bool {
+        true
+    }
+
+    fn points(&self, episode: &EpisodeInput<'_>) -> crate::error::Result<Vec<FramePoint>> {
+        let mut images = Vec::with_capacity(episode.steps.len());
+        for i in 0..episode.steps.len() {
+            let Some(image) = episode.image(i) else {
+                return Err(Error::Image {
+                    episode: episode.episode_index(),
+                    frame: episode.frame_indices.get(i).copied().unwrap_or(i as i64),
+                    camera: episode.camera.name.clone(),
+                    message: "the step has no image bytes for this camera".into(),
+                });
+            };
+            images.push(image.bytes.as_slice());
+        }
+        let detections = self
+            .point_images(&images)
+            .map_err(|e| e.into_stage(&self.model, episode, episode.frame_indices))?;
+        Ok(detections
+            .into_iter()
+            .map(|d| match d.point_px {
+                Some(p) => FramePoint::found(p, d.score.clamp(0.0, 1.0)),
+                None => FramePoint {
+                    point_px: None,
+                    confidence: d.score.clamp(0.0, 1.0),
+                },
+            })
+            .collect())
+    }
+
+    fn info(&self) -> serde_json::Value {
+        serde_json::json!({
+            "model": Path::new(&self.model).file_name().map(|f| f.to_string_lossy().into_owned()),
+            "card": serde_json::to_value(&self.card).unwrap_or_default(),
+        })
+    }
 }
