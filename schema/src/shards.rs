@@ -547,6 +547,41 @@ pub fn shard_file(split: SplitName, n: usize) -> String {
     format!("{}/shard-{n:05}.parquet", split.as_str())
 }
 
+/// JPEG quality of images re-encoded by [`crop_resize`].
+pub const JPEG_QUALITY: u8 = 92;
+
+/// Decodes an encoded image, crops the square `[x0, y0, side]`, resizes it to `size` x `size`
+/// (triangle filter) and re-encodes it (PNG when `png`, else JPEG at [`JPEG_QUALITY`]).
+/// Training-image preprocessing, done once at export; here so that it runs optimised.
+pub fn crop_resize(bytes: &[u8], crop: [u32; 3], size: u32, png: bool) -> Result<Vec<u8>> {
+    use image::GenericImageView;
+    let [x0, y0, side] = crop;
+    let bad = |m: String| Error::Invalid(m);
+    let img =
+        image::load_from_memory(bytes).map_err(|e| bad(format!("cannot decode the image: {e}")))?;
+    let (w, h) = img.dimensions();
+    if x0 + side > w || y0 + side > h || side == 0 || size == 0 {
+        return Err(bad(format!(
+            "image is {w}x{h}, too small for the crop {side}x{side} at ({x0}, {y0})"
+        )));
+    }
+    let img = img.crop_imm(x0, y0, side, side).resize_exact(
+        size,
+        size,
+        image::imageops::FilterType::Triangle,
+    );
+    let mut out = Vec::new();
+    if png {
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+            .map_err(|e| bad(format!("cannot encode PNG: {e}")))?;
+    } else {
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
+            .encode_image(&img.to_rgb8())
+            .map_err(|e| bad(format!("cannot encode JPEG: {e}")))?;
+    }
+    Ok(out)
+}
+
 // ---------------------------------------------------------------------------------------------
 // stats.json
 
