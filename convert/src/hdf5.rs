@@ -861,7 +861,7 @@ impl LiberoWriter {
             let base_from_camera = cam.base_from_camera.unwrap_or_else(Pose::identity);
             g.set_attr(
                 "model_file",
-                AttrValue::String(mjcf::model_with_camera(AGENTVIEW, cam, &base_from_camera)),
+                AttrValue::VarLenString(mjcf::model_with_camera(AGENTVIEW, cam, &base_from_camera)),
             );
         }
         self.data.add_group(g.finish());
@@ -888,13 +888,13 @@ impl LiberoWriter {
             "domain_name": "tracekit",
             "language_instruction": options.language_instruction,
         });
-        data.set_attr("problem_info", AttrValue::String(problem.to_string()));
+        data.set_attr("problem_info", AttrValue::VarLenString(problem.to_string()));
         let env = serde_json::json!({
             "env_name": "tracekit_synthetic",
             "type": 1,
             "env_kwargs": { "control_freq": options.fps },
         });
-        data.set_attr("env_args", AttrValue::String(env.to_string()));
+        data.set_attr("env_args", AttrValue::VarLenString(env.to_string()));
         data.set_attr("total", AttrValue::I64(total as i64));
         builder.add_group(data.finish());
         let bytes = builder
@@ -927,6 +927,7 @@ fn stored(img: &image::RgbImage, flip: ImageFlip) -> Vec<u8> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pyo3::prelude::*;
 
     #[test]
     fn task_and_scene_from_libero_file_names() {
@@ -1004,6 +1005,26 @@ mod tests {
                 .join("put_the_hippo_in_the_red_box_demo.hdf5.partial")
                 .exists()
         );
+
+        // h5py reads the attributes back as str, as LIBERO and robosuite expect.
+        let (task, model_is_str): (String, bool) = crate::python::attach(|py| {
+            let h5py = py.import("h5py")?;
+            let f = h5py.call_method1("File", (path.to_string_lossy().as_ref(), "r"))?;
+            let data = f.get_item("data")?;
+            let info = data.getattr("attrs")?.get_item("problem_info")?;
+            let json = py.import("json")?.call_method1("loads", (info,))?;
+            let task: String = json.get_item("language_instruction")?.extract()?;
+            let model = f
+                .get_item("data/demo_0")?
+                .getattr("attrs")?
+                .get_item("model_file")?;
+            let is_str = model.is_instance_of::<pyo3::types::PyString>();
+            f.call_method0("close")?;
+            Ok((task, is_str))
+        })
+        .unwrap();
+        assert_eq!(task, "put the hippo in the red box");
+        assert!(model_is_str);
 
         let f = LiberoFile::open(&path, LiberoOptions::new()).unwrap();
         assert_eq!(f.demos(), ["demo_0", "demo_1"]);
