@@ -51,6 +51,14 @@ pub enum Error {
         available: Vec<String>,
     },
 
+    /// No profile was given and none could be suggested from the topics.
+    #[error("{}: no profile given and none fits: {reason}; write one (see `tracekit inspect`) and pass --profile; the file has: {}", path.display(), available.join(", "))]
+    NoProfile {
+        path: PathBuf,
+        reason: String,
+        available: Vec<String>,
+    },
+
     /// A required stream is present but holds no usable message.
     #[error("{}: topic {topic}: {reason}", path.display())]
     EmptyStream {

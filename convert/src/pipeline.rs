@@ -569,35 +569,35 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
     for (_, _, TimedPayload(m)) in logged {
         let stamp = m.stamp_ns();
         let topic = m.topic.clone();
-        for (k, cam) in profile.cameras.iter().enumerate() {
-            if cam.topic == topic {
-                let image = match &m.message {
-                    Message::CompressedImage(c) => Some((
-                        c.header.frame_id.clone(),
-                        FrameImage::Compressed {
-                            format: c.format.clone(),
-                            data: c.data.clone(),
-                        },
-                    )),
-                    Message::Image(i) => {
-                        Some((i.header.frame_id.clone(), FrameImage::Raw(i.clone())))
-                    }
-                    _ => None,
-                };
-                let Some((frame_id, image)) = image else {
+        // Image topics serve one camera each; their payload moves into the stream uncopied.
+        if let Some(k) = profile.cameras.iter().position(|c| c.topic == topic) {
+            let kind = m.message.kind();
+            let (frame_id, image) = match m.message {
+                Message::CompressedImage(c) => (
+                    c.header.frame_id,
+                    FrameImage::Compressed {
+                        format: c.format,
+                        data: c.data,
+                    },
+                ),
+                Message::Image(i) => (i.header.frame_id.clone(), FrameImage::Raw(i)),
+                _ => {
                     return Err(Error::Unsupported {
                         path,
                         topic,
-                        what: format!("message type {:?} for a camera", m.message.kind()),
+                        what: format!("message type {kind:?} for a camera"),
                     });
-                };
-                check_monotonic(&path, &topic, last_frame[k], stamp, true)?;
-                last_frame[k] = Some(stamp);
-                if s.image_frames[k].is_none() && !frame_id.is_empty() {
-                    s.image_frames[k] = Some(frame_id);
                 }
-                s.frames[k].push((stamp, image));
+            };
+            check_monotonic(&path, &topic, last_frame[k], stamp, true)?;
+            last_frame[k] = Some(stamp);
+            if s.image_frames[k].is_none() && !frame_id.is_empty() {
+                s.image_frames[k] = Some(frame_id);
             }
+            s.frames[k].push((stamp, image));
+            continue;
+        }
+        for (k, cam) in profile.cameras.iter().enumerate() {
             if cam.info_topic.as_deref() == Some(topic.as_str())
                 && s.infos[k].is_none()
                 && let Message::CameraInfo(info) = &m.message
@@ -718,11 +718,9 @@ fn auto_profile(recording: &mut dyn Recording) -> Result<Profile> {
         });
     }
     suggest_profile(&topics, |t| first_joint_names(recording, t)).map_err(|reason| {
-        Error::MissingTopic {
+        Error::NoProfile {
             path: path.clone(),
-            role: "default profile".into(),
-            topic: reason,
-            profile: "synth or suggested (pass --profile)".into(),
+            reason,
             available: topics
                 .iter()
                 .map(|t| format!("{} ({})", t.topic, t.message_type))
