@@ -178,6 +178,27 @@ fn synthetic_messages(seconds: f64) -> Vec<TimedMessage> {
     out
 }
 
+/// The same recording as a ROS 2 MCAP file (the native reader's twin).
+fn write_mcap(path: &Path, messages: &[TimedMessage]) {
+    use tracekit_convert::write::{McapRecorder, RecorderOptions};
+    let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut rec = McapRecorder::new(file, &RecorderOptions::new().compression(None)).unwrap();
+    for m in messages {
+        let t = m.log_time_ns as u64;
+        match &m.message {
+            Message::CompressedImage(x) => rec.write(&m.topic, t, x),
+            Message::CameraInfo(x) => rec.write(&m.topic, t, x),
+            Message::PoseStamped(x) => rec.write(&m.topic, t, x),
+            Message::JointState(x) => rec.write(&m.topic, t, x),
+            Message::TfMessage(x) => rec.write(&m.topic, t, x),
+            Message::String(x) => rec.write(&m.topic, t, x),
+            other => panic!("not in the synthetic layout: {other:?}"),
+        }
+        .unwrap();
+    }
+    rec.finish().unwrap();
+}
+
 /// Child mode: convert `bag` into `out` and print frames, seconds, peak RSS.
 fn child_convert(bag: &Path, out: &Path) {
     let start = Instant::now();
@@ -263,6 +284,8 @@ fn main() {
     let bag = dir.path().join("teleop.bag");
     let messages = synthetic_messages(seconds);
     rosbag::write_ros1_bag(&bag, &messages).unwrap();
+    let mcap = dir.path().join("teleop.mcap");
+    write_mcap(&mcap, &messages);
     let bag_mb = std::fs::metadata(&bag).unwrap().len() as f64 / 1e6;
     println!(
         "bags bench: synthetic ROS 1 bag, {seconds} s, {} messages, {bag_mb:.1} MB",
@@ -283,6 +306,18 @@ fn main() {
         String::from_utf8_lossy(&out.stderr)
     );
     let rust = String::from_utf8_lossy(&out.stdout).into_owned();
+    let out = Command::new(std::env::current_exe().unwrap())
+        .arg("--child-convert")
+        .arg(&mcap)
+        .arg(dir.path().join("ds-mcap"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let native = String::from_utf8_lossy(&out.stdout).into_owned();
     let script = repo().join("scripts/reference_convert_bag.py");
     let out = Command::new(venv_python())
         .arg(&script)
@@ -315,6 +350,15 @@ fn main() {
         "convert  python rosbags + pyarrow:  {pf:.0} frames in {ps:.2} s = {:.0} frames/s, {:.1} MB/s, peak RSS {pm:.0} MiB",
         pf / ps,
         bag_mb / ps
+    );
+    let (mf, ms, mm) = (
+        json_field(&native, "frames"),
+        json_field(&native, "seconds"),
+        json_field(&native, "peak_rss_mib"),
+    );
+    println!(
+        "convert  (same recording as MCAP, native reader): {mf:.0} frames in {ms:.2} s = {:.0} frames/s, peak RSS {mm:.0} MiB",
+        mf / ms
     );
     println!(
         "convert  ratio tracekit/python: {:.2}x frames/s, {:.2}x peak RSS",
