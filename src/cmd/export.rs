@@ -20,7 +20,6 @@ use arrow::array::{
     Float64Array, Int32Array, Int64Array, RecordBatch,
 };
 use arrow::datatypes::{DataType, Field, Float64Type, Int64Type, Schema};
-use image::GenericImageView;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
@@ -30,8 +29,8 @@ use tracekit_schema::annotations::{Annotations, EpisodeTraces};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::{
     FeatureStats, MANIFEST_JSON, Manifest, ManifestTask, SHARDS_FORMAT, SHARDS_VERSION, STATS_JSON,
-    ShardCamera, ShardEpisode, ShardRecord, SplitName, SplitRng, Splits, Stats, shard_file,
-    shard_schema,
+    ShardCamera, ShardEpisode, ShardRecord, SplitName, SplitRng, Splits, Stats, crop_resize,
+    shard_file, shard_schema,
 };
 use tracekit_schema::write::image_array;
 use tracekit_schema::{CameraRole, DatasetReader};
@@ -42,8 +41,6 @@ const DEFAULT_SHARD_SIZE: &str = "256MB";
 const ROW_GROUP_BYTES: usize = 32 * 1024 * 1024;
 /// Values kept per component for the exact quantiles; beyond, a seeded reservoir sample.
 const QUANTILE_SAMPLE: usize = 1 << 20;
-/// JPEG quality of re-encoded (resized) images.
-const JPEG_QUALITY: u8 = 92;
 /// MolmoAct's trace coordinates are integers in [0, MOLMOACT_BINS).
 pub const MOLMOACT_BINS: u32 = 256;
 /// Image size of a MolmoAct export without `--resize`.
@@ -441,7 +438,7 @@ impl Plan {
             let out: Vec<anyhow::Result<Vec<u8>>> = (0..bytes.len())
                 .into_par_iter()
                 .map(|row| {
-                    crop_resize(bytes.value(row), x0, y0, side, size, png).with_context(|| {
+                    crop_resize(bytes.value(row), [x0, y0, side], size, png).with_context(|| {
                         format!(
                             "{}: episode {} frame {row}: camera {}",
                             path.display(),
@@ -463,38 +460,6 @@ impl Plan {
         }
         Ok(())
     }
-}
-
-/// Decodes, centre-crops to `side` at (`x0`, `y0`), resizes to `size` and re-encodes.
-pub fn crop_resize(
-    bytes: &[u8],
-    x0: u32,
-    y0: u32,
-    side: u32,
-    size: u32,
-    png: bool,
-) -> anyhow::Result<Vec<u8>> {
-    let img = image::load_from_memory(bytes).context("cannot decode the image")?;
-    let (w, h) = img.dimensions();
-    if x0 + side > w || y0 + side > h {
-        bail!("image is {w}x{h}, smaller than dataset.json says");
-    }
-    let img = img.crop_imm(x0, y0, side, side).resize_exact(
-        size,
-        size,
-        image::imageops::FilterType::Triangle,
-    );
-    let mut out = Vec::new();
-    if png {
-        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
-            .context("cannot encode PNG")?;
-    } else {
-        let rgb = img.to_rgb8();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
-            .encode_image(&rgb)
-            .context("cannot encode JPEG")?;
-    }
-    Ok(out)
 }
 
 /// Maps trace pixels into the cropped and resized image (pixel centres at integers, so
@@ -850,7 +815,7 @@ impl Drop for Staging {
 }
 
 /// Parquet writer settings of exported files: zstd, but image bytes left uncompressed
-/// (JPEG/PNG do not compress) and without statistics.
+/// (JPEG/PNG do not compress), without dictionary (images are unique) and statistics.
 pub fn writer_properties(image_columns: &[String]) -> WriterProperties {
     let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
@@ -860,6 +825,7 @@ pub fn writer_properties(image_columns: &[String]) -> WriterProperties {
         let col = ColumnPath::new(vec![c.clone(), format::IMAGE_BYTES.to_string()]);
         b = b
             .set_column_compression(col.clone(), Compression::UNCOMPRESSED)
+            .set_column_dictionary_enabled(col.clone(), false)
             .set_column_statistics_enabled(col, parquet::file::properties::EnabledStatistics::None);
     }
     b.build()

@@ -138,11 +138,7 @@ impl LerobotWriter {
             .map(|c| (c.name.clone(), c.width, c.height))
             .collect();
         let mut fields = vec![
-            Field::new(
-                format::STATE,
-                list_of(DataType::Float32, STATE_DIM),
-                false,
-            ),
+            Field::new(format::STATE, list_of(DataType::Float32, STATE_DIM), false),
             Field::new(
                 format::ACTION,
                 list_of(DataType::Float32, ACTION_DIM),
