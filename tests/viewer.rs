@@ -3,15 +3,10 @@
 //! the same version (an independent decoder).
 
 use std::path::Path;
-use std::sync::Arc;
 
-use arrow::array::{
-    ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, Int64Array, RecordBatch,
-    StringArray,
+use tracekit_schema::annotations::{
+    AnnotationMeta, AnnotationsWriter, EpisodePoints, EpisodeQuality, EpisodeTraces,
 };
-use arrow::datatypes::{DataType, Field};
-use tracekit_schema::format::{points_schema, traces_schema};
-use tracekit_schema::write::{fixed_f32, write_batch};
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, DatasetMeta, DatasetWriter, EncodedImage, Episode, Pose, Step,
     WriterOptions,
@@ -126,95 +121,49 @@ fn dataset(dir: &Path, annotate: bool) {
 }
 
 fn write_annotations(dir: &Path) {
-    std::fs::create_dir_all(dir.join("annotations")).unwrap();
-    let (mut ep, mut fr, mut px, mut null, mut conf, mut filled) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
-    let (mut tep, mut tfr, mut tpx, mut tnorm, mut tframes, mut tvalid) =
-        (vec![], vec![], vec![], vec![], vec![], vec![]);
+    let meta = AnnotationMeta::new("projection", K, "third_view", 64, 48);
+    let mut writer = AnnotationsWriter::create(&dir.join("annotations"), meta).unwrap();
     for (e, (_, len)) in EPISODES.iter().enumerate() {
         let (e, len) = (e as i64, *len as i64);
+        let point_px: Vec<Option<[f32; 2]>> = (0..len).map(|f| gripper_px(e, f)).collect();
+        let points = EpisodePoints {
+            episode_index: e,
+            confidence: point_px
+                .iter()
+                .map(|p| if p.is_some() { 0.9 } else { 0.0 })
+                .collect(),
+            filled: (0..len).map(|f| f == 5).collect(),
+            point_px,
+        };
+        let mut traces = EpisodeTraces {
+            episode_index: e,
+            k: K,
+            ..EpisodeTraces::default()
+        };
         for f in 0..len {
-            ep.push(e);
-            fr.push(f);
-            let p = gripper_px(e, f);
-            px.extend(p.unwrap_or([0.0, 0.0]));
-            null.push(p.is_some());
-            conf.push(if p.is_some() { 0.9 } else { 0.0 });
-            filled.push(f == 5);
-            tep.push(e);
-            tfr.push(f);
             for src in trace_frames(f, len) {
                 let q = gripper_px(e, src);
-                tpx.extend(q.unwrap_or([0.0, 0.0]));
-                let q = q.unwrap_or([0.0, 0.0]);
-                tnorm.extend([q[0] / 64.0, q[1] / 48.0]);
-                tframes.push(src as i32);
-                tvalid.push(gripper_px(e, src).is_some());
+                let p = q.unwrap_or([f32::NAN, f32::NAN]);
+                traces.px.extend(p);
+                traces.norm.extend([p[0] / 64.0, p[1] / 48.0]);
+                traces.frames.push(src as i32);
+                traces.valid.push(q.is_some());
             }
         }
+        let mut quality = EpisodeQuality {
+            episode_index: e,
+            frames: len,
+            valid: points.point_px.iter().filter(|p| p.is_some()).count() as i64,
+            filled_frames: vec![5],
+            ..EpisodeQuality::default()
+        };
+        if FLAGGED.contains(&e) {
+            quality.jump_frames = vec![2, 8];
+        }
+        quality.set_flags(0.5);
+        writer.write_episode(&points, &traces, quality).unwrap();
     }
-    let n = ep.len();
-    let point = fixed_f32(px, 2);
-    let point = FixedSizeListArray::new(
-        Arc::new(Field::new("item", DataType::Float32, false)),
-        2,
-        point.values().clone(),
-        Some(null.into()),
-    );
-    let points = RecordBatch::try_new(
-        points_schema(),
-        vec![
-            Arc::new(Int64Array::from(ep)) as ArrayRef,
-            Arc::new(Int64Array::from(fr)),
-            Arc::new(StringArray::from(vec!["third_view"; n])),
-            Arc::new(point),
-            Arc::new(Float32Array::from(conf)),
-            Arc::new(StringArray::from(vec!["projection"; n])),
-            Arc::new(BooleanArray::from(filled)),
-        ],
-    )
-    .unwrap();
-    write_batch(&dir.join("annotations/points.parquet"), &points).unwrap();
-    let frames = FixedSizeListArray::new(
-        Arc::new(Field::new("item", DataType::Int32, false)),
-        K as i32,
-        Arc::new(Int32Array::from(tframes)),
-        None,
-    );
-    let valid = FixedSizeListArray::new(
-        Arc::new(Field::new("item", DataType::Boolean, false)),
-        K as i32,
-        Arc::new(BooleanArray::from(tvalid)),
-        None,
-    );
-    let traces = RecordBatch::try_new(
-        traces_schema(K),
-        vec![
-            Arc::new(Int64Array::from(tep)) as ArrayRef,
-            Arc::new(Int64Array::from(tfr)),
-            Arc::new(fixed_f32(tpx, 2 * K)),
-            Arc::new(fixed_f32(tnorm, 2 * K)),
-            Arc::new(frames),
-            Arc::new(valid),
-        ],
-    )
-    .unwrap();
-    write_batch(&dir.join("annotations/traces.parquet"), &traces).unwrap();
-    let episodes: Vec<_> = (0..EPISODES.len() as i64)
-        .map(|e| {
-            serde_json::json!({
-                "episode_index": e,
-                "low_confidence": 0,
-                "jump": if FLAGGED.contains(&e) { 2 } else { 0 },
-                "outside": 0,
-                "filled": 1,
-            })
-        })
-        .collect();
-    let json = serde_json::json!({
-        "method": "projection", "k": K, "camera": "third_view", "episodes": episodes,
-    });
-    std::fs::write(dir.join("annotations/annotation.json"), json.to_string()).unwrap();
+    writer.finish().unwrap();
 }
 
 /// Per recording (sorted by name, i.e. by episode): entity -> temporal rows, and the trace / gripper points per frame.
@@ -523,7 +472,7 @@ fn bad_input_is_an_error_without_output() {
     // An episode that does not exist.
     let out = common::run(&[
         "view",
-        ds.to_str().unwrap(),
+        plain.to_str().unwrap(),
         "--episodes",
         "9",
         "--save",
