@@ -7,7 +7,7 @@ use tracekit_schema::{Camera, Pose};
 
 use crate::error::Result;
 use crate::motion::{HandState, Motion, Timeline};
-use crate::render::{self, Canvas, GripperPose, Item, Light, View};
+use crate::render::{self, Canvas, GripperPose, Item, Light, Rays, TableTexture, View};
 use crate::rig::Rig;
 use crate::rng::Rng;
 use crate::scene::{Scene, Shape, Task};
@@ -134,16 +134,29 @@ impl Episode {
         let scene = Scene::random(&spec.task, &mut scene_rng)?;
         let mut motion_rng = root.fork(2);
         let mut motion = Motion::plan(&scene, spec.fail, &mut motion_rng);
-        let mut pause_rng = root.fork(3);
-        let pause_secs = pause_rng.range(0.2, 0.9);
-        let total = motion.duration() + pause_secs;
+        let pause_rng = root.fork(3);
+        let plan_pauses = |m: &Motion| {
+            Timeline::new(
+                m.duration(),
+                spec.fps,
+                &mut pause_rng.clone(),
+                spec.max_pauses,
+            )
+        };
+        let mut timeline = plan_pauses(&motion);
+        // Keep episodes within about 80..200 steps at 30 Hz: stretch or compress the motion
+        // (pauses stay as drawn) until the span fits.
         let (lo, hi) = (MIN_FRAMES_AT_30 / 30.0, MAX_FRAMES_AT_30 / 30.0);
-        if total < lo {
-            motion.scale_time((lo - pause_secs) / motion.duration());
-        } else if total > hi {
-            motion.scale_time((hi - pause_secs) / motion.duration());
+        for _ in 0..4 {
+            let span = timeline.span_secs();
+            if (lo..=hi).contains(&span) {
+                break;
+            }
+            let pauses = span - motion.duration();
+            let target = if span < lo { lo + 0.05 } else { hi - 0.05 };
+            motion.scale_time(((target - pauses) / motion.duration()).max(0.2));
+            timeline = plan_pauses(&motion);
         }
-        let timeline = Timeline::new(motion.duration(), spec.fps, &mut pause_rng, spec.max_pauses);
         let light = Light::random(&mut root.fork(4));
         let start_ns = CLOCK_ORIGIN_NS
             + spec.index as i64 * 120_000_000_000
@@ -235,6 +248,7 @@ impl Episode {
     pub fn record(
         mut self,
         rig: &Rig,
+        table: &TableTexture,
         sink: &mut dyn Sink,
     ) -> Result<(Vec<FrameTruth>, EpisodeRecord)> {
         let task = self.spec.task.label();
@@ -244,8 +258,14 @@ impl Episode {
             rig.third_view.width as usize,
             rig.third_view.height as usize,
         );
-        let salt = self.spec.seed ^ 0x7AB1E;
-        render::background(&third, &self.light, &mut third_bg, salt);
+        render::background(
+            &third,
+            &self.light,
+            &mut third_bg,
+            table,
+            &Rays::new(&rig.third_view),
+        );
+        let wrist_rays = Rays::new(&rig.wrist);
         let frames = self.timeline.frames;
         let last_frame_ns = self.start_ns + self.timeline.frame_ns(frames - 1);
         // Streams not aligned with the frames: each starts a little before the first frame.
@@ -307,7 +327,7 @@ impl Episode {
             let wrist_cam: Camera = rig.wrist_at(&hand.pose);
             let wrist_view = View::new(&wrist_cam);
             let mut wrist_bg = Canvas::new(wrist_cam.width as usize, wrist_cam.height as usize);
-            render::background(&wrist_view, &self.light, &mut wrist_bg, salt);
+            render::background(&wrist_view, &self.light, &mut wrist_bg, table, &wrist_rays);
             let canvas = render::render(
                 &wrist_view,
                 &self.light,

@@ -64,7 +64,7 @@ impl Default for SynthOptions {
             tasks: Vec::new(),
             format: Format::Mcap,
             max_pauses: 3,
-            jpeg_quality: 90,
+            jpeg_quality: 85,
             noise_sigma: 2.0,
             flip: ImageFlip::None,
         }
@@ -287,6 +287,7 @@ pub fn generate(
         });
     }
     let rig = options.rig();
+    let table = crate::render::TableTexture::new(options.seed ^ 0x7AB1E);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Recorded>> = specs
         .par_iter()
@@ -295,7 +296,7 @@ pub fn generate(
             let path = out.join(format!("{stem}.{ext}"));
             let episode = Episode::plan(spec)?;
             let mut sink = create_sink(options.format, &path)?;
-            let (truth, record) = episode.record(&rig, sink.as_mut())?;
+            let (truth, record) = episode.record(&rig, &table, sink.as_mut())?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
             progress(n);
             tracing::debug!(episode = %stem, frames = truth.len(), "recorded");

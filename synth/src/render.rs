@@ -166,20 +166,25 @@ impl Canvas {
     ) -> Vec<u8> {
         let mut out = Vec::with_capacity(self.width * self.height * 3);
         let (cx, cy) = (self.width as f32 / 2.0, self.height as f32 / 2.0);
-        let norm = 1.0 / (cx * cx + cy * cy);
+        let norm = 0.22 / (cx * cx + cy * cy);
+        // Vignetting is separable: 1 - a(x) - b(y).
+        let ax: Vec<f32> = (0..self.width)
+            .map(|x| (x as f32 - cx).powi(2) * norm)
+            .collect();
+        let gain = [exposure * tint[0], exposure * tint[1], exposure * tint[2]];
+        // Triangular noise from two bytes: sd of (a + b - 255) / 255 is 0.408.
+        let amp = 2.45 * noise_sigma / 255.0;
         for y in 0..self.height {
-            for x in 0..self.width {
-                let (dx, dy) = (x as f32 - cx, y as f32 - cy);
-                let vignette = 1.0 - 0.22 * (dx * dx + dy * dy) * norm;
-                let px = self.rgb[y * self.width + x];
+            let by = (y as f32 - cy).powi(2) * norm;
+            let row = &self.rgb[y * self.width..(y + 1) * self.width];
+            for (px, a) in row.iter().zip(&ax) {
+                let vignette = 1.0 - a - by;
                 let bits = rng.next_u32();
                 for k in 0..3 {
-                    // Triangular noise from two bytes: mean 0, sd about 0.41 * (2 * 1 / 1).
-                    let a = ((bits >> (k * 8)) & 0xff) as f32;
-                    let b = ((bits >> ((k * 8 + 4) % 32)) & 0xff) as f32;
-                    let n = (a + b - 255.0) / 255.0 * 2.45 * noise_sigma;
-                    let v = px[k] * exposure * tint[k] * vignette + n;
-                    out.push(v.round().clamp(0.0, 255.0) as u8);
+                    let n1 = ((bits >> (k * 8)) & 0xff) as f32;
+                    let n2 = ((bits >> ((k * 8 + 4) % 32)) & 0xff) as f32;
+                    let v = px[k] * gain[k] * vignette + (n1 + n2 - 255.0) * amp + 0.5;
+                    out.push(v.clamp(0.0, 255.0) as u8);
                 }
             }
         }
@@ -282,36 +287,99 @@ const TABLE_X: (f64, f64) = (-0.15, 1.2);
 const TABLE_Y: (f64, f64) = (-0.75, 0.75);
 const FLOOR_Z: f64 = -0.76;
 
+/// Texel size of the table texture, metres.
+const TEXEL_M: f64 = 0.0015;
+
+/// The table's wood texture, computed once per run and sampled per pixel.
+pub struct TableTexture {
+    nx: usize,
+    ny: usize,
+    texels: Vec<[f32; 3]>,
+}
+
+impl TableTexture {
+    pub fn new(salt: u64) -> TableTexture {
+        let nx = ((TABLE_X.1 - TABLE_X.0) / TEXEL_M).ceil() as usize;
+        let ny = ((TABLE_Y.1 - TABLE_Y.0) / TEXEL_M).ceil() as usize;
+        let mut texels = Vec::with_capacity(nx * ny);
+        for j in 0..ny {
+            let y = TABLE_Y.0 + (j as f64 + 0.5) * TEXEL_M;
+            for i in 0..nx {
+                let x = TABLE_X.0 + (i as f64 + 0.5) * TEXEL_M;
+                texels.push(wood(x, y, salt));
+            }
+        }
+        TableTexture { nx, ny, texels }
+    }
+
+    fn at(&self, x: f64, y: f64) -> Option<[f32; 3]> {
+        let i = ((x - TABLE_X.0) / TEXEL_M).floor();
+        let j = ((y - TABLE_Y.0) / TEXEL_M).floor();
+        if i < 0.0 || j < 0.0 {
+            return None;
+        }
+        let (i, j) = (i as usize, j as usize);
+        (i < self.nx && j < self.ny).then(|| self.texels[j * self.nx + i])
+    }
+}
+
+/// Unit ray directions of every pixel in the camera frame (they depend on the intrinsics
+/// only, so a moving camera reuses them).
+pub struct Rays {
+    width: usize,
+    dirs: Vec<Vector3<f64>>,
+}
+
+impl Rays {
+    pub fn new(camera: &Camera) -> Rays {
+        let mut cam = *camera;
+        cam.base_from_camera = None;
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let mut dirs = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                dirs.push(cam.unproject(&Point2::new(x as f64, y as f64)).direction);
+            }
+        }
+        Rays { width: w, dirs }
+    }
+}
+
 /// The wooden table, floor and wall behind every item, one ray per pixel.
-pub fn background(view: &View, light: &Light, canvas: &mut Canvas, table_salt: u64) {
-    let (w, h) = (canvas.width, canvas.height);
+pub fn background(
+    view: &View,
+    light: &Light,
+    canvas: &mut Canvas,
+    table: &TableTexture,
+    rays: &Rays,
+) {
+    let w = canvas.width;
     let up_shade = light.shade(&Vector3::z());
-    for y in 0..h {
-        for x in 0..w {
-            let ray = view.camera.unproject(&Point2::new(x as f64, y as f64));
-            let d = ray.direction;
-            let o = ray.origin;
-            let mut colour = [196.0, 194.0, 188.0];
-            let mut shade = 0.85 + 0.1 * d.z.clamp(-1.0, 1.0) as f32;
-            if d.z < -1e-9 {
-                let s = -o.z / d.z;
+    let rotation = view.camera_from_base.rotation.inverse();
+    let o = view.eye;
+    for (idx, dir) in rays.dirs.iter().enumerate().take(canvas.rgb.len()) {
+        let (x, y) = (idx % rays.width, idx / rays.width);
+        let d = rotation * dir;
+        let mut colour = [196.0, 194.0, 188.0];
+        let mut shade = 0.85 + 0.1 * d.z.clamp(-1.0, 1.0) as f32;
+        if d.z < -1e-9 {
+            let s = -o.z / d.z;
+            let p = o + d * s;
+            if let Some(c) = table.at(p.x, p.y).filter(|_| s > 0.0) {
+                colour = c;
+                let r2 = (p.x - 0.5).powi(2) + p.y.powi(2);
+                shade = up_shade * (1.0 - 0.3 * r2 as f32).max(0.6);
+            } else {
+                let s = (FLOOR_Z - o.z) / d.z;
                 let p = o + d * s;
-                if (TABLE_X.0..TABLE_X.1).contains(&p.x) && (TABLE_Y.0..TABLE_Y.1).contains(&p.y) {
-                    colour = wood(p.x, p.y, table_salt);
-                    let r2 = (p.x - 0.5).powi(2) + p.y.powi(2);
-                    shade = up_shade * (1.0 - 0.3 * r2 as f32).max(0.6);
-                } else {
-                    let s = (FLOOR_Z - o.z) / d.z;
-                    let p = o + d * s;
-                    if p.x.abs() < 3.0 && p.y.abs() < 3.0 {
-                        let n = value_noise(p.x * 40.0, p.y * 40.0, 7) as f32;
-                        colour = [88.0 + 10.0 * n, 90.0 + 10.0 * n, 98.0 + 10.0 * n];
-                        shade = 0.75;
-                    }
+                if p.x.abs() < 3.0 && p.y.abs() < 3.0 {
+                    let n = hash2((p.x * 300.0) as i64, (p.y * 300.0) as i64, 7) as f32;
+                    colour = [88.0 + 8.0 * n, 90.0 + 8.0 * n, 98.0 + 8.0 * n];
+                    shade = 0.75;
                 }
             }
-            canvas.rgb[y * w + x] = [colour[0] * shade, colour[1] * shade, colour[2] * shade];
         }
+        canvas.rgb[y * w + x] = [colour[0] * shade, colour[1] * shade, colour[2] * shade];
     }
 }
 
