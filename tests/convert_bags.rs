@@ -640,6 +640,38 @@ fn libero_files_convert_to_their_known_steps() {
         writer.write_demo(&LiberoDemo { steps, success }).unwrap();
     }
     writer.finish().unwrap();
+    // h5py opens what the pure-Rust writer wrote, with LIBERO's layout.
+    let py = common::python(
+        r#"
+import sys, json, h5py
+with h5py.File(sys.argv[1], 'r') as f:
+    d = f['data']
+    info = json.loads(d.attrs['problem_info'])
+    o = d['demo_2/obs']
+    print(json.dumps([sorted(d.keys()), info['language_instruction'], list(o['agentview_rgb'].shape),
+                      str(o['agentview_rgb'].dtype), list(o['ee_ori'].shape),
+                      o['gripper_states'][9].tolist(), int(d['demo_1/dones'][...].sum()),
+                      'agentview' in d['demo_0'].attrs['model_file']]))
+"#,
+        &[&file],
+    );
+    let (demos, task, shape, dtype, ori, grip, failed_dones, has_camera): (
+        Vec<String>,
+        String,
+        Vec<u64>,
+        String,
+        Vec<u64>,
+        Vec<f64>,
+        u64,
+        bool,
+    ) = serde_json::from_str(py.trim()).unwrap();
+    assert_eq!(demos, ["demo_0", "demo_1", "demo_2"]);
+    assert_eq!(task, "put the bowl on the plate");
+    assert_eq!((shape, dtype.as_str()), (vec![12, 48, 64, 3], "uint8"));
+    assert_eq!(ori, [12, 3]);
+    assert_eq!(grip, [0.0, -0.0]);
+    assert_eq!(failed_dones, 0);
+    assert!(has_camera);
 
     let out = dir.path().join("ds");
     let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
@@ -688,4 +720,32 @@ fn libero_files_convert_to_their_known_steps() {
             );
         }
     }
+}
+
+#[test]
+fn the_cli_inspects_bags_and_reports_empty_ones() {
+    let talker = ros2("rosbag2_talker_sqlite3");
+    let o = common::run(&["inspect", talker.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        text.contains("/topic") && text.contains("std_msgs/msg/String"),
+        "{text}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let empty = ros1("rosbagjs_no-messages.bag");
+    let o = common::run(&[
+        "convert",
+        empty.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("rosbagjs_no-messages.bag") && err.contains("no messages"),
+        "{err}"
+    );
+    assert!(!out.join("dataset.json").exists());
 }
