@@ -19,7 +19,7 @@ pub struct Args {
     #[arg(long, default_value = "tracekit-demo")]
     pub out: PathBuf,
     /// Episodes to synthesise.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 24)]
     pub episodes: usize,
     /// Distinct tasks among them.
     #[arg(long, default_value_t = 6)]
