@@ -1,6 +1,9 @@
 //! Tests: ROS 1 / ROS 2 bags through the embedded `rosbags`, checked against `rosbags` run in
 //! plain Python on the same files; LIBERO HDF5 and the robosuite agentview camera.
 
+// Helpers unwrap like the tests do; the JSON rows from Python are tuples by design.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -368,7 +371,12 @@ fn written_ros1_bags_read_back_in_rust_and_python() {
                 child_frame_id: "third_view_optical".into(),
                 transform: RawPose {
                     position: [0.5, -0.1, 0.8],
-                    orientation: [0.0, 0.7071067811865476, 0.0, 0.7071067811865476],
+                    orientation: [
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                        0.0,
+                        std::f64::consts::FRAC_1_SQRT_2,
+                    ],
                 },
             }],
         }),
@@ -675,7 +683,7 @@ with h5py.File(sys.argv[1], 'r') as f:
 
     let out = dir.path().join("ds");
     let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
-    let summary = convert(&[file.clone()], &out, &options).unwrap();
+    let summary = convert(std::slice::from_ref(&file), &out, &options).unwrap();
     assert_eq!(
         summary.episodes_written, 2,
         "the failed demo (dones all 0) is dropped"
