@@ -11,6 +11,7 @@
 //! 4. `.venv` of the checkout the crate was built from (a path fixed at build time).
 //!
 //! ```no_run
+//! use pyo3::prelude::*;
 //! use tracekit_convert::python;
 //! let version: String = python::attach(|py| {
 //!     let sys = py.import("sys")?;
