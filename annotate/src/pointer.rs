@@ -334,7 +334,7 @@ impl PointerMethod {
     }
 
     /// [`Self::point_images`] with the time split between decoding and inference. Frames are
-    /// decoded (in parallel) one batch ahead of the batch being inferred.
+    /// decoded on a second thread, one batch ahead of the batch being inferred.
     pub fn point_images_timed<B: AsRef<[u8]> + Sync>(
         &self,
         images: &[B],
@@ -351,12 +351,16 @@ impl PointerMethod {
             scope.spawn(move || {
                 for (c, chunk) in images.chunks(batch).enumerate() {
                     let first = c * batch;
+                    // Plain iteration, not rayon: this thread runs outside the rayon pool,
+                    // and callers (the stage, the fit) may hold every pool worker waiting on
+                    // this very channel, so work injected into the pool would never run.
                     let prepared = chunk
-                        .par_iter()
+                        .iter()
                         .enumerate()
                         .map(|(k, bytes)| decode_image(bytes.as_ref(), first + k))
                         .collect::<Result<Vec<RgbImage>>>();
-                    let prepared = prepared.map(|frames| self.prepare(frames));
+                    let prepared = prepared
+                        .map(|frames| frames.into_iter().map(|f| self.prepare_one(f)).collect());
                     if tx.send(prepared).is_err() {
                         return;
                     }
@@ -406,17 +410,19 @@ impl PointerMethod {
     fn prepare(&self, frames: Vec<RgbImage>) -> Vec<Prepared> {
         frames
             .into_par_iter()
-            .map(|frame| {
-                let (w, h) = self.card.input_size(frame.width(), frame.height());
-                let mut data = vec![0.0f32; 3 * w as usize * h as usize];
-                let transform = self.card.prepare_into(&frame, &mut data);
-                Prepared {
-                    data,
-                    input: (w, h),
-                    transform,
-                }
-            })
+            .map(|frame| self.prepare_one(frame))
             .collect()
+    }
+
+    fn prepare_one(&self, frame: RgbImage) -> Prepared {
+        let (w, h) = self.card.input_size(frame.width(), frame.height());
+        let mut data = vec![0.0f32; 3 * w as usize * h as usize];
+        let transform = self.card.prepare_into(&frame, &mut data);
+        Prepared {
+            data,
+            input: (w, h),
+            transform,
+        }
     }
 
     /// One ONNX Runtime call on frames of one input size; `first` numbers frames in errors.
