@@ -417,3 +417,107 @@ fn bad_options_are_clear_errors_and_leave_nothing() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("already holds recordings"));
     assert_eq!(std::fs::read(rec.join("scenes.json")).unwrap(), before);
 }
+
+#[test]
+fn libero_files_open_with_h5py_and_ground_truth_points_at_the_stored_gripper() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("rec");
+    synth(
+        &rec,
+        &[
+            "--episodes",
+            "3",
+            "--tasks",
+            "2",
+            "--seed",
+            "4",
+            "--size",
+            "160x160",
+            "--fps",
+            "20",
+            "--format",
+            "libero",
+        ],
+    );
+    assert!(!rec.join(".libero").exists(), "staging left behind");
+    let code = r#"
+import json, sys, pathlib
+import h5py, numpy as np
+import pyarrow.parquet as pq
+rec = pathlib.Path(sys.argv[1])
+gt = pq.read_table(rec / "ground_truth.parquet").to_pylist()
+out = {"files": {}, "checked": 0, "magenta": 0}
+for path in sorted(rec.glob("*_demo.hdf5")):
+    with h5py.File(path, "r") as f:
+        data = f["data"]
+        info = json.loads(data.attrs["problem_info"])
+        demos = {}
+        for name in data:
+            g = data[name]
+            obs = g["obs"]
+            t = g["actions"].shape[0]
+            demos[name] = {
+                "shapes": {k: list(obs[k].shape) for k in obs},
+                "actions": list(g["actions"].shape),
+                "dones_last": int(g["dones"][-1]),
+                "has_camera": "agentview" in g.attrs["model_file"],
+            }
+            rows = [r for r in gt if r["episode"] == f"{path.stem}/{name}"]
+            demos[name]["gt_rows"] = len(rows)
+            img = obs["agentview_rgb"]
+            for r in rows[::7]:
+                if not r["visible"]:
+                    continue
+                x, y = (int(round(v)) for v in r["point_px"])
+                p = img[r["frame"], y, x].astype(int)
+                out["checked"] += 1
+                out["magenta"] += int(p[0] > 140 and p[2] > 120 and p[1] < 110)
+        out["files"][path.name] = {"label": info["language_instruction"], "demos": demos}
+print(json.dumps(out))
+"#;
+    let got: serde_json::Value = serde_json::from_str(&common::python(code, &[&rec])).unwrap();
+    let scenes = scenes(&rec);
+    let files = got["files"].as_object().unwrap();
+    assert_eq!(files.len(), 2);
+    let mut demos = 0;
+    for (file, f) in files {
+        let label = f["label"].as_str().unwrap();
+        assert_eq!(file, &format!("{}_demo.hdf5", label.replace(' ', "_")));
+        for (name, d) in f["demos"].as_object().unwrap() {
+            let stem = format!("{}/{name}", file.trim_end_matches(".hdf5"));
+            let ep = &scenes["episodes"][&stem];
+            let t = ep["frames"].as_u64().unwrap();
+            assert_eq!(ep["task"], label);
+            assert_eq!(d["gt_rows"].as_u64().unwrap(), t);
+            assert_eq!(
+                d["shapes"]["agentview_rgb"],
+                serde_json::json!([t, 160, 160, 3])
+            );
+            assert_eq!(
+                d["shapes"]["eye_in_hand_rgb"],
+                serde_json::json!([t, 160, 160, 3])
+            );
+            assert_eq!(d["shapes"]["ee_pos"], serde_json::json!([t, 3]));
+            assert_eq!(d["shapes"]["ee_ori"], serde_json::json!([t, 3]));
+            assert_eq!(d["shapes"]["gripper_states"], serde_json::json!([t, 2]));
+            assert_eq!(d["actions"], serde_json::json!([t, 7]));
+            assert_eq!(
+                d["dones_last"].as_u64().unwrap(),
+                u64::from(ep["success"].as_bool().unwrap())
+            );
+            assert_eq!(d["has_camera"], true);
+            demos += 1;
+        }
+    }
+    assert_eq!(demos, 3);
+    // The stored frames are upside down and the ground truth refers to them as stored.
+    let (checked, magenta) = (
+        got["checked"].as_u64().unwrap(),
+        got["magenta"].as_u64().unwrap(),
+    );
+    assert!(checked >= 10, "{checked}");
+    assert!(
+        magenta * 10 >= checked * 9,
+        "{magenta} of {checked} points on the gripper"
+    );
+}

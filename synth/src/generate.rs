@@ -22,6 +22,9 @@ pub enum Format {
     Mcap,
     /// ROS 1 bag v2.0, one `episode_NNNN.bag` per episode.
     Ros1,
+    /// LIBERO arrays staged in `REC/.libero/` (see [`crate::libero`]), one HDF5 per task
+    /// once packed; images stored upside down.
+    Libero,
 }
 
 impl Format {
@@ -29,6 +32,7 @@ impl Format {
         match self {
             Format::Mcap => "mcap",
             Format::Ros1 => "bag",
+            Format::Libero => "hdf5",
         }
     }
 }
@@ -200,7 +204,12 @@ impl SynthOptions {
     }
 
     pub fn rig(&self) -> Rig {
-        Rig::new(self.width, self.height, self.flip)
+        let flip = if self.format == Format::Libero {
+            ImageFlip::Vertical
+        } else {
+            self.flip
+        };
+        Rig::new(self.width, self.height, flip)
     }
 }
 
@@ -256,11 +265,23 @@ pub struct Summary {
 /// One recorded episode: stem, frame truths, scene record, file.
 type Recorded = (String, Vec<FrameTruth>, EpisodeRecord, PathBuf);
 
-/// A sink for one episode file of `format`.
-pub fn create_sink(format: Format, path: &Path) -> Result<Box<dyn Sink>> {
+/// A sink for one episode of `format`.
+fn create_sink(
+    format: Format,
+    out: &Path,
+    spec: &EpisodeSpec,
+    demo: usize,
+) -> Result<Box<dyn Sink>> {
+    let path = out.join(format!("{}.{}", spec.stem(), format.extension()));
     Ok(match format {
-        Format::Mcap => Box::new(McapSink::create(path)?),
-        Format::Ros1 => Box::new(crate::ros1::BagSink::create(path)?),
+        Format::Mcap => Box::new(McapSink::create(&path)?),
+        Format::Ros1 => Box::new(crate::ros1::BagSink::create(&path)?),
+        Format::Libero => Box::new(crate::libero::LiberoSink::create(
+            &out.join(crate::libero::STAGING).join(spec.stem()),
+            &spec.task.label(),
+            demo,
+            spec.fps,
+        )?),
     })
 }
 
@@ -287,15 +308,34 @@ pub fn generate(
         });
     }
     let rig = options.rig();
+    // LIBERO: demo number of each episode within its task's file.
+    let mut per_task: BTreeMap<String, usize> = BTreeMap::new();
+    let demos: Vec<usize> = specs
+        .iter()
+        .map(|s| {
+            let n = per_task.entry(s.task.label()).or_insert(0);
+            *n += 1;
+            *n - 1
+        })
+        .collect();
     let table = crate::render::TableTexture::new(options.seed ^ 0x7AB1E);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Recorded>> = specs
         .par_iter()
-        .map(|spec| {
-            let stem = spec.stem();
-            let path = out.join(format!("{stem}.{ext}"));
+        .zip(demos.par_iter())
+        .map(|(spec, &demo)| {
+            let (stem, path) = match options.format {
+                Format::Libero => {
+                    let file = crate::libero::file_stem(&spec.task.label());
+                    (
+                        format!("{file}/demo_{demo}"),
+                        out.join(format!("{file}.hdf5")),
+                    )
+                }
+                _ => (spec.stem(), out.join(format!("{}.{ext}", spec.stem()))),
+            };
             let episode = Episode::plan(spec)?;
-            let mut sink = create_sink(options.format, &path)?;
+            let mut sink = create_sink(options.format, out, spec, demo)?;
             let (truth, record) = episode.record(&rig, &table, sink.as_mut())?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
             progress(n);
@@ -337,8 +377,17 @@ pub fn generate(
     let tmp = scenes_path.with_extension("json.partial");
     std::fs::write(&tmp, json).map_err(Error::io(&tmp))?;
     std::fs::rename(&tmp, &scenes_path).map_err(Error::io(&scenes_path))?;
+    if options.format == Format::Libero {
+        files.sort();
+        files.dedup();
+    }
     let mut bytes = 0;
-    for f in files.iter().chain([&gt_path, &scenes_path]) {
+    let written: Vec<&PathBuf> = if options.format == Format::Libero {
+        Vec::new() // packed later, outside this crate
+    } else {
+        files.iter().collect()
+    };
+    for f in written.into_iter().chain([&gt_path, &scenes_path]) {
         bytes += std::fs::metadata(f).map_err(Error::io(f))?.len();
     }
     let frames = truths.iter().map(|t| t.1.len()).sum();

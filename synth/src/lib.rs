@@ -24,6 +24,7 @@
 pub mod episode;
 pub mod error;
 pub mod generate;
+pub mod libero;
 pub mod mcap_sink;
 pub mod motion;
 pub mod render;
