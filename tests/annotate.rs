@@ -440,3 +440,102 @@ fn validation_finds_inconsistent_annotations() {
         "{problems:?}"
     );
 }
+
+#[test]
+fn projection_on_synthetic_recordings_matches_ground_truth() {
+    use arrow::array::{
+        Array, BooleanArray, FixedSizeListArray, Float32Array, Int64Array, StringArray,
+    };
+    use std::collections::HashMap;
+    use tracekit_schema::StepProjection;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("rec");
+    let ds = tmp.path().join("ds");
+    run_ok(&[
+        "synth",
+        "--out",
+        rec.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--seed",
+        "3",
+    ]);
+    run_ok(&[
+        "convert",
+        rec.to_str().unwrap(),
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    run_ok(&["annotate", ds.to_str().unwrap()]);
+
+    // The generator's truth: (file stem, time_ns) -> (pixel, visible).
+    let mut truth: HashMap<(String, i64), (Option<[f32; 2]>, bool)> = HashMap::new();
+    for batch in tracekit_schema::read::read_parquet(&rec.join("ground_truth.parquet")).unwrap() {
+        let col = |name: &str| batch.column_by_name(name).unwrap();
+        let episode = col("episode")
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .unwrap();
+        let time = col("time_ns")
+            .as_any()
+            .downcast_ref::<Int64Array>()
+            .unwrap();
+        let px = col("point_px")
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .unwrap();
+        let values = px.values().as_any().downcast_ref::<Float32Array>().unwrap();
+        let visible = col("visible")
+            .as_any()
+            .downcast_ref::<BooleanArray>()
+            .unwrap();
+        for r in 0..batch.num_rows() {
+            let o = (px.offset() + r) * 2;
+            let p = px
+                .is_valid(r)
+                .then(|| [values.value(o), values.value(o + 1)]);
+            truth.insert(
+                (episode.value(r).to_string(), time.value(r)),
+                (p, visible.value(r)),
+            );
+        }
+    }
+
+    let reader = DatasetReader::open(&ds).unwrap();
+    let ann = Annotations::open(&ds).unwrap();
+    let mut errors = Vec::new();
+    for record in reader.episodes() {
+        let stem = Path::new(&record.source)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        let steps = reader
+            .read_steps(record.episode_index, &StepProjection::without_images())
+            .unwrap();
+        let points = ann.points(record.episode_index).unwrap();
+        assert_eq!(points.len(), steps.len());
+        for (f, step) in steps.iter().enumerate() {
+            let (gt, visible) = truth
+                .get(&(stem.clone(), step.time_ns))
+                .unwrap_or_else(|| panic!("{stem} frame at {} has no ground truth", step.time_ns));
+            match (points.point_px[f], visible, gt) {
+                (Some([x, y]), true, Some([gx, gy])) => {
+                    errors.push(((x - gx).powi(2) + (y - gy).powi(2)).sqrt())
+                }
+                // Not visible (behind the camera or outside the image): no point.
+                (None, false, _) => {}
+                other => panic!("{stem} frame {f}: annotation vs truth {other:?}"),
+            }
+        }
+    }
+    errors.sort_by(f32::total_cmp);
+    let max = *errors.last().unwrap();
+    let median = errors[errors.len() / 2];
+    assert!(errors.len() > 100, "{} frames compared", errors.len());
+    assert!(
+        max < 0.5,
+        "projection error: median {median} px, max {max} px"
+    );
+}

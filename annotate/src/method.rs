@@ -25,8 +25,10 @@
 //!   compared when a run resumes: it must describe the method's settings deterministically
 //!   (no timings, no absolute temporary paths), so that two runs with the same settings
 //!   produce identical files.
-//! - Methods are called from several threads at once (rayon over episodes): `Send + Sync`,
-//!   and `points` takes `&self`.
+//! - Methods that need no images are called from several threads at once (rayon over
+//!   episodes): `Send + Sync`, and `points` takes `&self`. Methods that need images are called
+//!   for one episode at a time from the caller's thread (never from a rayon worker), so they
+//!   may parallelise inside the episode (rayon decoding, batched inference) and block on it.
 //!
 //! ```
 //! use tracekit_annotate::method::{EpisodeInput, FramePoint, PointMethod};

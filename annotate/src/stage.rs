@@ -391,38 +391,25 @@ pub fn annotate(
     progress.start(mine.len() as u64, resumed.len() as u64);
 
     let failed = AtomicBool::new(false);
-    let run = || {
-        todo.par_iter().try_for_each(|episode| {
-            if failed.load(Ordering::Relaxed) {
-                return Ok(());
-            }
-            let result = annotate_episode(
-                reader,
-                method,
-                camera_index,
-                camera,
-                *episode,
-                &settings,
-                &work,
-            );
-            if result.is_err() {
-                failed.store(true, Ordering::Relaxed);
-            } else {
-                progress.advance();
-            }
-            result
-        })
+    let one = |episode: &i64| {
+        annotate_episode(
+            reader,
+            method,
+            camera_index,
+            camera,
+            *episode,
+            &settings,
+            &work,
+        )
+        .inspect(|()| progress.advance())
     };
-    match options.threads {
-        Some(threads) => rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.max(1))
-            .build()
-            .map_err(|e| Error::Option {
-                option: "--threads",
-                message: e.to_string(),
-            })?
-            .install(run)?,
-        None => run()?,
+    if method.needs_images() {
+        // Image methods parallelise inside an episode (decoding, batched inference) and may
+        // block while they wait for that work; running them on a pool worker could starve
+        // the pool they wait for. Episodes go one after another on this thread instead.
+        todo.iter().try_for_each(one)?;
+    } else {
+        annotate_parallel(&todo, options.threads, &failed, &one)?;
     }
 
     // Combine, in episode order, through the one writer every path uses.
@@ -450,6 +437,38 @@ pub fn annotate(
         options.shard,
         resumed.len(),
     ))
+}
+
+/// Episodes in parallel (rayon; a pool of `threads` if given); stops at the first error.
+fn annotate_parallel(
+    todo: &[i64],
+    threads: Option<usize>,
+    failed: &AtomicBool,
+    one: &(dyn Fn(&i64) -> Result<()> + Sync),
+) -> Result<()> {
+    let run = || {
+        todo.par_iter().try_for_each(|episode| {
+            if failed.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let result = one(episode);
+            if result.is_err() {
+                failed.store(true, Ordering::Relaxed);
+            }
+            result
+        })
+    };
+    match threads {
+        Some(threads) => rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| Error::Option {
+                option: "--threads",
+                message: e.to_string(),
+            })?
+            .install(run),
+        None => run(),
+    }
 }
 
 fn meta_of(settings: &Settings) -> AnnotationMeta {
@@ -814,6 +833,114 @@ mod tests {
         };
         assert_eq!(Shard::from_dir_name(&s.dir_name()), Some(s));
         assert_eq!(Shard::from_dir_name("shard-00003-of-00003"), None);
+    }
+
+    /// An image method that waits for rayon work it spawns from another thread, like the
+    /// ONNX pointer's decode-ahead pipeline.
+    struct Blocking;
+
+    impl PointMethod for Blocking {
+        fn name(&self) -> &str {
+            "blocking"
+        }
+        fn needs_images(&self) -> bool {
+            true
+        }
+        fn points(&self, episode: &EpisodeInput<'_>) -> Result<Vec<crate::method::FramePoint>> {
+            let n = episode.steps.len();
+            let sizes = std::thread::scope(|scope| {
+                let (tx, rx) = std::sync::mpsc::sync_channel(1);
+                scope.spawn(move || {
+                    let sizes: Vec<usize> = (0..n)
+                        .into_par_iter()
+                        .map(|i| episode.image(i).map_or(0, |im| im.bytes.len()))
+                        .collect();
+                    let _ = tx.send(sizes);
+                });
+                rx.recv().unwrap_or_default()
+            });
+            Ok(sizes
+                .iter()
+                .map(|size| {
+                    if *size > 0 {
+                        crate::method::FramePoint::found([1.0, 2.0], 1.0)
+                    } else {
+                        crate::method::FramePoint::missing()
+                    }
+                })
+                .collect())
+        }
+    }
+
+    #[test]
+    fn image_methods_that_block_on_rayon_finish_and_get_images() {
+        use tracekit_schema::{
+            DatasetMeta, DatasetWriter, EncodedImage, Episode, Step, WriterOptions,
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let cameras = vec![
+            CameraMeta {
+                name: "wrist".into(),
+                role: CameraRole::Wrist,
+                width: 8,
+                height: 8,
+                encoding: "png".into(),
+                calibration: None,
+            },
+            CameraMeta {
+                name: "third_view".into(),
+                role: CameraRole::ThirdView,
+                width: 8,
+                height: 8,
+                encoding: "png".into(),
+                calibration: None,
+            },
+        ];
+        let mut writer = DatasetWriter::create(
+            tmp.path(),
+            DatasetMeta::new(30.0, cameras),
+            WriterOptions::new(),
+        )
+        .unwrap();
+        for e in 0..6 {
+            let steps = (0..10)
+                .map(|i| Step {
+                    timestamp: i as f64 / 30.0,
+                    time_ns: i,
+                    images: vec![
+                        EncodedImage {
+                            bytes: vec![],
+                            path: Some("w.png".into()),
+                        },
+                        EncodedImage {
+                            bytes: vec![7; 5],
+                            path: None,
+                        },
+                    ],
+                    state: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                    action: [0.0; 7],
+                    joints: None,
+                })
+                .collect();
+            let episode = Episode {
+                task: "t".into(),
+                group: String::new(),
+                success: true,
+                source: format!("s{e}"),
+                start_time_ns: 0,
+                steps,
+            };
+            writer.write_episode(&episode).unwrap();
+        }
+        writer.finish().unwrap();
+        let reader = DatasetReader::open(tmp.path()).unwrap();
+        let summary = annotate(&reader, &Blocking, &StageOptions::new(), &()).unwrap();
+        assert_eq!(summary.episodes, 6);
+        assert_eq!(summary.camera, "third_view");
+        assert_eq!(
+            summary.valid_frames, 60,
+            "every frame got its third-view image"
+        );
     }
 
     #[test]
