@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use tracekit_trainer::batch::{SequencePlan, SequenceShape};
+use tracekit_trainer::batch::SequencePlan;
 use tracekit_trainer::data::{EpisodeData, TrainingData};
 use tracekit_trainer::manifest::{Normaliser, Split};
 use tracekit_trainer::rng::Rng;
@@ -71,12 +71,10 @@ fn main() {
                 .map(|i| SequencePlan {
                     prompts: (1..=prompts).map(|p| (i + p * 6) % 36).collect(),
                     target: i,
+                    target_start: Some(0),
                 })
                 .collect();
-            let shape = SequenceShape {
-                steps_per_episode: opts.steps_per_episode,
-                chunk: 16,
-            };
+            let shape = opts.shape();
             let start = Instant::now();
             eval::evaluate(&trained.policy, &data, &plans, variant, shape).unwrap();
             println!(

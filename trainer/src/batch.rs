@@ -14,6 +14,8 @@ use crate::rng::Rng;
 pub struct SequencePlan {
     pub prompts: Vec<usize>,
     pub target: usize,
+    /// First cached frame of the target's window; `None`: drawn at random (training).
+    pub target_start: Option<usize>,
 }
 
 impl SequencePlan {
@@ -44,6 +46,10 @@ pub struct SequenceShape {
     pub steps_per_episode: usize,
     /// Actions per chunk.
     pub chunk: usize,
+    /// Probability of zeroing an image-patch token of a training sequence.
+    pub patch_dropout: f64,
+    /// Cached frames between consecutive target steps.
+    pub target_stride: usize,
 }
 
 /// Model inputs and loss targets of a batch of sequences.
@@ -91,6 +97,28 @@ pub fn pick_frames(feature_frames: &[usize], count: usize, rng: Option<&mut Rng>
         .collect()
 }
 
+/// The target's window: `count` consecutive cached frames from `start` (or a random start),
+/// so that each target step follows the previous one closely, as at inference.
+pub fn window_frames(
+    feature_frames: &[usize],
+    count: usize,
+    stride: usize,
+    start: Option<usize>,
+    rng: Option<&mut Rng>,
+) -> Vec<usize> {
+    let m = feature_frames.len();
+    let stride = stride.max(1);
+    let last_start = m.saturating_sub((count - 1) * stride + 1);
+    let start = match (start, rng) {
+        (Some(s), _) => s.min(last_start),
+        (None, Some(r)) => r.below(last_start + 1),
+        (None, None) => 0,
+    };
+    (0..count)
+        .map(|i| feature_frames[(start + i * stride).min(m - 1)])
+        .collect()
+}
+
 /// Build the batch for `plans`.
 pub fn build_batch(
     data: &TrainingData,
@@ -103,6 +131,7 @@ pub fn build_batch(
 ) -> Result<Batch> {
     let b = plans.len();
     let per_episode = shape.steps_per_episode;
+    let patch_dropout = shape.patch_dropout;
     let episodes_per_seq = plans.first().map_or(1, |p| p.prompts.len() + 1);
     let s = episodes_per_seq * per_episode;
     let n = b * s;
@@ -142,12 +171,35 @@ pub fn build_batch(
         for (ei, episode) in plan.episodes().enumerate() {
             let ep = &data.episodes[episode];
             let target = ei + 1 == episodes_per_seq;
-            let frames = pick_frames(&ep.feature_frames, per_episode, rng.as_deref_mut());
+            let frames = if target {
+                window_frames(
+                    &ep.feature_frames,
+                    per_episode,
+                    shape.target_stride,
+                    plan.target_start,
+                    rng.as_deref_mut(),
+                )
+            } else {
+                pick_frames(&ep.feature_frames, per_episode, rng.as_deref_mut())
+            };
             for (j, &f) in frames.iter().enumerate() {
                 let row = bi * s + ei * per_episode + j;
                 frames_out.push((episode, f));
                 let slot = data.feature_slot(episode, f);
+                let start = features.len();
                 features.extend_from_slice(&ep.features[slot * ftok..(slot + 1) * ftok]);
+                // Training only: drop whole image-patch tokens, so that the policy cannot
+                // memorise episodes by their scenes.
+                if target_input == TargetTraceInput::RandomMask
+                    && patch_dropout > 0.0
+                    && let Some(r) = rng.as_deref_mut()
+                {
+                    for patch in features[start..].chunks_exact_mut(data.feature_dim) {
+                        if r.uniform() < patch_dropout {
+                            patch.fill(0.0);
+                        }
+                    }
+                }
                 state.extend_from_slice(&ep.state[f * STATE_DIM..(f + 1) * STATE_DIM]);
                 action.extend_from_slice(&ep.action[f * ACTION_DIM..(f + 1) * ACTION_DIM]);
                 let trace = &ep.trace[f * k2..(f + 1) * k2];
@@ -234,6 +286,8 @@ mod tests {
     const SHAPE: SequenceShape = SequenceShape {
         steps_per_episode: 10,
         chunk: 16,
+        patch_dropout: 0.0,
+        target_stride: 1,
     };
 
     fn plans() -> Vec<SequencePlan> {
@@ -241,10 +295,12 @@ mod tests {
             SequencePlan {
                 prompts: vec![0, 1],
                 target: 2,
+                target_start: None,
             },
             SequencePlan {
                 prompts: vec![3, 5],
                 target: 4,
+                target_start: Some(3),
             },
         ]
     }
@@ -353,6 +409,27 @@ mod tests {
         let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
         assert!((mean - 0.5).abs() < 0.06, "ratio ~ U[0,1], mean {mean}");
         assert!(ratios.iter().any(|&r| r < 0.1) && ratios.iter().any(|&r| r > 0.9));
+    }
+
+    #[test]
+    fn target_windows_are_consecutive_and_prompts_span_the_episode() {
+        let frames: Vec<usize> = (0..64).map(|i| i * 2).collect();
+        let w = window_frames(&frames, 12, 1, Some(5), None);
+        assert_eq!(w, (5..17).map(|i| i * 2).collect::<Vec<_>>());
+        let w = window_frames(&frames, 12, 2, Some(100), None);
+        assert_eq!(w.len(), 12);
+        assert_eq!(
+            *w.last().unwrap(),
+            126,
+            "a late start is clamped into the episode"
+        );
+        let mut rng = Rng::new(3);
+        for _ in 0..50 {
+            let w = window_frames(&frames, 12, 2, None, Some(&mut rng));
+            assert!(w.windows(2).all(|p| p[1] == p[0] + 4));
+        }
+        let p = pick_frames(&frames, 12, None);
+        assert!(p[0] < 12 && *p.last().unwrap() > 114, "{p:?}");
     }
 
     #[test]

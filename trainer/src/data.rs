@@ -15,7 +15,9 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use rayon::prelude::*;
 
 use crate::encoder::PatchEncoder;
-use crate::manifest::{Manifest, ManifestShard, Normaliser, Split, Stats};
+use tracekit_schema::shards::ShardRecord;
+
+use crate::manifest::{Manifest, Normaliser, Split, Stats, normaliser};
 use crate::{Error, Result};
 
 pub const STATE_DIM: usize = 8;
@@ -135,17 +137,29 @@ fn load(dir: &Path, options: &LoadOptions) -> Result<TrainingData> {
     let manifest = Manifest::load(dir)?;
     let stats = Stats::load(dir)?;
     let k = manifest.k;
-    let state_norm = stats.normaliser("observation.state", STATE_DIM)?;
-    let action_norm = stats.normaliser("action", ACTION_DIM)?;
-    let trace_norm = stats.normaliser("trace_norm", 2 * k)?;
+    if k == 0 {
+        return Err(Error::Manifest {
+            path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
+            message: "the shards were exported without traces (k = 0); annotate the dataset and export again".into(),
+        });
+    }
+    if manifest.cameras.is_empty() {
+        return Err(Error::Manifest {
+            path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
+            message: "no cameras listed".into(),
+        });
+    }
+    let state_norm = normaliser(&stats, dir, "observation.state", STATE_DIM)?;
+    let action_norm = normaliser(&stats, dir, "action", ACTION_DIM)?;
+    let trace_norm = normaliser(&stats, dir, "trace_norm", 2 * k)?;
     // One frozen encoder per camera: the wrist view is encoded more coarsely.
     let encoders: Vec<PatchEncoder> = manifest
         .cameras
         .iter()
         .enumerate()
-        .map(|(i, name)| {
+        .map(|(i, camera)| {
             let seed = options.encoder_seed + i as u64;
-            if name == "wrist" {
+            if camera.role == "wrist" {
                 PatchEncoder::coarse(options.feature_dim, seed)
             } else {
                 PatchEncoder::new(options.feature_dim, seed)
@@ -178,11 +192,10 @@ fn load(dir: &Path, options: &LoadOptions) -> Result<TrainingData> {
         "loaded training shards from {}",
         dir.display()
     );
-    let third = manifest
-        .cameras
-        .iter()
-        .position(|c| c == "third_view")
-        .unwrap_or(0);
+    let trace_camera = manifest
+        .trace_camera()
+        .or_else(|| manifest.cameras.iter().find(|c| c.role == "third_view"))
+        .map(|c| (c.width, c.height));
     Ok(TrainingData {
         source: dir.to_path_buf(),
         k,
@@ -195,7 +208,7 @@ fn load(dir: &Path, options: &LoadOptions) -> Result<TrainingData> {
             .map(|t| (t.task_index, t.task.clone()))
             .collect(),
         trace_normaliser: trace_norm,
-        trace_image_size: manifest.image_sizes.get(third).copied().flatten(),
+        trace_image_size: trace_camera,
     })
 }
 
@@ -255,7 +268,7 @@ fn read_columns(path: &Path, manifest: &Manifest) -> Result<Columns> {
     let image_columns: Vec<String> = manifest
         .cameras
         .iter()
-        .map(|c| format!("observation.images.{c}"))
+        .map(|c| format!("observation.images.{}", c.name))
         .collect();
     let mut wanted: Vec<String> = [
         "episode_index",
@@ -359,7 +372,7 @@ fn image_bytes(array: &ArrayRef, row: usize) -> Option<&[u8]> {
 
 fn load_shard(
     dir: &Path,
-    shard: &ManifestShard,
+    shard: &ShardRecord,
     manifest: &Manifest,
     options: &LoadOptions,
     encoders: &[PatchEncoder],
@@ -367,9 +380,9 @@ fn load_shard(
     let path = dir.join(&shard.file);
     let cols = read_columns(&path, manifest)?;
     let rows = cols.episode.len();
-    if rows != shard.rows {
+    if rows as u64 != shard.rows {
         return Err(Error::Manifest {
-            path: dir.join("manifest.json"),
+            path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
             message: format!(
                 "shard {} has {rows} rows, the manifest says {}",
                 shard.file, shard.rows
@@ -395,7 +408,14 @@ fn load_shard(
         if ep.row_count == 0 {
             return Err(bad("has no steps".into()));
         }
-        let range = ep.row_start..ep.row_start + ep.row_count;
+        let (row_start, row_count) = (ep.row_start as usize, ep.row_count as usize);
+        if row_start + row_count > rows {
+            return Err(bad(format!(
+                "rows {row_start}..{} lie outside the shard's {rows} rows",
+                row_start + row_count
+            )));
+        }
+        let range = row_start..row_start + row_count;
         if let Some(r) = range
             .clone()
             .find(|&r| cols.episode.is_null(r) || cols.episode.value(r) != ep.episode_index)
@@ -405,23 +425,22 @@ fn load_shard(
                 (!cols.episode.is_null(r)).then(|| cols.episode.value(r))
             )));
         }
-        let state = cols.state.values()[ep.row_start * STATE_DIM..range.end * STATE_DIM].to_vec();
-        let action =
-            cols.action.values()[ep.row_start * ACTION_DIM..range.end * ACTION_DIM].to_vec();
+        let state = cols.state.values()[row_start * STATE_DIM..range.end * STATE_DIM].to_vec();
+        let action = cols.action.values()[row_start * ACTION_DIM..range.end * ACTION_DIM].to_vec();
         if let Some(i) = state.iter().position(|v| !v.is_finite()) {
             return Err(bad(format!(
                 "observation.state is not finite at row {}",
-                ep.row_start + i / STATE_DIM
+                row_start + i / STATE_DIM
             )));
         }
         if let Some(i) = action.iter().position(|v| !v.is_finite()) {
             return Err(bad(format!(
                 "action is not finite at row {}",
-                ep.row_start + i / ACTION_DIM
+                row_start + i / ACTION_DIM
             )));
         }
-        let mut trace = Vec::with_capacity(ep.row_count * 2 * k);
-        let mut trace_valid = Vec::with_capacity(ep.row_count * k);
+        let mut trace = Vec::with_capacity(row_count * 2 * k);
+        let mut trace_valid = Vec::with_capacity(row_count * k);
         for r in range.clone() {
             let row_ok = !cols.trace.is_null(r) && !cols.valid.is_null(r);
             for p in 0..k {
@@ -437,17 +456,17 @@ fn load_shard(
                 trace_valid.push(v);
             }
         }
-        let feature_frames = spaced_frames(ep.row_count, options.frames_per_episode);
+        let feature_frames = spaced_frames(row_count, options.frames_per_episode);
         for (i, &f) in feature_frames.iter().enumerate() {
             for cam in 0..manifest.cameras.len() {
-                jobs.push((slot, i, cam, ep.row_start + f, ep.episode_index, f));
+                jobs.push((slot, i, cam, row_start + f, ep.episode_index, f));
             }
         }
         episodes.push(EpisodeData {
             episode_index: ep.episode_index,
             task_index: ep.task_index,
             split: shard.split,
-            len: ep.row_count,
+            len: row_count,
             state,
             action,
             trace,
@@ -471,7 +490,7 @@ fn load_shard(
                 path: path.clone(),
                 episode,
                 frame: frame as i64,
-                camera: manifest.cameras[cam].clone(),
+                camera: manifest.cameras[cam].name.clone(),
                 message,
             };
             let bytes =

@@ -11,12 +11,6 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: not valid JSON for this file: {source}")]
-    Json {
-        path: PathBuf,
-        #[source]
-        source: serde_json::Error,
-    },
     #[error("{path}: {message}")]
     Manifest { path: PathBuf, message: String },
     #[error("{path}: {message}")]
@@ -63,6 +57,8 @@ pub enum Error {
     Checkpoint { path: PathBuf, message: String },
     #[error("the loss became {value} at step {step}: training diverged")]
     Diverged { step: usize, value: f32 },
+    #[error(transparent)]
+    Schema(#[from] tracekit_schema::Error),
     #[error("tensor computation failed: {0}")]
     Tensor(#[from] candle_core::Error),
 }

@@ -206,7 +206,7 @@ fn stats_of(rows: &[Vec<f32>]) -> serde_json::Value {
                 .fold(f64::NEG_INFINITY, f64::max)
         })
         .collect();
-    serde_json::json!({"count": rows.len(), "mean": mean, "std": std, "min": min, "max": max, "q01": min, "q99": max})
+    serde_json::json!({"count": vec![rows.len(); dim], "mean": mean, "std": std, "min": min, "max": max, "q01": min, "q99": max})
 }
 
 /// Write the episodes as a shard directory.
@@ -291,16 +291,24 @@ pub fn write(dir: &Path, eps: &[FixtureEpisode], tasks: usize) {
         let mut w = ArrowWriter::try_new(f, batch.schema(), None).unwrap();
         w.write(&batch).unwrap();
         w.close().unwrap();
-        shards.push(
-            serde_json::json!({"file": file, "split": split, "rows": row, "episodes": entries}),
-        );
+        let bytes = std::fs::metadata(dir.join(&file)).unwrap().len();
+        shards.push(serde_json::json!({"file": file, "split": split, "rows": row, "bytes": bytes, "episodes": entries}));
     }
     let task_list: Vec<serde_json::Value> = (0..tasks)
-        .map(|t| serde_json::json!({"task_index": t, "task": format!("go to goal {t}")}))
+        .map(|t| {
+            let unseen = eps.iter().any(|e| e.task_index == t as i64 && e.split == "unseen");
+            serde_json::json!({"task_index": t, "task": format!("go to goal {t}"), "group": "table", "unseen": unseen})
+        })
         .collect();
     let manifest = serde_json::json!({
-        "format": "tracekit-shards", "version": 1, "k": K,
-        "cameras": [{"name": "third_view", "width": W, "height": H}, {"name": "wrist", "width": W, "height": H}],
+        "format": "tracekit-shards", "version": 1, "k": K, "trace_camera": "third_view", "fps": 30.0,
+        "cameras": [
+            {"name": "third_view", "role": "third_view", "width": W, "height": H, "encoding": "jpeg", "source_width": W, "source_height": H},
+            {"name": "wrist", "role": "wrist", "width": W, "height": H, "encoding": "jpeg", "source_width": W, "source_height": H},
+        ],
+        "state_names": ["ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw", "gripper"],
+        "action_names": ["d_x", "d_y", "d_z", "d_rx", "d_ry", "d_rz", "gripper_cmd"],
+        "source": "fixture", "split_seed": 0,
         "tasks": task_list, "shards": shards,
     });
     std::fs::write(

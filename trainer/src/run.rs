@@ -41,7 +41,7 @@ impl RunOptions {
             variants: vec![Variant::Ours],
             train: TrainOptions::new(),
             check: false,
-            frames_per_episode: 32,
+            frames_per_episode: 64,
         }
     }
     /// The variants to train and evaluate (`ours-dropout` shares `ours`' training).
@@ -181,11 +181,23 @@ pub fn pools(data: &TrainingData, prompts: usize) -> Pools {
     }
 }
 
+/// Window starts that tile an episode's cached frames.
+fn windows(data: &TrainingData, episode: usize, steps: usize, stride: usize) -> Vec<usize> {
+    let m = data.episodes[episode].feature_frames.len();
+    let span = (steps.max(1) - 1) * stride.max(1) + 1;
+    let mut starts: Vec<usize> = (0..m.div_ceil(span))
+        .map(|w| (w * span).min(m.saturating_sub(span)))
+        .collect();
+    starts.dedup();
+    starts
+}
+
 /// Held-out targets with prompts from the training episodes of the same task.
 pub fn held_out_plans(
     data: &TrainingData,
     pools: &Pools,
     prompts: usize,
+    (steps, stride): (usize, usize),
     seed: u64,
 ) -> Vec<SequencePlan> {
     let by_task = group_by_task(data, &pools.train);
@@ -195,12 +207,18 @@ pub fn held_out_plans(
         if let Some(eps) = by_task.get(&data.episodes[target].task_index)
             && eps.len() >= prompts
         {
-            let prompts = rng
+            let prompts: Vec<usize> = rng
                 .choose(eps.len(), prompts)
                 .into_iter()
                 .map(|i| eps[i])
                 .collect();
-            plans.push(SequencePlan { prompts, target });
+            for start in windows(data, target, steps, stride) {
+                plans.push(SequencePlan {
+                    prompts: prompts.clone(),
+                    target,
+                    target_start: Some(start),
+                });
+            }
         }
     }
     plans
@@ -212,6 +230,7 @@ pub fn unseen_plans(
     data: &TrainingData,
     pools: &Pools,
     prompts: usize,
+    (steps, stride): (usize, usize),
     seed: u64,
 ) -> (Vec<SequencePlan>, Vec<SequencePlan>) {
     let unseen = group_by_task(data, &pools.unseen);
@@ -237,18 +256,28 @@ pub fn unseen_plans(
                 .filter(|&(j, _)| j != i)
                 .map(|(_, &e)| e)
                 .collect();
-            let p = rng
+            let p: Vec<usize> = rng
                 .choose(others.len(), prompts)
                 .into_iter()
                 .map(|j| others[j])
                 .collect();
-            let q = rng
+            let q: Vec<usize> = rng
                 .choose(other.len(), prompts)
                 .into_iter()
                 .map(|j| other[j])
                 .collect();
-            right.push(SequencePlan { prompts: p, target });
-            wrong.push(SequencePlan { prompts: q, target });
+            for start in windows(data, target, steps, stride) {
+                right.push(SequencePlan {
+                    prompts: p.clone(),
+                    target,
+                    target_start: Some(start),
+                });
+                wrong.push(SequencePlan {
+                    prompts: q.clone(),
+                    target,
+                    target_start: Some(start),
+                });
+            }
         }
     }
     (right, wrong)
@@ -336,8 +365,9 @@ pub fn run(
     let load_secs = start.elapsed().as_secs_f64();
     let prompts = options.train.prompts;
     let pools = pools(&data, prompts);
-    let held = held_out_plans(&data, &pools, prompts, options.train.seed ^ 0xe7a1);
-    let (right, wrong) = unseen_plans(&data, &pools, prompts, options.train.seed ^ 0x0115);
+    let window = (options.train.steps_per_episode, options.train.target_stride);
+    let held = held_out_plans(&data, &pools, prompts, window, options.train.seed ^ 0xe7a1);
+    let (right, wrong) = unseen_plans(&data, &pools, prompts, window, options.train.seed ^ 0x0115);
     if options.check {
         if held.is_empty() {
             return Err(Error::NotEnoughData {

@@ -33,6 +33,10 @@ pub struct TrainOptions {
     pub seed: u64,
     pub d_model: usize,
     pub layers: usize,
+    /// Probability of dropping an image-patch token in training sequences.
+    pub patch_dropout: f64,
+    /// Cached frames between consecutive steps of a target window.
+    pub target_stride: usize,
 }
 
 impl Default for TrainOptions {
@@ -55,6 +59,8 @@ impl TrainOptions {
             seed: 0,
             d_model: 64,
             layers: 3,
+            patch_dropout: 0.0,
+            target_stride: 2,
         }
     }
     pub fn variant(mut self, v: Variant) -> Self {
@@ -93,11 +99,21 @@ impl TrainOptions {
         self.layers = n;
         self
     }
+    pub fn target_stride(mut self, n: usize) -> Self {
+        self.target_stride = n.max(1);
+        self
+    }
+    pub fn patch_dropout(mut self, p: f64) -> Self {
+        self.patch_dropout = p.clamp(0.0, 1.0);
+        self
+    }
 
     pub fn shape(&self) -> SequenceShape {
         SequenceShape {
             steps_per_episode: self.steps_per_episode,
             chunk: self.chunk,
+            patch_dropout: self.patch_dropout,
+            target_stride: self.target_stride,
         }
     }
 
@@ -214,7 +230,11 @@ impl SequenceSampler {
         let mut it = picked.into_iter().map(|i| eps[i]);
         let prompts: Vec<usize> = it.by_ref().take(self.prompts).collect();
         let target = it.next().unwrap_or(eps[0]);
-        SequencePlan { prompts, target }
+        SequencePlan {
+            prompts,
+            target,
+            target_start: None,
+        }
     }
 }
 
@@ -325,10 +345,13 @@ mod tests {
         let shape = SequenceShape {
             steps_per_episode: 6,
             chunk: 16,
+            patch_dropout: 0.0,
+            target_stride: 1,
         };
         let plans = vec![SequencePlan {
             prompts: vec![0],
             target: 1,
+            target_start: Some(0),
         }];
         let batch = build_batch(
             &data,
@@ -383,6 +406,7 @@ mod tests {
         let plans = vec![SequencePlan {
             prompts: vec![0],
             target: 1,
+            target_start: Some(0),
         }];
         let batch = build_batch(
             &data,
