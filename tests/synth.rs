@@ -9,7 +9,7 @@ use crate::common;
 
 /// Synthesises into `dir` with extra arguments; panics with stderr on failure.
 fn synth(dir: &Path, args: &[&str]) {
-    let mut all = vec!["synth", "--out", dir.to_str().unwrap()];
+    let mut all = vec!["synth", "--out", dir.to_str().expect("UTF-8 path")];
     all.extend_from_slice(args);
     let out = common::run(&all);
     assert!(
@@ -20,7 +20,8 @@ fn synth(dir: &Path, args: &[&str]) {
 }
 
 fn scenes(dir: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("scenes.json")).unwrap()).unwrap()
+    let text = std::fs::read_to_string(dir.join("scenes.json")).expect("scenes.json");
+    serde_json::from_str(&text).expect("scenes.json is JSON")
 }
 
 /// Reads every MCAP of `dir` with `mcap` + `mcap-ros2-support`: per file, topic -> (type,
