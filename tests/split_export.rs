@@ -2,6 +2,9 @@
 //! `tracekit export` (shards, manifest row ranges, traces, stats against pyarrow, resize,
 //! LeRobot v3.0 against a real sample, MolmoAct traces, atomic output).
 
+// Test helpers outside #[test] functions unwrap too: a failure is a test failure.
+#![allow(clippy::unwrap_used)]
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::path::{Path, PathBuf};

@@ -111,7 +111,7 @@ pub fn parse_size(text: &str) -> anyhow::Result<u64> {
         other => bail!("--shard-size {text:?}: unknown unit {other:?} (use B, KB, MB, GB)"),
     };
     let bytes = value * scale;
-    if !(bytes >= 1.0) {
+    if bytes.is_nan() || bytes < 1.0 {
         bail!("--shard-size {text:?}: must be at least one byte");
     }
     Ok(bytes as u64)
@@ -573,8 +573,8 @@ fn shard_batch(
             columns.push(fixed_list(Int32Array::from(d.molmoact_trace()), 2 * k));
         }
     }
-    Ok(RecordBatch::try_new(schema.clone(), columns)
-        .with_context(|| format!("building the rows of episode {}", d.episode_index))?)
+    RecordBatch::try_new(schema.clone(), columns)
+        .with_context(|| format!("building the rows of episode {}", d.episode_index))
 }
 
 /// Running statistics of one feature.
@@ -624,7 +624,7 @@ impl StatsAccumulator {
         if sample.len() < QUANTILE_SAMPLE {
             sample.push(v);
         } else {
-            let j = (u128::from(self.rng.next_u64()) * u128::from(self.count[c]) >> 64) as usize;
+            let j = ((u128::from(self.rng.next_u64()) * u128::from(self.count[c])) >> 64) as usize;
             if j < QUANTILE_SAMPLE {
                 sample[j] = v;
             }
