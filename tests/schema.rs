@@ -85,7 +85,7 @@ fn episode(n: usize, seed: u32, task: &str) -> Episode {
     Episode {
         task: task.into(),
         group: "table".into(),
-        success: seed % 2 == 0,
+        success: seed.is_multiple_of(2),
         source: format!("rec_{seed}.mcap"),
         start_time_ns: 1_000_000_000,
         steps,

@@ -1,6 +1,9 @@
 //! End-to-end tests of the `tracekit` CLI and the crates, on real and synthetic recordings.
 //! One test binary, one module per topic.
 
+// All of this crate is test code: helpers outside `#[test]` functions may unwrap too.
+#![allow(clippy::unwrap_used, clippy::type_complexity)]
+
 mod common;
 
 mod annotate;

@@ -33,12 +33,10 @@ fn jpeg(width: u32, height: u32, shade: u8) -> Vec<u8> {
 
 /// The annotated gripper pixel of a frame; `None` on every frame f with f % 7 == 3.
 fn gripper_px(episode: i64, frame: i64) -> Option<[f32; 2]> {
-    (frame % 7 != 3).then(|| {
-        [
-            10.0 + 2.0 * frame as f32 + episode as f32,
-            20.0 + 0.5 * frame as f32,
-        ]
-    })
+    (frame % 7 != 3).then_some([
+        10.0 + 2.0 * frame as f32 + episode as f32,
+        20.0 + 0.5 * frame as f32,
+    ])
 }
 
 /// The trace frames of step t of an episode of length T (DESIGN.md).

@@ -3,17 +3,17 @@
 //! state and delta-pose actions, filters no-ops and failed demos, and writes a tracekit
 //! dataset through `tracekit-schema`.
 
-pub mod error;
-pub mod messages;
-pub mod cdr;
-pub mod mcap;
-pub mod inspect;
-pub mod profile;
 pub mod align;
+pub mod cdr;
 pub mod episode;
+pub mod error;
+pub mod hdf5;
+pub mod inspect;
+pub mod mcap;
+pub mod messages;
+pub mod mjcf;
 pub mod pipeline;
-pub mod write;
+pub mod profile;
 pub mod python;
 pub mod rosbag;
-pub mod mjcf;
-pub mod hdf5;
+pub mod write;

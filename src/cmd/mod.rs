@@ -11,8 +11,6 @@ pub mod train;
 pub mod validate;
 pub mod view;
 
-use std::process::ExitCode;
-
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Log to stderr; `-v` raises the level, `RUST_LOG` overrides it.
@@ -51,11 +49,4 @@ pub fn progress(len: u64, what: &str, hidden: bool) -> ProgressBar {
 #[allow(clippy::print_stdout)]
 pub fn say(line: impl std::fmt::Display) {
     println!("{line}");
-}
-
-/// Exit code and message for a subcommand that a later release implements.
-#[allow(clippy::print_stderr)]
-pub fn not_implemented(name: &str) -> anyhow::Result<ExitCode> {
-    eprintln!("tracekit {name}: not implemented yet");
-    Ok(ExitCode::from(2))
 }
