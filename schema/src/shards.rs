@@ -547,6 +547,129 @@ pub fn shard_file(split: SplitName, n: usize) -> String {
     format!("{}/shard-{n:05}.parquet", split.as_str())
 }
 
+/// Values kept per component for the exact quantiles; beyond, a seeded reservoir sample.
+pub const QUANTILE_SAMPLE: usize = 1 << 20;
+
+/// Running statistics of one feature.
+pub struct StatsAccumulator {
+    count: Vec<u64>,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+    min: Vec<f64>,
+    max: Vec<f64>,
+    sample: Vec<Vec<f32>>,
+    rng: SplitRng,
+}
+
+impl StatsAccumulator {
+    pub fn new(components: usize) -> Self {
+        StatsAccumulator {
+            count: vec![0; components],
+            mean: vec![0.0; components],
+            m2: vec![0.0; components],
+            min: vec![f64::INFINITY; components],
+            max: vec![f64::NEG_INFINITY; components],
+            sample: vec![Vec::new(); components],
+            rng: SplitRng::new(0, components as u64),
+        }
+    }
+
+    /// Adds row-major values; `valid(i)` says whether value `i` counts.
+    pub fn push_rows(&mut self, values: &[f32], valid: impl Fn(usize) -> bool) {
+        let c = self.count.len();
+        for (i, v) in values.iter().enumerate() {
+            if valid(i) && v.is_finite() {
+                self.push(i % c, *v);
+            }
+        }
+    }
+
+    fn push(&mut self, c: usize, v: f32) {
+        let x = f64::from(v);
+        self.count[c] += 1;
+        let n = self.count[c] as f64;
+        let delta = x - self.mean[c];
+        self.mean[c] += delta / n;
+        self.m2[c] += delta * (x - self.mean[c]);
+        self.min[c] = self.min[c].min(x);
+        self.max[c] = self.max[c].max(x);
+        let sample = &mut self.sample[c];
+        if sample.len() < QUANTILE_SAMPLE {
+            sample.push(v);
+        } else {
+            let j = ((u128::from(self.rng.next_u64()) * u128::from(self.count[c])) >> 64) as usize;
+            if j < QUANTILE_SAMPLE {
+                sample[j] = v;
+            }
+        }
+    }
+
+    /// Count, mean, std, min, max and the quantiles `qs` (outer index: quantile) per component.
+    pub fn moments(mut self, qs: &[f64]) -> Moments {
+        let c = self.count.len();
+        let mut quantiles = vec![Vec::with_capacity(c); qs.len()];
+        for s in &mut self.sample {
+            s.sort_unstable_by(f32::total_cmp);
+            for (out, q) in quantiles.iter_mut().zip(qs) {
+                out.push(quantile(s, *q));
+            }
+        }
+        let empty = |v: f64, n: u64| if n == 0 { f64::NAN } else { v };
+        Moments {
+            std: (0..c)
+                .map(|i| {
+                    empty(
+                        (self.m2[i] / self.count[i].max(1) as f64).sqrt(),
+                        self.count[i],
+                    )
+                })
+                .collect(),
+            mean: (0..c).map(|i| empty(self.mean[i], self.count[i])).collect(),
+            min: (0..c).map(|i| empty(self.min[i], self.count[i])).collect(),
+            max: (0..c).map(|i| empty(self.max[i], self.count[i])).collect(),
+            count: self.count,
+            quantiles,
+        }
+    }
+
+    pub fn finish(self) -> FeatureStats {
+        let mut m = self.moments(&[0.01, 0.99]);
+        let q99 = m.quantiles.pop().unwrap_or_default();
+        let q01 = m.quantiles.pop().unwrap_or_default();
+        FeatureStats {
+            count: m.count,
+            mean: m.mean,
+            std: m.std,
+            min: m.min,
+            max: m.max,
+            q01,
+            q99,
+        }
+    }
+}
+
+/// What [`StatsAccumulator::moments`] gives.
+pub struct Moments {
+    pub count: Vec<u64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+    pub quantiles: Vec<Vec<f64>>,
+}
+
+/// numpy's default (linear) quantile of sorted values; NaN when empty.
+pub fn quantile(sorted: &[f32], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    let (a, b) = (f64::from(sorted[lo]), f64::from(sorted[hi]));
+    a + (b - a) * (pos - lo as f64)
+}
+
 /// JPEG quality of images re-encoded by [`crop_resize`].
 pub const JPEG_QUALITY: u8 = 92;
 

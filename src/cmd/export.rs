@@ -28,9 +28,9 @@ use rayon::prelude::*;
 use tracekit_schema::annotations::{Annotations, EpisodeTraces};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::{
-    FeatureStats, MANIFEST_JSON, Manifest, ManifestTask, SHARDS_FORMAT, SHARDS_VERSION, STATS_JSON,
-    ShardCamera, ShardEpisode, ShardRecord, SplitName, SplitRng, Splits, Stats, crop_resize,
-    shard_file, shard_schema,
+    MANIFEST_JSON, Manifest, ManifestTask, SHARDS_FORMAT, SHARDS_VERSION, STATS_JSON, ShardCamera,
+    ShardEpisode, ShardRecord, SplitName, Splits, Stats, StatsAccumulator, crop_resize, shard_file,
+    shard_schema,
 };
 use tracekit_schema::write::image_array;
 use tracekit_schema::{CameraRole, DatasetReader};
@@ -39,8 +39,6 @@ use tracekit_schema::{CameraRole, DatasetReader};
 const DEFAULT_SHARD_SIZE: &str = "256MB";
 /// A row group is closed at an episode boundary once it holds this many bytes.
 const ROW_GROUP_BYTES: usize = 32 * 1024 * 1024;
-/// Values kept per component for the exact quantiles; beyond, a seeded reservoir sample.
-const QUANTILE_SAMPLE: usize = 1 << 20;
 /// MolmoAct's trace coordinates are integers in [0, MOLMOACT_BINS).
 pub const MOLMOACT_BINS: u32 = 256;
 /// Image size of a MolmoAct export without `--resize`.
@@ -577,126 +575,6 @@ fn shard_batch(
         .with_context(|| format!("building the rows of episode {}", d.episode_index))
 }
 
-/// Running statistics of one feature.
-pub struct StatsAccumulator {
-    count: Vec<u64>,
-    mean: Vec<f64>,
-    m2: Vec<f64>,
-    min: Vec<f64>,
-    max: Vec<f64>,
-    sample: Vec<Vec<f32>>,
-    rng: SplitRng,
-}
-
-impl StatsAccumulator {
-    pub fn new(components: usize) -> Self {
-        StatsAccumulator {
-            count: vec![0; components],
-            mean: vec![0.0; components],
-            m2: vec![0.0; components],
-            min: vec![f64::INFINITY; components],
-            max: vec![f64::NEG_INFINITY; components],
-            sample: vec![Vec::new(); components],
-            rng: SplitRng::new(0, components as u64),
-        }
-    }
-
-    /// Adds row-major values; `valid(i)` says whether value `i` counts.
-    pub fn push_rows(&mut self, values: &[f32], valid: impl Fn(usize) -> bool) {
-        let c = self.count.len();
-        for (i, v) in values.iter().enumerate() {
-            if valid(i) && v.is_finite() {
-                self.push(i % c, *v);
-            }
-        }
-    }
-
-    fn push(&mut self, c: usize, v: f32) {
-        let x = f64::from(v);
-        self.count[c] += 1;
-        let n = self.count[c] as f64;
-        let delta = x - self.mean[c];
-        self.mean[c] += delta / n;
-        self.m2[c] += delta * (x - self.mean[c]);
-        self.min[c] = self.min[c].min(x);
-        self.max[c] = self.max[c].max(x);
-        let sample = &mut self.sample[c];
-        if sample.len() < QUANTILE_SAMPLE {
-            sample.push(v);
-        } else {
-            let j = ((u128::from(self.rng.next_u64()) * u128::from(self.count[c])) >> 64) as usize;
-            if j < QUANTILE_SAMPLE {
-                sample[j] = v;
-            }
-        }
-    }
-
-    /// Count, mean, std, min, max and the quantiles `qs` (outer index: quantile) per component.
-    pub fn moments(mut self, qs: &[f64]) -> Moments {
-        let c = self.count.len();
-        let mut quantiles = vec![Vec::with_capacity(c); qs.len()];
-        for s in &mut self.sample {
-            s.sort_unstable_by(f32::total_cmp);
-            for (out, q) in quantiles.iter_mut().zip(qs) {
-                out.push(quantile(s, *q));
-            }
-        }
-        let empty = |v: f64, n: u64| if n == 0 { f64::NAN } else { v };
-        Moments {
-            std: (0..c)
-                .map(|i| {
-                    empty(
-                        (self.m2[i] / self.count[i].max(1) as f64).sqrt(),
-                        self.count[i],
-                    )
-                })
-                .collect(),
-            mean: (0..c).map(|i| empty(self.mean[i], self.count[i])).collect(),
-            min: (0..c).map(|i| empty(self.min[i], self.count[i])).collect(),
-            max: (0..c).map(|i| empty(self.max[i], self.count[i])).collect(),
-            count: self.count,
-            quantiles,
-        }
-    }
-
-    pub fn finish(self) -> FeatureStats {
-        let mut m = self.moments(&[0.01, 0.99]);
-        let q99 = m.quantiles.pop().unwrap_or_default();
-        let q01 = m.quantiles.pop().unwrap_or_default();
-        FeatureStats {
-            count: m.count,
-            mean: m.mean,
-            std: m.std,
-            min: m.min,
-            max: m.max,
-            q01,
-            q99,
-        }
-    }
-}
-
-/// What [`StatsAccumulator::moments`] gives.
-pub struct Moments {
-    pub count: Vec<u64>,
-    pub mean: Vec<f64>,
-    pub std: Vec<f64>,
-    pub min: Vec<f64>,
-    pub max: Vec<f64>,
-    pub quantiles: Vec<Vec<f64>>,
-}
-
-/// numpy's default (linear) quantile of sorted values; NaN when empty.
-pub fn quantile(sorted: &[f32], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let pos = q * (sorted.len() - 1) as f64;
-    let lo = pos.floor() as usize;
-    let hi = pos.ceil() as usize;
-    let (a, b) = (f64::from(sorted[lo]), f64::from(sorted[hi]));
-    a + (b - a) * (pos - lo as f64)
-}
-
 /// Statistics of the training episodes: state, action and (with traces) trace_px, trace_norm.
 pub struct TrainStats {
     state: StatsAccumulator,
@@ -1127,6 +1005,7 @@ pub fn export(args: &Args) -> anyhow::Result<Summary> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tracekit_schema::shards::quantile;
 
     #[test]
     fn sizes_parse() {

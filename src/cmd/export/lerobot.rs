@@ -32,7 +32,9 @@ use serde_json::{Value, json};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::SplitName;
 
-use super::{EpisodeData, Plan, StatsAccumulator, writer_properties};
+use tracekit_schema::shards::{Moments, StatsAccumulator};
+
+use super::{EpisodeData, Plan, writer_properties};
 
 pub const CODEBASE_VERSION: &str = "v3.0";
 pub const VISUAL_TRACE: &str = "observation.visual_trace";
@@ -106,7 +108,7 @@ struct EpisodeRow {
     file: i64,
     from: i64,
     to: i64,
-    stats: Vec<super::Moments>,
+    stats: Vec<Moments>,
 }
 
 fn data_file(index: usize) -> String {
@@ -565,7 +567,7 @@ impl LerobotWriter {
         }
     }
 
-    fn stats_json(&self, moments: &[super::Moments]) -> Value {
+    fn stats_json(&self, moments: &[Moments]) -> Value {
         let mut out = serde_json::Map::new();
         for (f, m) in self.features.iter().zip(moments) {
             let mut s = serde_json::Map::new();
@@ -601,7 +603,7 @@ impl LerobotWriter {
         self.write_episodes(&meta.join("episodes/chunk-000/file-000.parquet"))?;
         let qs: Vec<f64> = QUANTILES.iter().map(|q| q.1).collect();
         let train = std::mem::replace(&mut self.train_stats, FeatureSet { acc: Vec::new() });
-        let moments: Vec<super::Moments> = train.acc.into_iter().map(|a| a.moments(&qs)).collect();
+        let moments: Vec<Moments> = train.acc.into_iter().map(|a| a.moments(&qs)).collect();
         let stats = self.stats_json(&moments);
         write_json(&meta.join("stats.json"), &stats)?;
         let splits: serde_json::Map<String, Value> = self
