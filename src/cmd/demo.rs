@@ -19,14 +19,23 @@ pub struct Args {
     #[arg(long, default_value = "tracekit-demo")]
     pub out: PathBuf,
     /// Episodes to synthesise.
-    #[arg(long, default_value_t = 24)]
+    #[arg(long, default_value_t = 16)]
     pub episodes: usize,
-    /// Distinct tasks among them.
-    #[arg(long, default_value_t = 6)]
+    /// Distinct tasks among them (one is held out as unseen).
+    #[arg(long, default_value_t = 4)]
     pub tasks: usize,
     /// Seed of the synthetic recordings.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 5)]
     pub seed: u64,
+    /// Image size of the synthetic cameras, WIDTHxHEIGHT.
+    #[arg(long, default_value = "160x120")]
+    pub size: String,
+    /// Fraction of synthetic demos that fail (and that convert leaves out).
+    #[arg(long, default_value_t = 0.0)]
+    pub fail_rate: f64,
+    /// Optimiser steps of the training check.
+    #[arg(long, default_value_t = 200)]
+    pub train_steps: usize,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -114,7 +123,14 @@ fn stages(args: &Args) -> Vec<Stage> {
                     "--tasks",
                     &args.tasks.to_string(),
                 ]),
-                s(&["--seed", &args.seed.to_string(), "--fail-rate", "0.1"]),
+                s(&[
+                    "--seed",
+                    &args.seed.to_string(),
+                    "--size",
+                    &args.size,
+                    "--fail-rate",
+                    &args.fail_rate.to_string(),
+                ]),
             ]
             .concat(),
             needs: &[],
@@ -151,7 +167,12 @@ fn stages(args: &Args) -> Vec<Stage> {
         },
         Stage {
             name: "split",
-            args: [s(&["split"]), vec![arg(&data)], s(&["--unseen", "1"])].concat(),
+            args: [
+                s(&["split"]),
+                vec![arg(&data)],
+                s(&["--unseen", "1", "--val-episodes", "1", "--seed", "1"]),
+            ]
+            .concat(),
             needs: &["convert"],
             output: Some(data.join("splits.json")),
         },
@@ -181,7 +202,12 @@ fn stages(args: &Args) -> Vec<Stage> {
         },
         Stage {
             name: "train",
-            args: [s(&["train"]), vec![arg(&shards)], s(&["--check"])].concat(),
+            args: [
+                s(&["train"]),
+                vec![arg(&shards)],
+                s(&["--check", "--steps", &args.train_steps.to_string()]),
+            ]
+            .concat(),
             needs: &["export"],
             output: Some(shards.join("runs")),
         },
