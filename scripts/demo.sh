@@ -4,6 +4,6 @@
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 bash scripts/setup.sh
+# The demo clears a folder an earlier demo left (it marks its own), and refuses any other.
 out="${1:-demo-out}"
-rm -rf "$out"
 ./target/debug/tracekit demo --out "$out"
