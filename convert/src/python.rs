@@ -24,6 +24,8 @@ use std::ffi::CStr;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use pyo3::sync::OnceLockExt;
+
 use pyo3::prelude::*;
 use pyo3::types::{PyList, PyModule};
 
@@ -129,7 +131,7 @@ fn search(version: (u8, u8)) -> std::result::Result<VenvSearch, PythonError> {
 pub fn venv_site_packages() -> PyBridgeResult<Option<PathBuf>> {
     let search = Python::attach(|py| {
         let v = py.version_info();
-        SEARCH.get_or_init(|| search((v.major, v.minor)))
+        SEARCH.get_or_init_py_attached(py, || search((v.major, v.minor)))
     });
     match search {
         Ok(s) => Ok(s.site_packages.clone()),
@@ -158,9 +160,11 @@ fn add_site(py: Python<'_>, dir: &Path) -> PyResult<()> {
 
 fn ensure_site(py: Python<'_>) -> PyBridgeResult<()> {
     let v = py.version_info();
-    let search = SEARCH.get_or_init(|| search((v.major, v.minor)));
+    // `_py_attached`: a thread that waits here lets go of the interpreter, so the thread
+    // initialising (which runs Python code that may switch threads) can finish.
+    let search = SEARCH.get_or_init_py_attached(py, || search((v.major, v.minor)));
     let search = search.as_ref().map_err(Clone::clone)?;
-    let added = SITE_ADDED.get_or_init(|| match &search.site_packages {
+    let added = SITE_ADDED.get_or_init_py_attached(py, || match &search.site_packages {
         Some(dir) => {
             tracing::debug!(site_packages = %dir.display(), "adding the project venv to the embedded Python");
             add_site(py, dir).map_err(|e| e.to_string())
