@@ -660,23 +660,10 @@ fn list_values<'a, T: arrow::datatypes::ArrowPrimitiveType>(
     name: &str,
     width: usize,
 ) -> Result<&'a [T::Native]> {
-    let list = column::<FixedSizeListArray>(path, batch, name)?;
-    if list.value_length() as usize != width {
-        return Err(Error::column(
-            path,
-            name,
-            format!(
-                "has {} values per row, expected {width}",
-                list.value_length()
-            ),
-        ));
-    }
-    let values = list
-        .values()
-        .as_primitive_opt::<T>()
-        .ok_or_else(|| Error::column(path, name, "values of the wrong type"))?;
-    let start = list.offset() * width;
-    Ok(&values.values()[start..start + list.len() * width])
+    let col = batch
+        .column_by_name(name)
+        .ok_or_else(|| Error::column(path, name, "is missing"))?;
+    crate::read::fixed_values::<T>(path, col.as_ref(), name, width)
 }
 
 impl PointRows {

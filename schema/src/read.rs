@@ -5,10 +5,10 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use arrow::array::{
-    Array, AsArray, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
-    Int64Array, RecordBatch, StringArray, StructArray,
+    Array, AsArray, BinaryArray, BooleanArray, FixedSizeListArray, Float64Array, Int64Array,
+    RecordBatch, StringArray, StructArray,
 };
-use arrow::datatypes::{Float32Type, Int64Type};
+use arrow::datatypes::{ArrowPrimitiveType, Float32Type, Int64Type};
 use parquet::arrow::ProjectionMask;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::file::statistics::Statistics;
@@ -325,6 +325,16 @@ pub fn fixed_f32_values<'a>(
     name: &str,
     width: usize,
 ) -> Result<&'a [f32]> {
+    fixed_values::<Float32Type>(path, col, name, width)
+}
+
+/// The row-major values of a `FixedSizeList<T, width>` column (the slice it covers).
+pub fn fixed_values<'a, T: ArrowPrimitiveType>(
+    path: &Path,
+    col: &'a dyn Array,
+    name: &str,
+    width: usize,
+) -> Result<&'a [T::Native]> {
     let list = col
         .as_any()
         .downcast_ref::<FixedSizeListArray>()
@@ -341,10 +351,9 @@ pub fn fixed_f32_values<'a>(
     }
     let values = list
         .values()
-        .as_primitive_opt::<Float32Type>()
-        .ok_or_else(|| Error::column(path, name, "values are not float32"))?;
+        .as_primitive_opt::<T>()
+        .ok_or_else(|| Error::column(path, name, "values of the wrong type"))?;
     let start = list.offset() * width;
-    let values: &Float32Array = values;
     Ok(&values.values()[start..start + list.len() * width])
 }
 
