@@ -792,3 +792,116 @@ fn synthetic_recordings_convert_to_their_ground_truth() {
     assert_eq!(meta["cameras"][1]["name"], "wrist");
     assert!(meta["cameras"][0]["calibration"]["base_from_camera"].is_object());
 }
+
+const TWO_CAMERA_PROFILE: &str = r#"
+name = "two-cameras"
+[[cameras]]
+name = "third_view"
+role = "third_view"
+topic = "/cam/image/compressed"
+[[cameras]]
+name = "wrist"
+role = "wrist"
+topic = "/wrist/image_raw"
+[ee_pose]
+topic = "/ee_pose"
+[task]
+text = "poke the lion"
+"#;
+
+/// A JPEG that differs per frame.
+fn frame_jpeg(k: usize) -> Vec<u8> {
+    let img = image::RgbImage::from_fn(8, 6, |x, y| image::Rgb([k as u8, x as u8 * 9, y as u8]));
+    let mut out = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut out, image::ImageFormat::Jpeg).unwrap();
+    out.into_inner()
+}
+
+#[test]
+fn images_stream_in_whatever_order_the_file_holds_them() {
+    // The episode is planned from the small streams and its images are read in a second pass
+    // (docs/convert.md, "Memory"): here the raw wrist frames sit after everything else in the
+    // file, and come at 2x the third-view rate, so steps wait for images written much later.
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("ep.mcap");
+    let mut w = McapRecorder::new(File::create(&rec).unwrap(), &RecorderOptions::new()).unwrap();
+    let frames = 300usize;
+    let mut wrist = Vec::new();
+    for k in 0..frames {
+        let t = T0 + k as i64 * FRAME_NS;
+        let pose = |t: i64| PoseStamped {
+            header: header(t, "base"),
+            pose: RawPose {
+                position: [(t - T0) as f64 * 1e-10, 0.0, 0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+        };
+        w.write("/ee_pose", t as u64, &pose(t)).unwrap();
+        w.write(
+            "/ee_pose",
+            (t + FRAME_NS / 2) as u64,
+            &pose(t + FRAME_NS / 2),
+        )
+        .unwrap();
+        let jpeg = CompressedImage {
+            header: header(t, "cam"),
+            format: "jpeg".into(),
+            data: frame_jpeg(k),
+        };
+        w.write("/cam/image/compressed", t as u64, &jpeg).unwrap();
+        for half in 0..2 {
+            let tw = t + half * FRAME_NS / 2 + 1_000;
+            wrist.push((tw, 2 * k as u32 + half as u32));
+        }
+    }
+    for (tw, n) in &wrist {
+        // 4x2 rgb8 rows padded to 16 bytes; the red channel carries the frame number (mod 256)
+        // and the green one its high byte.
+        let mut data = vec![0u8; 16 * 2];
+        for y in 0..2 {
+            for x in 0..4 {
+                let i = y * 16 + x * 3;
+                data[i] = (*n % 256) as u8;
+                data[i + 1] = (*n / 256) as u8;
+            }
+        }
+        let img = tracekit_convert::messages::Image {
+            header: header(*tw, "wrist"),
+            width: 4,
+            height: 2,
+            encoding: "rgb8".into(),
+            is_bigendian: false,
+            step: 16,
+            data,
+        };
+        w.write("/wrist/image_raw", *tw as u64, &img).unwrap();
+    }
+    w.finish().unwrap();
+
+    let profile = tracekit_convert::profile::Profile::from_toml(TWO_CAMERA_PROFILE, &rec).unwrap();
+    let out = tmp.path().join("ds");
+    let options = tracekit_convert::pipeline::ConvertOptions::new()
+        .profile(profile)
+        .keep_noops(true);
+    let summary = tracekit_convert::pipeline::convert(&[rec], &out, &options).unwrap();
+    assert_eq!(summary.steps_written, frames as u64, "{summary:?}");
+    let r = tracekit_schema::DatasetReader::open(&out).unwrap();
+    let steps = r
+        .read_steps(0, &tracekit_schema::StepProjection::all())
+        .unwrap();
+    assert_eq!(steps.len(), frames);
+    for (k, s) in steps.iter().enumerate() {
+        assert_eq!(s.time_ns, T0 + k as i64 * FRAME_NS);
+        assert_eq!(s.images[0].bytes, frame_jpeg(k), "third view of step {k}");
+        let png = image::load_from_memory(&s.images[1].bytes)
+            .unwrap()
+            .to_rgb8();
+        assert_eq!((png.width(), png.height()), (4, 2));
+        let n = 2 * k as u32; // the wrist frame 1 us after the third-view frame is nearest
+        assert_eq!(
+            png.get_pixel(3, 1).0,
+            [(n % 256) as u8, (n / 256) as u8, 0],
+            "wrist of step {k}"
+        );
+    }
+}

@@ -13,7 +13,7 @@ use tracekit_schema::validate::{ValidateOptions, validate};
 use tracekit_schema::write::write_batches;
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, DatasetMeta, DatasetReader, DatasetWriter, EncodedImage,
-    Episode, Step, StepProjection, WriterOptions,
+    Episode, EpisodeInfo, Step, StepProjection, WriterOptions,
 };
 
 use crate::common;
@@ -374,6 +374,90 @@ fn validate_finds_undecodable_images() {
         )),
         "{p:#?}"
     );
+}
+
+fn info(e: &Episode) -> EpisodeInfo {
+    EpisodeInfo {
+        task: e.task.clone(),
+        group: e.group.clone(),
+        success: e.success,
+        source: e.source.clone(),
+        start_time_ns: e.start_time_ns,
+    }
+}
+
+#[test]
+fn streamed_episodes_equal_whole_ones_and_aborts_leave_no_trace() {
+    let whole = tempfile::tempdir().unwrap();
+    let options = || WriterOptions::new().rows_per_group(8);
+    let episodes = write_dataset(whole.path(), options());
+    let streamed = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(streamed.path(), meta(), options()).unwrap();
+    // An aborted episode before any row is written costs nothing, not even its task.
+    w.begin_episode(EpisodeInfo {
+        task: "a task nobody finished".into(),
+        ..info(&episodes[0])
+    })
+    .unwrap();
+    w.push_step(episodes[0].steps[0].clone()).unwrap();
+    assert!(!w.abort_episode(), "nothing had reached the part");
+    for e in &episodes {
+        assert!(w.push_step(e.steps[0].clone()).is_err(), "no episode begun");
+        w.begin_episode(info(e)).unwrap();
+        assert!(w.begin_episode(info(e)).is_err(), "one episode at a time");
+        for step in &e.steps {
+            w.push_step(step.clone()).unwrap();
+        }
+        w.end_episode().unwrap();
+    }
+    w.finish().unwrap();
+    // Same rows, same row groups (8 rows each), same bytes.
+    for name in [
+        "episodes.parquet",
+        "tasks.parquet",
+        "steps/part-00000.parquet",
+    ] {
+        assert_eq!(
+            std::fs::read(whole.path().join(name)).unwrap(),
+            std::fs::read(streamed.path().join(name)).unwrap(),
+            "{name}"
+        );
+    }
+
+    // An episode that fails after some of its rows were written takes its part with it; the
+    // dataset stays valid with the closed parts.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(tmp.path(), meta(), options()).unwrap();
+    w.write_episode(&episodes[0]).unwrap();
+    w.begin_episode(info(&episodes[2])).unwrap();
+    for step in &episodes[2].steps[..20] {
+        w.push_step(step.clone()).unwrap();
+    }
+    assert!(w.abort_episode(), "16 rows had been written");
+    w.write_episode(&episodes[1]).unwrap();
+    w.finish().unwrap();
+    let r = DatasetReader::open(tmp.path()).unwrap();
+    let sources: Vec<_> = r.episodes().iter().map(|e| e.source.as_str()).collect();
+    assert_eq!(sources, [episodes[1].source.as_str()]);
+    let tasks: Vec<_> = r.tasks().iter().map(|t| t.task.as_str()).collect();
+    assert_eq!(
+        tasks,
+        [episodes[1].task.as_str()],
+        "the lost part's task is gone"
+    );
+    let b = r.read_batches(0, Some(&[format::INDEX])).unwrap();
+    let first = b[0].column_by_name(format::INDEX).unwrap();
+    let first = first.as_any().downcast_ref::<Int64Array>().unwrap();
+    assert_eq!(
+        first.value(0),
+        0,
+        "the global index starts again where the part began"
+    );
+    assert_eq!(
+        r.read_steps(0, &StepProjection::all()).unwrap(),
+        episodes[1].steps
+    );
+    assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
 }
 
 #[test]

@@ -4,8 +4,8 @@
 //! `cargo bench -p tracekit-convert --bench mcap` writes synthetic-layout recordings (two
 //! 320x240 JPEG cameras at 30 Hz, pose at 100 Hz, gripper at 50 Hz) into a temporary folder,
 //! converts them in a child process (so each run's peak RSS is its own) and runs the reference
-//! on the same files. Two sets with the same number of frames, one of short and one of long
-//! recordings, show how memory depends on recording length.
+//! on the same files. Sets of short, long and very long recordings (300, 1200 and 4800 frames
+//! by default) show that memory does not depend on recording length.
 //! Environment: `TRACEKIT_BENCH_FRAMES` (frames per set, default 2400).
 
 #![allow(clippy::print_stdout, clippy::unwrap_used)]
@@ -257,11 +257,14 @@ fn main() {
         rayon::current_num_threads()
     );
     println!(
-        "{:<28} {:>9} {:>10} {:>9} {:>10} | {:>9} {:>9} {:>10} | {:>6}",
+        "{:<32} {:>9} {:>10} {:>9} {:>10} | {:>9} {:>9} {:>10} | {:>6}",
         "set", "MB in", "rust s", "frames/s", "peak MB", "py s", "frames/s", "peak MB", "ratio"
     );
-    for (files, label) in [(8usize, "8 short recordings"), (2, "2 long recordings")] {
-        let frames = total / files;
+    for (files, frames, label) in [
+        (8usize, total / 8, "8 short recordings"),
+        (2, total / 2, "2 long recordings"),
+        (1, 2 * total, "1 very long recording"),
+    ] {
         let set = tmp.path().join(format!("set-{files}"));
         std::fs::create_dir_all(&set).unwrap();
         let inputs: Vec<PathBuf> = (0..files)
@@ -281,7 +284,7 @@ fn main() {
         let label = format!("{label} ({frames} fr)");
         match p {
             Some(p) => println!(
-                "{:<28} {:>9.1} {:>10.2} {:>9.0} {:>10.1} | {:>9.2} {:>9.0} {:>10.1} | {:>5.1}x",
+                "{:<32} {:>9.1} {:>10.2} {:>9.0} {:>10.1} | {:>9.2} {:>9.0} {:>10.1} | {:>5.1}x",
                 label,
                 mb,
                 r.seconds,
@@ -293,7 +296,7 @@ fn main() {
                 p.seconds / r.seconds
             ),
             None => println!(
-                "{:<28} {:>9.1} {:>10.2} {:>9.0} {:>10.1} | (no python reference)",
+                "{:<32} {:>9.1} {:>10.2} {:>9.0} {:>10.1} | (no python reference)",
                 label,
                 mb,
                 r.seconds,
@@ -301,6 +304,6 @@ fn main() {
                 r.peak_kb as f64 / 1024.0
             ),
         }
-        println!("{:<28} rust {:.1} MB/s in", "", mb / r.seconds);
+        println!("{:<32} rust {:.1} MB/s in", "", mb / r.seconds);
     }
 }

@@ -99,6 +99,8 @@ pub struct BuiltEpisode {
     pub cameras: Vec<CameraMeta>,
     pub fps: f64,
     pub joint_names: Option<Vec<String>>,
+    /// For each step, the index of the [`RawFrame`] it was built from.
+    pub kept: Vec<usize>,
 }
 
 /// The action from one state to the next: 6 motion components and the gripper command.
@@ -201,10 +203,17 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
     let mut kept_frames = Vec::new();
     let mut kept_poses = Vec::new();
     let mut kept_grippers = Vec::new();
-    for (((frame, pose), gripper), keep) in
-        raw.frames.into_iter().zip(poses).zip(grippers).zip(keep)
+    let mut kept = Vec::new();
+    for (i, (((frame, pose), gripper), keep)) in raw
+        .frames
+        .into_iter()
+        .zip(poses)
+        .zip(grippers)
+        .zip(keep)
+        .enumerate()
     {
         if keep {
+            kept.push(i);
             kept_frames.push(frame);
             kept_poses.push(pose);
             kept_grippers.push(gripper);
@@ -261,6 +270,7 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
         cameras: raw.cameras,
         fps: raw.fps,
         joint_names: raw.joint_names,
+        kept,
     })
 }
 
@@ -308,31 +318,8 @@ pub fn encode_raw_image(
     codec: ImageCodec,
 ) -> std::result::Result<Vec<u8>, String> {
     use image::{DynamicImage, ImageBuffer, Luma, Rgb, Rgba};
-    let (w, h) = (img.width as usize, img.height as usize);
-    let channels_bytes: (usize, usize) = match img.encoding.as_str() {
-        "rgb8" | "bgr8" | "8UC3" => (3, 1),
-        "rgba8" | "bgra8" | "8UC4" => (4, 1),
-        "mono8" | "8UC1" => (1, 1),
-        "mono16" | "16UC1" => (1, 2),
-        other => return Err(format!("unsupported raw image encoding {other:?}")),
-    };
-    let row = w * channels_bytes.0 * channels_bytes.1;
-    let step = if img.step == 0 {
-        row
-    } else {
-        img.step as usize
-    };
-    if step < row || img.data.len() < step * h.saturating_sub(1) + row || w == 0 || h == 0 {
-        return Err(format!(
-            "{}x{} {} image with step {} needs {} bytes, has {}",
-            w,
-            h,
-            img.encoding,
-            img.step,
-            step * h.saturating_sub(1) + row,
-            img.data.len()
-        ));
-    }
+    let h = img.height as usize;
+    let (row, step) = raw_layout(img)?;
     // Rows without padding (ROS 1 and some drivers leave trailing bytes).
     let mut packed = Vec::with_capacity(row * h);
     for y in 0..h {
@@ -401,6 +388,37 @@ pub fn encode_raw_image(
         }
     }
     Ok(out.into_inner())
+}
+
+/// Bytes per packed row and per stored row of a raw image, checked against its buffer: the
+/// test an image passes before it can be encoded.
+pub fn raw_layout(img: &crate::messages::Image) -> std::result::Result<(usize, usize), String> {
+    let (w, h) = (img.width as usize, img.height as usize);
+    let channels_bytes: (usize, usize) = match img.encoding.as_str() {
+        "rgb8" | "bgr8" | "8UC3" => (3, 1),
+        "rgba8" | "bgra8" | "8UC4" => (4, 1),
+        "mono8" | "8UC1" => (1, 1),
+        "mono16" | "16UC1" => (1, 2),
+        other => return Err(format!("unsupported raw image encoding {other:?}")),
+    };
+    let row = w * channels_bytes.0 * channels_bytes.1;
+    let step = if img.step == 0 {
+        row
+    } else {
+        img.step as usize
+    };
+    if step < row || img.data.len() < step * h.saturating_sub(1) + row || w == 0 || h == 0 {
+        return Err(format!(
+            "{}x{} {} image with step {} needs {} bytes, has {}",
+            w,
+            h,
+            img.encoding,
+            img.step,
+            step * h.saturating_sub(1) + row,
+            img.data.len()
+        ));
+    }
+    Ok((row, step))
 }
 
 /// Width and height of encoded image bytes, read from the header only.

@@ -137,12 +137,27 @@ pub enum Error {
         source: tracekit_schema::Error,
     },
 
+    /// A recording failed after some of its steps were written; the open part file had to be
+    /// removed, and the run stops.
+    #[error(
+        "{}: {reason}; the steps already written could not be kept, so the run stopped (the \
+         dataset keeps its closed parts: run the same command again to resume)",
+        path.display()
+    )]
+    PartLost { path: PathBuf, reason: String },
+
     /// Every input failed (or none was given).
     #[error("nothing converted: {failed} input(s) failed, first: {first}")]
     NothingConverted { failed: usize, first: String },
 }
 
 impl Error {
+    /// Whether the run cannot go on after this error (the dataset being written is affected,
+    /// not only one input).
+    pub fn is_fatal(&self) -> bool {
+        matches!(self, Self::Schema { .. } | Self::PartLost { .. })
+    }
+
     /// Shorthand for [`Error::Io`].
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Self::Io {

@@ -1,10 +1,10 @@
 //! The conversion core: recordings in, dataset out, in parallel, resumable.
 //!
 //! ```text
-//! inputs ──Reader::open──▶ Source ─┬─ Recording ──collect (profile topics)──▶ streams ──align──▶ RawEpisode ─┐
-//!                                  └─ Episodes (per-step readers, e.g. HDF5) ─────────────────▶ RawEpisode ─┤
-//!                                                     build_episode (state, action, no-op filter) ◀─────────┘
-//!                                                     failed-demo filter ──▶ DatasetWriter (input order)
+//! first pass (parallel, a window of inputs)           second pass (input order, writing thread)
+//! Recording ──collect small streams──▶ align ──▶      read camera topics again ──▶ steps + images
+//!   build_episode, failed-demo filter ──▶ Plan ──────▶ ──▶ DatasetWriter::push_step
+//! Episodes (per-step readers, e.g. HDF5) ────────────▶ build_episode ──▶ DatasetWriter::write_episode
 //! ```
 //!
 //! - A [`Reader`] says which paths it accepts and opens them as a [`Source`]: either a
@@ -12,8 +12,10 @@
 //!   [`RawEpisode`]s (per-step data such as LIBERO HDF5, one `RawEpisode` per demo, each with a
 //!   unique `source` like `file.hdf5#demo_3`). [`default_readers`] has the MCAP reader; other
 //!   readers are added with [`ConvertOptions::reader`].
-//! - Files are converted in parallel (rayon) in windows of a few files; episodes are written in
-//!   input order, so the same inputs always give the same dataset bytes.
+//! - Files are planned in parallel (rayon) in windows of a few files; episodes are written in
+//!   input order, so the same inputs always give the same dataset bytes. Image payloads are
+//!   held only between their second read and their row group, so memory does not grow with
+//!   recording length.
 //! - Resume: inputs whose source (the canonical path) is already in the output dataset are
 //!   skipped without being read; nothing is rewritten when nothing is new.
 //! - A bad input is reported in [`ConvertSummary::failures`] and skipped (or, with
@@ -28,14 +30,14 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 use tracekit_schema::{
-    Camera, CameraMeta, DatasetMeta, DatasetReader, DatasetWriter, Distortion, Pose, StampedPose,
-    WriteSummary, WriterOptions,
+    Camera, CameraMeta, DatasetMeta, DatasetReader, DatasetWriter, Distortion, EncodedImage,
+    EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
 };
 
 use crate::align::{AlignOptions, StreamTimes, align, median_period_ns};
 use crate::episode::{
     self, BuiltEpisode, EpisodeOptions, ImageCodec, RawEpisode, RawFrame, checked_pose,
-    compressed_encoding, encode_raw_image, encoded_dimensions,
+    compressed_encoding, encode_raw_image, encoded_dimensions, raw_layout,
 };
 use crate::error::{Error, Result};
 use crate::inspect::{first_joint_names, suggest_profile};
@@ -266,10 +268,9 @@ pub fn source_name(path: &Path) -> String {
         .to_string()
 }
 
-/// The episodes one input produced, with its statistics.
+/// What the first pass learnt about one input, for the summary.
 #[derive(Default)]
-struct InputResult {
-    episodes: Vec<BuiltEpisode>,
+struct InputStats {
     skipped_existing: usize,
     failed_demos_dropped: usize,
     frames_dropped: usize,
@@ -277,7 +278,45 @@ struct InputResult {
     input_bytes: u64,
 }
 
+impl InputStats {
+    fn add_to(&self, summary: &mut ConvertSummary) {
+        summary.skipped_existing += self.skipped_existing;
+        summary.failed_demos_dropped += self.failed_demos_dropped;
+        summary.frames_dropped += self.frames_dropped;
+        summary.frames_read += self.frames_read;
+        summary.input_bytes += self.input_bytes;
+    }
+}
+
+/// An input after the first pass.
+enum Prepared {
+    /// Nothing to write: already in the dataset, or its demo was left out.
+    Nothing,
+    /// A recording and the plan of its episode; the images are read in the second pass.
+    Recording {
+        recording: Box<dyn Recording>,
+        plan: Box<Plan>,
+    },
+    /// Per-step episodes, built and written one at a time in the second pass.
+    Episodes(Box<dyn Iterator<Item = Result<RawEpisode>> + Send>),
+}
+
+/// A recording's episode, planned: every step but its images, and where the images are.
+struct Plan {
+    built: BuiltEpisode,
+    /// Per step, per camera: the image's position among its topic's messages in file order.
+    images: Vec<Vec<usize>>,
+    /// Camera topics, in camera order.
+    topics: Vec<String>,
+}
+
 /// Convert `inputs` (files or folders) into the dataset at `out`.
+///
+/// Two passes per recording keep memory flat however long a recording is: the first reads
+/// the small streams (poses, gripper, camera info, frame times) and plans the episode, in
+/// parallel over a window of inputs; the second, in input order and overlapping the next
+/// window's first pass, reads the camera topics again and streams the planned steps with their
+/// images into the writer.
 pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Result<ConvertSummary> {
     let files = expand_inputs(inputs, &options.readers)?;
     let existing: HashSet<String> = if out.join("dataset.json").exists() {
@@ -298,58 +337,51 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
     let mut writer: Option<DatasetWriter> = None;
     let mut first_failure: Option<String> = None;
 
-    let mut start = 0;
-    while start < files.len() {
-        let end = (start + options.window).min(files.len());
-        let results: Vec<Result<InputResult>> = files[start..end]
-            .par_iter()
-            .zip(&sources[start..end])
-            .map(|(path, source)| {
-                let r = if existing.contains(source) {
-                    Ok(InputResult {
-                        skipped_existing: 1,
-                        ..InputResult::default()
-                    })
-                } else {
-                    convert_input(path, source, &existing, options)
-                };
+    type Window = Vec<(usize, Result<(Prepared, InputStats)>)>;
+    std::thread::scope(|scope| -> Result<()> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Window>(1);
+        let (files, sources, existing) = (&files, &sources, &existing);
+        scope.spawn(move || {
+            let mut start = 0;
+            while start < files.len() {
+                let end = (start + options.window).min(files.len());
+                let window: Window = (start..end)
+                    .into_par_iter()
+                    .map(|i| (i, prepare(&files[i], &sources[i], existing, options)))
+                    .collect();
+                if tx.send(window).is_err() {
+                    return; // the writing side stopped
+                }
+                start = end;
+            }
+        });
+        for window in rx {
+            for (i, prepared) in window {
+                let path = &files[i];
+                let written = prepared.and_then(|(prepared, stats)| {
+                    stats.add_to(&mut summary);
+                    let mut target = Target {
+                        writer: &mut writer,
+                        out,
+                        sources,
+                        existing,
+                        options,
+                    };
+                    target.write(prepared, &mut summary)
+                });
                 if let Some(p) = &options.progress {
                     p(Progress::InputDone { path: path.clone() });
                 }
-                r
-            })
-            .collect();
-        for (path, result) in files[start..end].iter().zip(results) {
-            match result {
-                Ok(r) => {
-                    summary.skipped_existing += r.skipped_existing;
-                    summary.failed_demos_dropped += r.failed_demos_dropped;
-                    summary.frames_dropped += r.frames_dropped;
-                    summary.frames_read += r.frames_read;
-                    summary.input_bytes += r.input_bytes;
-                    for built in r.episodes {
-                        if let Err(e) = write_one(&mut writer, out, &built, &sources, options) {
-                            if options.fail_fast || matches!(e, Error::Schema { .. }) {
-                                return Err(e);
-                            }
-                            record_failure(&mut summary, &mut first_failure, path, &e);
-                            continue;
-                        }
-                        summary.episodes_written += 1;
-                        summary.steps_written += built.episode.steps.len() as u64;
-                        summary.noops_removed += built.noops_removed;
-                    }
-                }
-                Err(e) => {
-                    if options.fail_fast {
+                if let Err(e) = written {
+                    if options.fail_fast || e.is_fatal() {
                         return Err(e);
                     }
                     record_failure(&mut summary, &mut first_failure, path, &e);
                 }
             }
         }
-        start = end;
-    }
+        Ok(())
+    })?;
     if let Some(w) = writer {
         summary.dataset = Some(w.finish().map_err(|source| Error::Schema {
             path: out.to_path_buf(),
@@ -381,52 +413,20 @@ fn record_failure(
     });
 }
 
-fn write_one(
-    writer: &mut Option<DatasetWriter>,
-    out: &Path,
-    built: &BuiltEpisode,
-    sources: &[String],
-    options: &ConvertOptions,
-) -> Result<()> {
-    let schema_err = |source| Error::Schema {
-        path: out.to_path_buf(),
-        source,
-    };
-    let cameras = built.cameras.clone();
-    if writer.is_none() {
-        let mut meta = DatasetMeta::new(built.fps, cameras.clone());
-        meta.provenance.command = options.command.clone();
-        meta.provenance.sources = sources.to_vec();
-        meta.joint_names = built.joint_names.clone();
-        let mut wopts = WriterOptions::new().resume(true);
-        if let Some(b) = options.part_size_bytes {
-            wopts = wopts.part_size_bytes(b);
-        }
-        *writer = Some(DatasetWriter::create(out, meta, wopts).map_err(schema_err)?);
-    }
-    let Some(w) = writer.as_mut() else {
-        return Ok(());
-    };
-    let expected: Vec<String> = w.meta().camera_names();
-    let found: Vec<String> = cameras.iter().map(|c| c.name.clone()).collect();
-    if expected != found {
-        return Err(Error::CameraMismatch {
-            path: PathBuf::from(&built.episode.source),
-            expected,
-            found,
-        });
-    }
-    w.write_episode(&built.episode).map_err(schema_err)?;
-    Ok(())
-}
-
-/// Convert one input into its episodes.
-fn convert_input(
+/// The first pass over one input.
+fn prepare(
     path: &Path,
     source: &str,
     existing: &HashSet<String>,
     options: &ConvertOptions,
-) -> Result<InputResult> {
+) -> Result<(Prepared, InputStats)> {
+    if existing.contains(source) {
+        let stats = InputStats {
+            skipped_existing: 1,
+            ..InputStats::default()
+        };
+        return Ok((Prepared::Nothing, stats));
+    }
     let reader = options
         .readers
         .iter()
@@ -435,38 +435,41 @@ fn convert_input(
             path: path.to_path_buf(),
             reason: "no reader for this file type (MCAP files end in .mcap)".into(),
         })?;
-    let mut result = InputResult {
+    let mut stats = InputStats {
         input_bytes: crate::inspect::dir_or_file_size(path),
-        ..InputResult::default()
+        ..InputStats::default()
     };
-    match reader.open(path, options.profile.as_ref())? {
+    let prepared = match reader.open(path, options.profile.as_ref())? {
         Source::Recording(mut recording) => {
-            let raw = assemble(recording.as_mut(), source, options)?;
-            result.frames_read = raw.frames.len() + raw.dropped_frames;
-            result.frames_dropped = raw.dropped_frames;
-            finish_episode(raw, options, &mut result)?;
-        }
-        Source::Episodes(episodes) => {
-            for raw in episodes {
-                let raw = raw?;
-                if existing.contains(&raw.source) {
-                    result.skipped_existing += 1;
-                    continue;
+            let Assembled { raw, keys, topics } = assemble(recording.as_mut(), source, options)?;
+            stats.frames_read = raw.frames.len() + raw.dropped_frames;
+            stats.frames_dropped = raw.dropped_frames;
+            match finish_episode(raw, options, &mut stats)? {
+                Some(built) => {
+                    let images = built.kept.iter().map(|&i| keys[i].clone()).collect();
+                    Prepared::Recording {
+                        recording,
+                        plan: Box::new(Plan {
+                            built,
+                            images,
+                            topics,
+                        }),
+                    }
                 }
-                result.frames_read += raw.frames.len() + raw.dropped_frames;
-                result.frames_dropped += raw.dropped_frames;
-                finish_episode(raw, options, &mut result)?;
+                None => Prepared::Nothing,
             }
         }
-    }
-    Ok(result)
+        Source::Episodes(episodes) => Prepared::Episodes(episodes),
+    };
+    Ok((prepared, stats))
 }
 
+/// The failed-demo filter and [`episode::build_episode`]; `None` for a demo left out.
 fn finish_episode(
     raw: RawEpisode,
     options: &ConvertOptions,
-    result: &mut InputResult,
-) -> Result<()> {
+    stats: &mut InputStats,
+) -> Result<Option<BuiltEpisode>> {
     let listed_failed = {
         let name = raw
             .path
@@ -487,19 +490,318 @@ fn finish_episode(
     }
     if raw.success == Some(false) && !options.keep_failed {
         tracing::info!(file = %raw.path.display(), "failed demo left out");
-        result.failed_demos_dropped += 1;
-        return Ok(());
+        stats.failed_demos_dropped += 1;
+        return Ok(None);
     }
-    let built = episode::build_episode(raw, &options.episode)?;
-    result.episodes.push(built);
-    Ok(())
+    episode::build_episode(raw, &options.episode).map(Some)
+}
+
+/// The second pass: where prepared inputs are written.
+struct Target<'a> {
+    writer: &'a mut Option<DatasetWriter>,
+    out: &'a Path,
+    sources: &'a [String],
+    existing: &'a HashSet<String>,
+    options: &'a ConvertOptions,
+}
+
+impl Target<'_> {
+    fn write(&mut self, prepared: Prepared, summary: &mut ConvertSummary) -> Result<()> {
+        match prepared {
+            Prepared::Nothing => Ok(()),
+            Prepared::Recording {
+                mut recording,
+                plan,
+            } => {
+                let (steps, noops) = (plan.built.episode.steps.len(), plan.built.noops_removed);
+                let (codec, out) = (self.options.image_codec, self.out);
+                let writer = self.writer_for(&plan.built)?;
+                write_streamed(writer, recording.as_mut(), plan, codec, out)?;
+                summary.episodes_written += 1;
+                summary.steps_written += steps as u64;
+                summary.noops_removed += noops;
+                Ok(())
+            }
+            Prepared::Episodes(episodes) => {
+                for raw in episodes {
+                    let raw = raw?;
+                    if self.existing.contains(&raw.source) {
+                        summary.skipped_existing += 1;
+                        continue;
+                    }
+                    let mut stats = InputStats {
+                        frames_read: raw.frames.len() + raw.dropped_frames,
+                        frames_dropped: raw.dropped_frames,
+                        ..InputStats::default()
+                    };
+                    let built = finish_episode(raw, self.options, &mut stats);
+                    stats.add_to(summary);
+                    let Some(built) = built? else {
+                        continue;
+                    };
+                    let out = self.out;
+                    self.writer_for(&built)?
+                        .write_episode(&built.episode)
+                        .map_err(|source| Error::Schema {
+                            path: out.to_path_buf(),
+                            source,
+                        })?;
+                    summary.episodes_written += 1;
+                    summary.steps_written += built.episode.steps.len() as u64;
+                    summary.noops_removed += built.noops_removed;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The writer, created for the first episode (so that a run where nothing converts leaves
+    /// no files); an episode with other cameras than the dataset's is an error.
+    fn writer_for(&mut self, built: &BuiltEpisode) -> Result<&mut DatasetWriter> {
+        let schema_err = |source| Error::Schema {
+            path: self.out.to_path_buf(),
+            source,
+        };
+        if self.writer.is_none() {
+            let mut meta = DatasetMeta::new(built.fps, built.cameras.clone());
+            meta.provenance.command = self.options.command.clone();
+            meta.provenance.sources = self.sources.to_vec();
+            meta.joint_names = built.joint_names.clone();
+            let mut wopts = WriterOptions::new().resume(true);
+            if let Some(b) = self.options.part_size_bytes {
+                wopts = wopts.part_size_bytes(b);
+            }
+            *self.writer = Some(DatasetWriter::create(self.out, meta, wopts).map_err(schema_err)?);
+        }
+        let Some(writer) = self.writer.as_mut() else {
+            unreachable!("the writer was created above")
+        };
+        let expected: Vec<String> = writer.meta().camera_names();
+        let found: Vec<String> = built.cameras.iter().map(|c| c.name.clone()).collect();
+        if expected != found {
+            return Err(Error::CameraMismatch {
+                path: PathBuf::from(&built.episode.source),
+                expected,
+                found,
+            });
+        }
+        Ok(writer)
+    }
+}
+
+/// Raw frames encoded together, in parallel, in the second pass.
+const RAW_BATCH: usize = 16;
+
+/// The second pass over a recording: read its camera topics again and stream the planned
+/// steps, each with its images, into the writer. Compressed images are stored as they are,
+/// raw ones encoded once. Steps are written as soon as all their images have come, so only
+/// the frames between the cameras' streams are held.
+fn write_streamed(
+    writer: &mut DatasetWriter,
+    recording: &mut dyn Recording,
+    plan: Box<Plan>,
+    codec: ImageCodec,
+    out: &Path,
+) -> Result<()> {
+    let Plan {
+        built,
+        images,
+        topics,
+    } = *plan;
+    let episode = built.episode;
+    let info = EpisodeInfo {
+        task: episode.task,
+        group: episode.group,
+        success: episode.success,
+        source: episode.source,
+        start_time_ns: episode.start_time_ns,
+    };
+    let schema_err = |source| Error::Schema {
+        path: out.to_path_buf(),
+        source,
+    };
+    writer.begin_episode(info).map_err(schema_err)?;
+    let mut stream = StepStream::new(episode.steps, &images, topics.len());
+    match stream.run(writer, recording, &topics, codec, out) {
+        Ok(()) => {
+            writer.end_episode().map_err(schema_err)?;
+            Ok(())
+        }
+        Err(e) => {
+            if writer.abort_episode() {
+                return Err(Error::PartLost {
+                    path: recording.path().to_path_buf(),
+                    reason: e.to_string(),
+                });
+            }
+            Err(e)
+        }
+    }
+}
+
+/// The steps of a planned episode waiting for their images.
+struct StepStream {
+    /// Per camera: image position in file order -> the steps that use it.
+    wanted: Vec<HashMap<usize, Vec<usize>>>,
+    /// Steps not written yet; the first is step `next`.
+    steps: std::collections::VecDeque<Step>,
+    next: usize,
+    /// Images that came for steps not written yet.
+    images: std::collections::BTreeMap<usize, Vec<Option<Vec<u8>>>>,
+    cameras: usize,
+}
+
+impl StepStream {
+    fn new(steps: Vec<Step>, images: &[Vec<usize>], cameras: usize) -> Self {
+        let mut wanted: Vec<HashMap<usize, Vec<usize>>> = vec![HashMap::new(); cameras];
+        for (j, ordinals) in images.iter().enumerate() {
+            for (k, &o) in ordinals.iter().enumerate() {
+                wanted[k].entry(o).or_default().push(j);
+            }
+        }
+        Self {
+            wanted,
+            steps: steps.into(),
+            next: 0,
+            images: Default::default(),
+            cameras,
+        }
+    }
+
+    fn run(
+        &mut self,
+        writer: &mut DatasetWriter,
+        recording: &mut dyn Recording,
+        topics: &[String],
+        codec: ImageCodec,
+        out: &Path,
+    ) -> Result<()> {
+        let path = recording.path().to_path_buf();
+        let total = self.steps.len();
+        let mut unique = topics.to_vec();
+        unique.sort();
+        unique.dedup();
+        let mut ordinals = vec![0usize; self.cameras];
+        let mut raw: Vec<(usize, Vec<usize>, i64, Image)> = Vec::new();
+        for m in recording.messages(&unique)? {
+            let m = m?;
+            let Some(k) = topics.iter().position(|t| *t == m.topic) else {
+                continue;
+            };
+            let ordinal = ordinals[k];
+            ordinals[k] += 1;
+            let Some(users) = self.wanted[k].remove(&ordinal) else {
+                continue;
+            };
+            let stamp = m.stamp_ns();
+            match m.message {
+                Message::CompressedImage(c) => self.place(k, users, c.data),
+                Message::Image(i) => {
+                    raw.push((k, users, stamp, i));
+                    if raw.len() >= RAW_BATCH {
+                        self.encode(&mut raw, topics, codec, &path)?;
+                    }
+                }
+                other => {
+                    return Err(Error::Unsupported {
+                        path,
+                        topic: m.topic,
+                        what: format!("message type {:?} for a camera", other.kind()),
+                    });
+                }
+            }
+            self.drain(writer, out)?;
+        }
+        self.encode(&mut raw, topics, codec, &path)?;
+        self.drain(writer, out)?;
+        if self.next < total {
+            return Err(Error::Read {
+                path,
+                reason: format!(
+                    "the recording changed while it was converted: the second read found the \
+                     images of {} of {total} steps",
+                    self.next
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// Encode the raw frames gathered so far (in parallel) and place them.
+    fn encode(
+        &mut self,
+        raw: &mut Vec<(usize, Vec<usize>, i64, Image)>,
+        topics: &[String],
+        codec: ImageCodec,
+        path: &Path,
+    ) -> Result<()> {
+        let encoded: Vec<Result<Vec<u8>>> = raw
+            .par_iter()
+            .map(|(k, _, stamp, img)| {
+                encode_raw_image(img, codec).map_err(|reason| Error::Image {
+                    path: path.to_path_buf(),
+                    topic: topics[*k].clone(),
+                    time_ns: *stamp,
+                    reason,
+                })
+            })
+            .collect();
+        for ((k, users, _, _), bytes) in raw.drain(..).zip(encoded) {
+            self.place(k, users, bytes?);
+        }
+        Ok(())
+    }
+
+    fn place(&mut self, camera: usize, users: Vec<usize>, bytes: Vec<u8>) {
+        let last = users.len().saturating_sub(1);
+        let mut bytes = Some(bytes);
+        for (n, step) in users.into_iter().enumerate() {
+            let image = if n == last {
+                bytes.take().unwrap_or_default()
+            } else {
+                bytes.clone().unwrap_or_default()
+            };
+            self.images
+                .entry(step)
+                .or_insert_with(|| vec![None; self.cameras])[camera] = Some(image);
+        }
+    }
+
+    /// Write the steps, in order, whose images have all come.
+    fn drain(&mut self, writer: &mut DatasetWriter, out: &Path) -> Result<()> {
+        while let Some(entry) = self.images.first_entry() {
+            if *entry.key() != self.next || entry.get().iter().any(Option::is_none) {
+                return Ok(());
+            }
+            let images = entry.remove();
+            let Some(mut step) = self.steps.pop_front() else {
+                return Ok(());
+            };
+            step.images = images
+                .into_iter()
+                .map(|bytes| EncodedImage {
+                    bytes: bytes.unwrap_or_default(),
+                    path: None,
+                })
+                .collect();
+            writer.push_step(step).map_err(|source| Error::Schema {
+                path: out.to_path_buf(),
+                source,
+            })?;
+            self.next += 1;
+        }
+        Ok(())
+    }
 }
 
 /// Streams of one recording, collected for the profile's roles.
 #[derive(Default)]
 struct Streams {
-    /// Per camera: (stamp, image) in log order.
-    frames: Vec<Vec<(i64, FrameImage)>>,
+    /// Per camera: (stamp, position among the topic's messages in file order), in log order.
+    /// Payloads are not kept: they are read again when the episode is written.
+    frames: Vec<Vec<(i64, usize)>>,
+    /// Per camera: the payload of its first frame in log order (for the encoding and size).
+    first_image: Vec<Option<FirstImage>>,
     infos: Vec<Option<CameraInfo>>,
     /// Frame id of each camera's images.
     image_frames: Vec<Option<String>>,
@@ -515,6 +817,13 @@ struct Streams {
 enum FrameImage {
     Compressed { format: String, data: Vec<u8> },
     Raw(Image),
+}
+
+/// The first frame of a camera: its log order key, stamp and payload.
+struct FirstImage {
+    key: (i64, usize),
+    stamp: i64,
+    image: FrameImage,
 }
 
 /// Check that `stamp` does not go back (strictly increasing when `strict`).
@@ -543,6 +852,7 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
     let n = profile.cameras.len();
     let mut s = Streams {
         frames: (0..n).map(|_| Vec::new()).collect(),
+        first_image: (0..n).map(|_| None).collect(),
         infos: vec![None; n],
         image_frames: vec![None; n],
         ..Streams::default()
@@ -553,50 +863,89 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
         _ => None,
     };
     let topics = profile.topics();
-    // Messages may come in file order; keep log order per stream for the clock checks.
+    // Messages may come in file order; keep log order per stream for the clock checks. Image
+    // payloads are dropped as they are read (all but each camera's first), so this pass holds
+    // only the small streams, however long the recording.
     let mut logged: Vec<(i64, usize, TimedPayload)> = Vec::new();
+    let mut ordinals = vec![0usize; n];
     let mut seq = 0usize;
     for m in recording.messages(&topics)? {
         let m = m?;
         *s.counts.entry(m.topic.clone()).or_default() += 1;
         seq += 1;
-        logged.push((m.log_time_ns, seq, TimedPayload(m)));
+        let Some(k) = profile.cameras.iter().position(|c| c.topic == m.topic) else {
+            logged.push((m.log_time_ns, seq, TimedPayload::Message(Box::new(m))));
+            continue;
+        };
+        let ordinal = ordinals[k];
+        ordinals[k] += 1;
+        let stamp = m.stamp_ns();
+        let kind = m.message.kind();
+        let (frame_id, image) = match m.message {
+            Message::CompressedImage(c) => (
+                c.header.frame_id,
+                FrameImage::Compressed {
+                    format: c.format,
+                    data: c.data,
+                },
+            ),
+            Message::Image(i) => {
+                raw_layout(&i).map_err(|reason| Error::Image {
+                    path: path.clone(),
+                    topic: m.topic.clone(),
+                    time_ns: stamp,
+                    reason,
+                })?;
+                (i.header.frame_id.clone(), FrameImage::Raw(i))
+            }
+            _ => {
+                return Err(Error::Unsupported {
+                    path,
+                    topic: m.topic,
+                    what: format!("message type {kind:?} for a camera"),
+                });
+            }
+        };
+        let key = (m.log_time_ns, seq);
+        if s.first_image[k].as_ref().is_none_or(|f| key < f.key) {
+            s.first_image[k] = Some(FirstImage { key, stamp, image });
+        }
+        logged.push((
+            m.log_time_ns,
+            seq,
+            TimedPayload::Frame {
+                camera: k,
+                ordinal,
+                stamp,
+                frame_id,
+            },
+        ));
     }
     logged.sort_by_key(|(t, seq, _)| (*t, *seq));
     let mut last_frame: Vec<Option<i64>> = vec![None; n];
     let mut last_pose: Option<i64> = None;
     let mut last_gripper: Option<i64> = None;
-    for (_, _, TimedPayload(m)) in logged {
+    for (_, _, payload) in logged {
+        let m = match payload {
+            TimedPayload::Frame {
+                camera: k,
+                ordinal,
+                stamp,
+                frame_id,
+            } => {
+                let topic = &profile.cameras[k].topic;
+                check_monotonic(&path, topic, last_frame[k], stamp, true)?;
+                last_frame[k] = Some(stamp);
+                if s.image_frames[k].is_none() && !frame_id.is_empty() {
+                    s.image_frames[k] = Some(frame_id);
+                }
+                s.frames[k].push((stamp, ordinal));
+                continue;
+            }
+            TimedPayload::Message(m) => *m,
+        };
         let stamp = m.stamp_ns();
         let topic = m.topic.clone();
-        // Image topics serve one camera each; their payload moves into the stream uncopied.
-        if let Some(k) = profile.cameras.iter().position(|c| c.topic == topic) {
-            let kind = m.message.kind();
-            let (frame_id, image) = match m.message {
-                Message::CompressedImage(c) => (
-                    c.header.frame_id,
-                    FrameImage::Compressed {
-                        format: c.format,
-                        data: c.data,
-                    },
-                ),
-                Message::Image(i) => (i.header.frame_id.clone(), FrameImage::Raw(i)),
-                _ => {
-                    return Err(Error::Unsupported {
-                        path,
-                        topic,
-                        what: format!("message type {kind:?} for a camera"),
-                    });
-                }
-            };
-            check_monotonic(&path, &topic, last_frame[k], stamp, true)?;
-            last_frame[k] = Some(stamp);
-            if s.image_frames[k].is_none() && !frame_id.is_empty() {
-                s.image_frames[k] = Some(frame_id);
-            }
-            s.frames[k].push((stamp, image));
-            continue;
-        }
         for (k, cam) in profile.cameras.iter().enumerate() {
             if cam.info_topic.as_deref() == Some(topic.as_str())
                 && s.infos[k].is_none()
@@ -693,7 +1042,16 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
     Ok(s)
 }
 
-struct TimedPayload(crate::messages::TimedMessage);
+/// A message of the first pass: a camera frame without its payload, or any other message.
+enum TimedPayload {
+    Frame {
+        camera: usize,
+        ordinal: usize,
+        stamp: i64,
+        frame_id: String,
+    },
+    Message(Box<crate::messages::TimedMessage>),
+}
 
 /// The default profile for a recording: the synth profile when its required topics are there,
 /// else one suggested from the topics.
@@ -761,12 +1119,12 @@ fn missing_topic(
     Ok(())
 }
 
-/// Read one recording into an aligned episode.
+/// Read one recording's small streams into an aligned episode (the first pass).
 fn assemble(
     recording: &mut dyn Recording,
     source: &str,
     options: &ConvertOptions,
-) -> Result<RawEpisode> {
+) -> Result<Assembled> {
     let path = recording.path().to_path_buf();
     let (profile, streams) = match &options.profile {
         Some(p) => {
@@ -791,13 +1149,23 @@ fn assemble(
     build_raw(&path, source, &profile, streams, options)
 }
 
+/// A recording's episode after the first pass: aligned frames without images, and where to
+/// find each frame's images.
+struct Assembled {
+    raw: RawEpisode,
+    /// Per frame, per camera: the image's position among its topic's messages in file order.
+    keys: Vec<Vec<usize>>,
+    /// Camera topics, in camera order.
+    topics: Vec<String>,
+}
+
 fn build_raw(
     path: &Path,
     source: &str,
     profile: &Profile,
     mut s: Streams,
     options: &ConvertOptions,
-) -> Result<RawEpisode> {
+) -> Result<Assembled> {
     let reference = profile
         .cameras
         .iter()
@@ -891,7 +1259,12 @@ fn build_raw(
     // Camera metadata from the first frame and CameraInfo.
     let mut cameras = Vec::with_capacity(profile.cameras.len());
     for (k, cam) in profile.cameras.iter().enumerate() {
-        let Some((t0, first)) = s.frames[k].first() else {
+        let Some(FirstImage {
+            stamp: t0,
+            image: first,
+            ..
+        }) = &s.first_image[k]
+        else {
             return Err(Error::EmptyStream {
                 path: path.to_path_buf(),
                 topic: cam.topic.clone(),
@@ -956,37 +1329,27 @@ fn build_raw(
         });
     }
 
-    // Images of the kept frames: compressed bytes as they are, raw frames encoded once.
+    // The kept frames, each with the file position of its image per camera (the images are
+    // read in the second pass, see `write_streamed`).
     let mut frames = Vec::with_capacity(aligned.frames.len());
+    let mut keys = Vec::with_capacity(aligned.frames.len());
     for f in &aligned.frames {
-        let mut images = Vec::with_capacity(profile.cameras.len());
+        let mut ordinals = Vec::with_capacity(profile.cameras.len());
         let mut other_iter = f.others.iter();
-        for (k, cam) in profile.cameras.iter().enumerate() {
+        for k in 0..profile.cameras.len() {
             let idx = if k == reference {
                 f.reference
             } else {
                 *other_iter.next().unwrap_or(&0)
             };
-            let (t, img) = &mut s.frames[k][idx];
-            let bytes = match img {
-                FrameImage::Compressed { data, .. } if k == reference => std::mem::take(data),
-                FrameImage::Compressed { data, .. } => data.clone(),
-                FrameImage::Raw(raw) => {
-                    encode_raw_image(raw, options.image_codec).map_err(|reason| Error::Image {
-                        path: path.to_path_buf(),
-                        topic: cam.topic.clone(),
-                        time_ns: *t,
-                        reason,
-                    })?
-                }
-            };
-            images.push(bytes);
+            ordinals.push(s.frames[k][idx].1);
         }
+        keys.push(ordinals);
         let p = f.pose.xyz();
         let q = f.pose.xyzw();
         frames.push(RawFrame {
             time_ns: f.time_ns,
-            images,
+            images: Vec::new(),
             pose: RawPose {
                 position: p,
                 orientation: q,
@@ -1004,7 +1367,7 @@ fn build_raw(
     let fps = median_period_ns(&times[reference])
         .map(|p| (1e9 / p as f64 * 1000.0).round() / 1000.0)
         .unwrap_or(0.0);
-    Ok(RawEpisode {
+    let raw = RawEpisode {
         path: path.to_path_buf(),
         source: source.to_string(),
         task,
@@ -1015,6 +1378,11 @@ fn build_raw(
         joint_names: None,
         frames,
         dropped_frames: aligned.dropped,
+    };
+    Ok(Assembled {
+        raw,
+        keys,
+        topics: profile.cameras.iter().map(|c| c.topic.clone()).collect(),
     })
 }
 

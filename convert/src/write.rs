@@ -164,7 +164,8 @@ pub trait Ros2Message {
 pub mod ros2 {
     use super::{CdrWriter, Ros2Message};
     use crate::messages::{
-        CameraInfo, CompressedImage, Header, JointState, PoseStamped, RawPose, StdString, TfMessage,
+        CameraInfo, CompressedImage, Header, Image, JointState, PoseStamped, RawPose, StdString,
+        TfMessage,
     };
 
     const SEPARATOR: &str =
@@ -248,6 +249,30 @@ pub mod ros2 {
         fn encode(&self, w: &mut CdrWriter) {
             header(w, &self.header);
             w.string(&self.format);
+            w.bytes(&self.data);
+        }
+        fn size_hint(&self) -> usize {
+            self.data.len() + 64
+        }
+    }
+
+    /// `sensor_msgs/msg/Image`.
+    impl Ros2Message for Image {
+        const TYPE_NAME: &'static str = "sensor_msgs/msg/Image";
+        fn definition() -> String {
+            with_deps(
+                "std_msgs/Header header\nuint32 height\nuint32 width\nstring encoding\n\
+                 uint8 is_bigendian\nuint32 step\nuint8[] data",
+                &[HEADER, TIME],
+            )
+        }
+        fn encode(&self, w: &mut CdrWriter) {
+            header(w, &self.header);
+            w.u32(self.height);
+            w.u32(self.width);
+            w.string(&self.encoding);
+            w.u8(u8::from(self.is_bigendian));
+            w.u32(self.step);
             w.bytes(&self.data);
         }
         fn size_hint(&self) -> usize {

@@ -29,4 +29,4 @@ pub use error::{Error, Result};
 pub use geometry::{Pose, PoseDelta, StampedPose};
 pub use meta::{CameraMeta, CameraRole, DatasetMeta, Provenance};
 pub use read::{DatasetReader, StepProjection};
-pub use write::{DatasetWriter, WriteSummary, WriterOptions};
+pub use write::{DatasetWriter, EpisodeInfo, WriteSummary, WriterOptions};

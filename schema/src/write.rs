@@ -33,7 +33,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
-use crate::data::{Episode, EpisodeRecord, TaskRecord};
+use crate::data::{Episode, EpisodeRecord, Step, TaskRecord};
 use crate::format::{self, ACTION_DIM, IMAGE_BYTES, STATE_DIM};
 use crate::meta::DatasetMeta;
 use crate::read::{read_episodes, read_tasks};
@@ -92,7 +92,34 @@ struct OpenPart {
     tmp_path: PathBuf,
     writer: ArrowWriter<File>,
     episodes: Vec<EpisodeRecord>,
+    /// The global step index and the task count when the part was opened (restored when an
+    /// aborted episode takes the part with it).
+    first_global_index: i64,
+    tasks_before: usize,
 }
+
+/// What the writer records about an episode besides its steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeInfo {
+    pub task: String,
+    pub group: String,
+    pub success: bool,
+    pub source: String,
+    pub start_time_ns: i64,
+}
+
+/// An episode being streamed in.
+struct OpenEpisode {
+    info: EpisodeInfo,
+    episode_index: i64,
+    task_index: i64,
+    rows_written: usize,
+    buffer: Vec<Step>,
+    buffer_bytes: usize,
+}
+
+/// Image bytes a streamed episode buffers before they are written as a row group.
+pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
 
 /// Streams episodes into a dataset directory; see the module docs.
 pub struct DatasetWriter {
@@ -105,6 +132,7 @@ pub struct DatasetWriter {
     task_lookup: HashMap<String, i64>,
     sources: HashSet<String>,
     part: Option<OpenPart>,
+    current: Option<OpenEpisode>,
     next_part: usize,
     next_global_index: i64,
     finished: bool,
@@ -134,6 +162,7 @@ impl DatasetWriter {
             task_lookup: HashMap::new(),
             sources: HashSet::new(),
             part: None,
+            current: None,
             next_part: 0,
             next_global_index: 0,
             finished: false,
@@ -218,51 +247,192 @@ impl DatasetWriter {
 
     /// Appends an episode; returns its index.
     pub fn write_episode(&mut self, episode: &Episode) -> Result<i64> {
-        let episode_index =
-            self.episodes.len() as i64 + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64);
         if episode.steps.is_empty() {
             return Err(Error::Episode {
-                episode: episode_index,
+                episode: self.episodes.len() as i64
+                    + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64),
                 message: format!("{}: no steps", episode.source),
             });
         }
-        let task_index = self.task_index(&episode.task, &episode.group);
-        let batch = self.episode_batch(episode, episode_index, task_index)?;
+        let info = EpisodeInfo {
+            task: episode.task.clone(),
+            group: episode.group.clone(),
+            success: episode.success,
+            source: episode.source.clone(),
+            start_time_ns: episode.start_time_ns,
+        };
+        self.begin_episode(info)?;
+        let written = (|| {
+            for chunk in episode.steps.chunks(self.options.rows_per_group) {
+                self.write_rows(chunk)?;
+            }
+            self.end_episode()
+        })();
+        if written.is_err() {
+            let _ = self.abort_episode();
+        }
+        written
+    }
+
+    /// Starts an episode whose steps come one at a time ([`Self::push_step`]), so that a long
+    /// recording is never held in memory whole: steps are written as row groups once
+    /// [`WriterOptions::rows_per_group`] rows or [`STREAM_BUFFER_BYTES`] of images are buffered.
+    /// Returns the episode's index. End it with [`Self::end_episode`] or
+    /// [`Self::abort_episode`].
+    pub fn begin_episode(&mut self, info: EpisodeInfo) -> Result<i64> {
+        if self.current.is_some() {
+            return Err(Error::Invalid(
+                "begin_episode: the previous episode was not ended".into(),
+            ));
+        }
+        let episode_index =
+            self.episodes.len() as i64 + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64);
         if self.part.is_none() {
             self.open_part()?;
         }
-        let rows_per_group = self.options.rows_per_group;
+        // A new task is recorded when its first episode ends (an aborted one leaves none).
+        let task_index = self
+            .task_lookup
+            .get(&info.task)
+            .copied()
+            .unwrap_or(self.tasks.len() as i64);
+        self.current = Some(OpenEpisode {
+            info,
+            episode_index,
+            task_index,
+            rows_written: 0,
+            buffer: Vec::new(),
+            buffer_bytes: 0,
+        });
+        Ok(episode_index)
+    }
+
+    /// Appends a step to the episode begun with [`Self::begin_episode`].
+    pub fn push_step(&mut self, step: Step) -> Result<()> {
+        let current = self
+            .current
+            .as_mut()
+            .ok_or_else(|| Error::Invalid("push_step: no episode begun".into()))?;
+        current.buffer_bytes += step.images.iter().map(|i| i.bytes.len()).sum::<usize>();
+        current.buffer.push(step);
+        if current.buffer.len() >= self.options.rows_per_group
+            || current.buffer_bytes >= STREAM_BUFFER_BYTES
+        {
+            self.flush_buffer()?;
+        }
+        Ok(())
+    }
+
+    /// Writes the rest of the episode begun with [`Self::begin_episode`] and records it;
+    /// returns its index. An episode without steps is an error (and is aborted).
+    pub fn end_episode(&mut self) -> Result<i64> {
+        self.flush_buffer()?;
+        let current = self
+            .current
+            .take()
+            .ok_or_else(|| Error::Invalid("end_episode: no episode begun".into()))?;
+        if current.rows_written == 0 {
+            return Err(Error::Episode {
+                episode: current.episode_index,
+                message: format!("{}: no steps", current.info.source),
+            });
+        }
+        self.task_index(&current.info.task, &current.info.group);
+        let part = self
+            .part
+            .as_mut()
+            .ok_or_else(|| Error::Invalid("no open part".into()))?;
+        part.episodes.push(EpisodeRecord {
+            episode_index: current.episode_index,
+            task_index: current.task_index,
+            length: current.rows_written as i64,
+            success: current.info.success,
+            source: current.info.source,
+            start_time_ns: current.info.start_time_ns,
+            steps_file: format::part_file(part.number),
+        });
+        let size = part.writer.bytes_written() as u64 + part.writer.in_progress_size() as u64;
+        if size >= self.options.part_size_bytes {
+            self.close_part()?;
+        }
+        Ok(current.episode_index)
+    }
+
+    /// Gives up the episode begun with [`Self::begin_episode`]. When none of its rows reached
+    /// the part yet this costs nothing; otherwise the open part cannot be kept (Parquet row
+    /// groups cannot be taken back): it is removed with the episodes written to it since it
+    /// was opened (a resumed run converts them again), and the writer starts a new part.
+    /// Returns whether the part was removed.
+    pub fn abort_episode(&mut self) -> bool {
+        let Some(current) = self.current.take() else {
+            return false;
+        };
+        if current.rows_written == 0 {
+            return false;
+        }
+        if let Some(part) = self.part.take() {
+            tracing::warn!(
+                source = %current.info.source,
+                dropped = part.episodes.len(),
+                "an episode failed after part of it was written: its part is removed"
+            );
+            drop(part.writer);
+            let _ = std::fs::remove_file(&part.tmp_path);
+            self.next_global_index = part.first_global_index;
+            for task in self.tasks.drain(part.tasks_before..) {
+                self.task_lookup.remove(&task.task);
+            }
+        }
+        true
+    }
+
+    fn flush_buffer(&mut self) -> Result<()> {
+        let Some(current) = self.current.as_mut() else {
+            return Ok(());
+        };
+        if current.buffer.is_empty() {
+            return Ok(());
+        }
+        let steps = std::mem::take(&mut current.buffer);
+        current.buffer_bytes = 0;
+        self.write_rows(&steps)
+    }
+
+    /// Writes `steps` of the episode in progress as one row group.
+    fn write_rows(&mut self, steps: &[Step]) -> Result<()> {
+        if steps.is_empty() {
+            return Ok(());
+        }
+        let current = self
+            .current
+            .as_ref()
+            .ok_or_else(|| Error::Invalid("no episode begun".into()))?;
+        let batch = self.steps_batch(
+            steps,
+            current.episode_index,
+            current.task_index,
+            current.rows_written,
+            &current.info.source,
+        )?;
         let part = self
             .part
             .as_mut()
             .ok_or_else(|| Error::Invalid("no open part".into()))?;
         let tmp = part.tmp_path.clone();
-        for offset in (0..batch.num_rows()).step_by(rows_per_group) {
-            let len = rows_per_group.min(batch.num_rows() - offset);
-            part.writer
-                .write(&batch.slice(offset, len))
-                .map_err(|e| Error::parquet(&tmp, e))?;
-            part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
+        part.writer
+            .write(&batch)
+            .map_err(|e| Error::parquet(&tmp, e))?;
+        part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
+        self.next_global_index += steps.len() as i64;
+        if let Some(current) = self.current.as_mut() {
+            current.rows_written += steps.len();
         }
-        part.episodes.push(EpisodeRecord {
-            episode_index,
-            task_index,
-            length: episode.steps.len() as i64,
-            success: episode.success,
-            source: episode.source.clone(),
-            start_time_ns: episode.start_time_ns,
-            steps_file: format::part_file(part.number),
-        });
-        self.next_global_index += episode.steps.len() as i64;
-        let size = part.writer.bytes_written() as u64 + part.writer.in_progress_size() as u64;
-        if size >= self.options.part_size_bytes {
-            self.close_part()?;
-        }
-        Ok(episode_index)
+        Ok(())
     }
 
     /// Closes the last part and writes the metadata files.
     pub fn finish(mut self) -> Result<WriteSummary> {
+        let _ = self.abort_episode();
         self.close_part()?;
         self.write_metadata()?;
         self.finished = true;
@@ -325,6 +495,8 @@ impl DatasetWriter {
             tmp_path,
             writer,
             episodes: Vec::new(),
+            first_global_index: self.next_global_index,
+            tasks_before: self.tasks.len(),
         });
         Ok(())
     }
@@ -333,6 +505,11 @@ impl DatasetWriter {
         let Some(part) = self.part.take() else {
             return Ok(());
         };
+        if part.episodes.is_empty() {
+            drop(part.writer);
+            let _ = std::fs::remove_file(&part.tmp_path);
+            return Ok(());
+        }
         let final_path = self.dir.join(format::part_file(part.number));
         let file = part
             .writer
@@ -360,30 +537,36 @@ impl DatasetWriter {
         self.meta.save(&self.dir)
     }
 
-    fn episode_batch(
+    /// The rows of `steps`, the episode's steps from `first_frame` on.
+    fn steps_batch(
         &self,
-        episode: &Episode,
+        steps: &[Step],
         episode_index: i64,
         task_index: i64,
+        first_frame: usize,
+        source: &str,
     ) -> Result<RecordBatch> {
-        let n = episode.steps.len();
+        let n = steps.len();
         let cameras = self.meta.cameras.len();
         let joints = self.meta.joint_names.as_ref().map(|j| j.len());
         let bad = |message: String| Error::Episode {
             episode: episode_index,
-            message: format!("{}: {message}", episode.source),
+            message: format!("{source}: {message}"),
         };
         let mut columns: Vec<ArrayRef> = vec![
             Arc::new(Int64Array::from(vec![episode_index; n])),
-            Arc::new(Int64Array::from_iter_values(0..n as i64)),
+            Arc::new(Int64Array::from_iter_values(
+                first_frame as i64..(first_frame + n) as i64,
+            )),
             Arc::new(Float64Array::from_iter_values(
-                episode.steps.iter().map(|s| s.timestamp),
+                steps.iter().map(|s| s.timestamp),
             )),
             Arc::new(Int64Array::from_iter_values(
-                episode.steps.iter().map(|s| s.time_ns),
+                steps.iter().map(|s| s.time_ns),
             )),
         ];
-        for (c, step) in episode.steps.iter().enumerate() {
+        for (c, step) in steps.iter().enumerate() {
+            let c = first_frame + c;
             if step.images.len() != cameras {
                 return Err(bad(format!(
                     "step {c} has {} images, the dataset has {cameras} cameras",
@@ -399,10 +582,10 @@ impl DatasetWriter {
         for c in 0..cameras {
             let mut bytes = BinaryBuilder::with_capacity(
                 n,
-                episode.steps.iter().map(|s| s.images[c].bytes.len()).sum(),
+                steps.iter().map(|s| s.images[c].bytes.len()).sum(),
             );
             let mut paths = StringBuilder::new();
-            for s in &episode.steps {
+            for s in steps {
                 bytes.append_value(&s.images[c].bytes);
                 paths.append_option(s.images[c].path.as_deref());
             }
@@ -412,11 +595,11 @@ impl DatasetWriter {
             )));
         }
         columns.push(Arc::new(fixed_f32(
-            episode.steps.iter().flat_map(|s| s.state),
+            steps.iter().flat_map(|s| s.state),
             STATE_DIM,
         )));
         columns.push(Arc::new(fixed_f32(
-            episode.steps.iter().flat_map(|s| s.action),
+            steps.iter().flat_map(|s| s.action),
             ACTION_DIM,
         )));
         columns.push(Arc::new(Int64Array::from(vec![task_index; n])));
@@ -425,8 +608,7 @@ impl DatasetWriter {
         )));
         if let Some(j) = joints {
             columns.push(Arc::new(fixed_f32(
-                episode
-                    .steps
+                steps
                     .iter()
                     .flat_map(|s| s.joints.iter().flatten().copied()),
                 j,
