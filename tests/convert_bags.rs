@@ -757,3 +757,148 @@ fn the_cli_inspects_bags_and_reports_empty_ones() {
     );
     assert!(!out.join("dataset.json").exists());
 }
+
+/// Decoded RGB pixels of stored image bytes, rows reversed when `flip` says they are stored
+/// upside down.
+fn pixels(bytes: &[u8], flip: ImageFlip) -> image::RgbImage {
+    let img = image::load_from_memory(bytes).unwrap().to_rgb8();
+    match flip {
+        ImageFlip::Vertical => image::imageops::flip_vertical(&img),
+        ImageFlip::None => img,
+        other => panic!("unexpected flip {other:?}"),
+    }
+}
+
+#[test]
+fn synthetic_libero_files_convert_like_their_mcap_twins() {
+    use tracekit_convert::hdf5::Hdf5Reader;
+    // The same seed as MCAP recordings (JPEG cameras, 100 Hz pose and 50 Hz gripper streams
+    // aligned to the frames) and as LIBERO files (raw upside-down frames, per-step poses and
+    // finger widths, the camera in a MuJoCo model): the steps must agree.
+    let dir = tempfile::tempdir().unwrap();
+    let (mcap, libero) = (dir.path().join("mcap"), dir.path().join("libero"));
+    synth(&mcap, "mcap");
+    synth(&libero, "libero");
+    let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let sa = convert(&[mcap], &a, &options).unwrap();
+    let sb = convert(&[libero], &b, &options).unwrap();
+    assert_eq!(sa.episodes_written, 2);
+    assert_eq!(sb.episodes_written, 2);
+    assert_eq!(sa.noops_removed, sb.noops_removed, "{sa:?}\n{sb:?}");
+    let ma = DatasetReader::open(&a).unwrap().meta().clone();
+    let mb = DatasetReader::open(&b).unwrap().meta().clone();
+    assert_eq!(mb.fps, ma.fps, "the file's control frequency");
+    // LIBERO files hold one task each (in name order), MCAP one episode each: pair by label.
+    let mut ea = dataset_steps(&a);
+    let mut eb = dataset_steps(&b);
+    ea.sort_by(|x, y| x.0.cmp(&y.0));
+    eb.sort_by(|x, y| x.0.cmp(&y.0));
+    let flip_a = ma.cameras[0].calibration.as_ref().unwrap().flip;
+    let flip_b = mb.cameras[0].calibration.as_ref().unwrap().flip;
+    assert_eq!((flip_a, flip_b), (ImageFlip::None, ImageFlip::Vertical));
+    for (x, y) in ea.iter().zip(&eb) {
+        assert_eq!(x.0, y.0, "task labels");
+        assert_eq!(x.1.len(), y.1.len(), "steps of {}", x.0);
+        let (t0a, t0b) = (x.1[0].0, y.1[0].0);
+        for (i, (sa, sb)) in x.1.iter().zip(&y.1).enumerate() {
+            let (ta, tb) = (sa.0 - t0a, sb.0 - t0b);
+            assert!(
+                (ta - tb).abs() < 1_000,
+                "step {i} of {}: {ta} vs {tb} ns",
+                x.0
+            );
+            let pos = (0..3)
+                .map(|k| (sa.1[k] - sb.1[k]).abs())
+                .fold(0.0, f32::max);
+            // q and -q are the same rotation.
+            let dot: f32 = (3..7).map(|k| sa.1[k] * sb.1[k]).sum();
+            let rot = 1.0 - dot.abs();
+            let grip = (sa.1[7] - sb.1[7]).abs();
+            let act = (0..6)
+                .map(|k| (sa.2[k] - sb.2[k]).abs())
+                .fold(0.0, f32::max);
+            let cmd = (sa.2[6] - sb.2[6]).abs();
+            assert!(
+                pos < 2e-4,
+                "step {i} of {}: position {:?} vs {:?}",
+                x.0,
+                sa.1,
+                sb.1
+            );
+            assert!(
+                rot < 1e-6,
+                "step {i} of {}: rotation {:?} vs {:?}",
+                x.0,
+                sa.1,
+                sb.1
+            );
+            assert!(
+                grip < 0.02,
+                "step {i} of {}: gripper {} vs {}",
+                x.0,
+                sa.1[7],
+                sb.1[7]
+            );
+            assert!(
+                act < 1e-4,
+                "step {i} of {}: action {:?} vs {:?}",
+                x.0,
+                sa.2,
+                sb.2
+            );
+            assert!(
+                cmd < 0.02,
+                "step {i} of {}: command {:?} vs {:?}",
+                x.0,
+                sa.2,
+                sb.2
+            );
+            // Both cameras: the MCAP JPEG as it was sent, the LIBERO frame (rendered upside
+            // down, stored raw, encoded to PNG once) turned back up.
+            let mean_diff = |p: &image::RgbImage, q: &image::RgbImage| {
+                assert_eq!(p.dimensions(), q.dimensions());
+                let total: u64 = p
+                    .as_raw()
+                    .iter()
+                    .zip(q.as_raw())
+                    .map(|(a, b)| a.abs_diff(*b) as u64)
+                    .sum();
+                total as f64 / p.as_raw().len() as f64
+            };
+            for cam in 0..2 {
+                let (pa, pb) = (pixels(&sa.3[cam], flip_a), pixels(&sb.3[cam], flip_b));
+                let d = mean_diff(&pa, &pb);
+                // Two JPEG round trips apart; the frame the wrong way up is far off.
+                let upside_down = mean_diff(&pa, &pixels(&sb.3[cam], ImageFlip::None));
+                assert!(
+                    d < 6.0 && upside_down > 2.0 * d,
+                    "step {i} of {}, camera {cam}: images differ by {d:.2} on average \
+                     ({upside_down:.2} without the flip)",
+                    x.0
+                );
+            }
+        }
+    }
+    // Measured worst cases: position 2.9e-5 m, gripper 0.009, motion 4.1e-5, pixels 3.9.
+    // The cameras: same sizes and pose; a point projects to the same pixel, mirrored in rows
+    // for the upside-down store.
+    let (ca, cb) = (
+        ma.cameras[0].calibration.as_ref().unwrap(),
+        mb.cameras[0].calibration.as_ref().unwrap(),
+    );
+    assert_eq!((ca.width, ca.height), (cb.width, cb.height));
+    let state = ea[0].1[0].1;
+    let gripper = tracekit_schema::Pose::from_xyz_xyzw(
+        [state[0] as f64, state[1] as f64, state[2] as f64],
+        [0.0, 0.0, 0.0, 1.0],
+    )
+    .unwrap()
+    .position;
+    let (pa, pb) = (ca.project(&gripper).unwrap(), cb.project(&gripper).unwrap());
+    assert!((pa.x - pb.x).abs() < 0.6, "{pa} vs {pb}");
+    assert!(
+        (pa.y - (ca.height as f64 - 1.0 - pb.y)).abs() < 0.6,
+        "{pa} vs {pb}"
+    );
+}

@@ -147,7 +147,12 @@ for file, demos in sorted(by_file.items()):
         })
         data.attrs["env_name"] = "tracekit_synth"
         data.attrs["macros_image_convention"] = "opengl"
-        data.attrs["fps"] = first["fps"]
+        # robomimic's env_args, where LIBERO/robomimic readers find the control frequency
+        data.attrs["env_args"] = json.dumps({
+            "env_name": "tracekit_synth",
+            "type": 1,
+            "env_kwargs": {"control_freq": first["fps"]},
+        })
         n_total = 0
         for demo, ep, meta in sorted(demos, key=lambda d: d[0]):
             t, h, w = meta["frames"], meta["height"], meta["width"]
