@@ -8,13 +8,17 @@ gripper held, delta-pose actions) and writes one Parquet file of steps with the 
 
     python scripts/reference_convert_bag.py BAG OUT.parquet
 
-Prints one JSON line: frames, seconds, input bytes, peak RSS (MiB).
+Prints one JSON line: frames, seconds (from the start of the conversion), seconds_cold (from
+before importing numpy, pyarrow and rosbags), input bytes, peak RSS (MiB).
 """
+
+import time
+
+_T_IMPORT = time.perf_counter()
 
 import json
 import resource
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -107,8 +111,10 @@ def main():
     })
     pq.write_table(table, out)
     seconds = time.perf_counter() - start
+    seconds_cold = time.perf_counter() - _T_IMPORT
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({'frames': n, 'seconds': seconds, 'input_bytes': bag.stat().st_size,
+    print(json.dumps({'frames': n, 'seconds': seconds, 'seconds_cold': seconds_cold,
+                      'input_bytes': bag.stat().st_size,
                       'peak_rss_mib': rss_mib}))
 
 

@@ -199,14 +199,18 @@ fn write_mcap(path: &Path, messages: &[TimedMessage]) {
     rec.finish().unwrap();
 }
 
-/// Child mode: convert `bag` into `out` and print frames, seconds, peak RSS.
+/// Child mode: convert `bag` into `out` twice and print frames, seconds (the second run, with
+/// the embedded interpreter up and rosbags imported), seconds_cold (the first), peak RSS.
 fn child_convert(bag: &Path, out: &Path) {
-    let start = Instant::now();
     let options = ConvertOptions::new().reader(Arc::new(RosbagReader));
-    let summary = convert(&[bag.to_path_buf()], out, &options).unwrap();
+    let start = Instant::now();
+    convert(&[bag.to_path_buf()], &out.join("cold"), &options).unwrap();
+    let cold = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    let summary = convert(&[bag.to_path_buf()], &out.join("warm"), &options).unwrap();
     let secs = start.elapsed().as_secs_f64();
     println!(
-        "{{\"frames\": {}, \"steps\": {}, \"seconds\": {secs}, \"peak_rss_mib\": {}}}",
+        "{{\"frames\": {}, \"steps\": {}, \"seconds\": {secs}, \"seconds_cold\": {cold}, \"peak_rss_mib\": {}}}",
         summary.frames_read,
         summary.steps_written,
         peak_rss_mib()
@@ -331,23 +335,25 @@ fn main() {
         String::from_utf8_lossy(&out.stderr)
     );
     let py = String::from_utf8_lossy(&out.stdout).into_owned();
-    let (rf, rs, rm) = (
+    let (rf, rs, rc, rm) = (
         json_field(&rust, "frames"),
         json_field(&rust, "seconds"),
+        json_field(&rust, "seconds_cold"),
         json_field(&rust, "peak_rss_mib"),
     );
-    let (pf, ps, pm) = (
+    let (pf, ps, pc, pm) = (
         json_field(&py, "frames"),
         json_field(&py, "seconds"),
+        json_field(&py, "seconds_cold"),
         json_field(&py, "peak_rss_mib"),
     );
     println!(
-        "convert  tracekit (bridge + core): {rf:.0} frames in {rs:.2} s = {:.0} frames/s, {:.1} MB/s, peak RSS {rm:.0} MiB",
+        "convert  tracekit (bridge + core): {rf:.0} frames in {rs:.2} s = {:.0} frames/s, {:.1} MB/s, peak RSS {rm:.0} MiB; cold (interpreter start, imports): {rc:.2} s",
         rf / rs,
         bag_mb / rs
     );
     println!(
-        "convert  python rosbags + pyarrow:  {pf:.0} frames in {ps:.2} s = {:.0} frames/s, {:.1} MB/s, peak RSS {pm:.0} MiB",
+        "convert  python rosbags + pyarrow:  {pf:.0} frames in {ps:.2} s = {:.0} frames/s, {:.1} MB/s, peak RSS {pm:.0} MiB; cold (imports): {pc:.2} s",
         pf / ps,
         bag_mb / ps
     );
@@ -361,8 +367,9 @@ fn main() {
         mf / ms
     );
     println!(
-        "convert  ratio tracekit/python: {:.2}x frames/s, {:.2}x peak RSS",
+        "convert  ratio tracekit/python: {:.2}x frames/s ({:.2}x cold), {:.2}x peak RSS",
         (rf / rs) / (pf / ps),
+        pc / rc,
         rm / pm
     );
 

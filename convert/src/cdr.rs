@@ -241,8 +241,18 @@ impl<'a> Reader<'a> {
 
 /// Decode one message of `kind` from its serialised bytes.
 pub fn decode(kind: MessageKind, wire: Wire, data: &[u8]) -> Result<Message, DecodeError> {
+    decode_counted(kind, wire, data).map(|(message, _)| message)
+}
+
+/// [`decode`], and how many bytes the decoded fields took (for image kinds, whose payload ends
+/// the message, anything past that is bytes a recorder appended to the standard layout).
+pub fn decode_counted(
+    kind: MessageKind,
+    wire: Wire,
+    data: &[u8],
+) -> Result<(Message, usize), DecodeError> {
     let mut r = Reader::new(data, wire)?;
-    Ok(match kind {
+    let message = match kind {
         MessageKind::CompressedImage => {
             let header = r.header()?;
             let format = r.string()?;
@@ -320,7 +330,8 @@ pub fn decode(kind: MessageKind, wire: Wire, data: &[u8]) -> Result<Message, Dec
             })
         }
         MessageKind::String => Message::String(StdString { data: r.string()? }),
-    })
+    };
+    Ok((message, r.pos))
 }
 
 /// Decode only the header stamp of a message of `kind` (the cheap part), for kinds with a header.
@@ -428,6 +439,24 @@ mod tests {
         assert_eq!(j.name, vec!["a", "gripper"]);
         assert_eq!(j.position, vec![0.5, 0.04]);
         assert!(j.velocity.is_empty());
+    }
+
+    #[test]
+    fn bytes_past_an_image_are_counted_not_an_error() {
+        // A ROS 1 CompressedImage with 4 bytes a recorder appended (the RealSense SDK does).
+        let mut w = W::ros1();
+        w.header(1, 2, "cam");
+        w.str("jpeg");
+        w.u32(3);
+        w.buf.extend_from_slice(&[7, 8, 9]);
+        let used = w.buf.len();
+        w.buf.extend_from_slice(&[0; 4]);
+        let (m, n) = decode_counted(MessageKind::CompressedImage, Wire::Ros1, &w.buf).unwrap();
+        assert_eq!(n, used);
+        let Message::CompressedImage(c) = m else {
+            panic!()
+        };
+        assert_eq!(c.data, vec![7, 8, 9]);
     }
 
     #[test]

@@ -14,6 +14,13 @@ Message tuples, by kind (the first element of each row):
   ("transform_stamped", topic, log_ns, (stamp_ns, parent, child, tx, ty, tz, qx, qy, qz, qw))
   ("error",            topic, log_ns, msgtype, reason)   a payload that does not decode
   ("string",           topic, log_ns, data)
+  ("raw",              topic, log_ns, msgtype, payload)  serialised as the standard definition
+                                                         says: decoded on the Rust side
+
+A connection whose definition is the standard one (ROS 1: the bag's MD5 equals the built-in
+definition's; ROS 2: a built-in type) crosses as "raw" serialised bytes, which the Rust CDR /
+ROS 1 decoder reads: no Python deserialisation at all. Other connections (old bags with their
+own definitions) are deserialised here with the definition that works.
 """
 
 from __future__ import annotations
@@ -111,12 +118,14 @@ def to_row(kind: str, topic: str, log_ns: int, msg):
 class Decoder:
     """Deserialises one connection's payloads with the first type definition that works."""
 
-    def __init__(self, typestore, typename: str, ros1: bool):
+    def __init__(self, typestore, typename: str, ros1: bool, standard: bool = False):
         self.msgdef = typestore.get_msgdef(typename)
         self.ts = typestore
         self.typename = typename
         self.ros1 = ros1
         self.trailing = 0
+        # The standard layout: payloads go to Rust as they are.
+        self.standard = standard
 
     def __call__(self, raw):
         md = self.msgdef
@@ -146,7 +155,7 @@ class Bag:
             raise ValueError(f'not a ROS bag (expected a .bag file, a rosbag2 folder with metadata.yaml, or a .db3/.mcap file)')
         self.reader = Reader(p)
         self.reader.open()
-        self.base = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.LATEST)
+        self.base = _ros1_store() if self.ros1 else get_typestore(Stores.LATEST)
         self.decoders = {}  # connection id -> Decoder | str (reason it cannot decode)
         self.iterator = None
         self.decoded = 0
@@ -190,10 +199,10 @@ class Bag:
         order = [c for c in candidates if c == ('store', True)] + [('bag', True)] + \
                 [c for c in candidates if c == ('store', False)]
         dec = None
-        for source, _ in order:
+        for source, digest_ok in order:
             try:
                 store = self.base if source == 'store' else self._store_from_bag(conn, typename)
-                dec = Decoder(store, typename, self.ros1)
+                dec = Decoder(store, typename, self.ros1, standard=source == 'store' and digest_ok)
                 break
             except Exception as exc:  # noqa: BLE001
                 errors.append(f'{source} definition: {exc}')
@@ -284,6 +293,13 @@ class Bag:
         for conn, log_ns, raw in self.iterator:
             typename = normalize_type(conn.msgtype)
             dec = self.decoders[(conn.topic, typename)]
+            if dec.standard:
+                rows.append(('raw', conn.topic, int(log_ns), typename,
+                             raw if isinstance(raw, bytes) else bytes(raw)))
+                size += len(raw)
+                if len(rows) >= n or size >= max_bytes:
+                    break
+                continue
             try:
                 rows.append(to_row(KINDS[typename], conn.topic, int(log_ns), dec(raw)))
                 self.decoded += 1

@@ -31,8 +31,10 @@
 //!   [`BagRecording::skipped`] with the reason and never decoded.
 //! - A bag with no messages is an error naming the file.
 //!
-//! Messages cross from Python as tuples of scalars and `bytes` (image payloads and numeric
-//! arrays through numpy's `tobytes`), in batches, so no Python code runs per pixel.
+//! Messages cross from Python in batches, so no Python code runs per pixel: a connection with
+//! the standard definition as its serialised bytes, decoded here by [`crate::cdr`] (no Python
+//! deserialisation); any other as a tuple of scalars and `bytes` (image payloads and numeric
+//! arrays through numpy's `tobytes`) that `rosbags` deserialised with the definition that works.
 
 use std::collections::VecDeque;
 use std::ffi::CString;
@@ -42,6 +44,7 @@ use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyBytes, PyList, PyModule, PyTuple};
 
+use crate::cdr::{self, Wire};
 use crate::error::{Error, Result};
 use crate::messages::{
     CameraInfo, CompressedImage, Header, Image, JointState, Message, MessageIter, MessageKind,
@@ -166,6 +169,15 @@ pub struct BagRecording {
     bag: Py<PyAny>,
     topics: Vec<BagTopic>,
     message_count: u64,
+    native: NativeStats,
+}
+
+/// Messages decoded on the Rust side (connections with the standard definition).
+#[derive(Debug, Default)]
+struct NativeStats {
+    decoded: u64,
+    /// Per topic: ROS 1 image messages with bytes past the standard layout.
+    trailing: std::collections::BTreeMap<String, u64>,
 }
 
 impl std::fmt::Debug for BagRecording {
@@ -225,6 +237,7 @@ impl BagRecording {
             bag,
             topics,
             message_count,
+            native: NativeStats::default(),
         };
         if message_count == 0 {
             return Err(Error::Read {
@@ -273,8 +286,14 @@ impl BagRecording {
     pub fn stats(&self) -> Result<(u64, Vec<(String, u64)>)> {
         python::attach(|py| {
             let stats = self.bag.bind(py).call_method0("stats")?;
-            let (decoded, _failed, trailing): BridgeStats = stats.extract()?;
-            Ok((decoded, trailing))
+            let (decoded, _failed, mut trailing): BridgeStats = stats.extract()?;
+            for (topic, n) in &self.native.trailing {
+                match trailing.iter_mut().find(|(t, _)| t == topic) {
+                    Some(entry) => entry.1 += n,
+                    None => trailing.push((topic.clone(), *n)),
+                }
+            }
+            Ok((decoded + self.native.decoded, trailing))
         })
         .map_err(|e| read_error(&self.path, e))
     }
@@ -321,9 +340,15 @@ impl Recording for BagRecording {
             Ok(())
         })
         .map_err(|e| read_error(&self.path, e))?;
+        let wire = match self.kind {
+            BagKind::Ros1 => Wire::Ros1,
+            BagKind::Ros2Folder | BagKind::Ros2Db3 => Wire::Cdr,
+        };
         Ok(Box::new(BagMessages {
             path: &self.path,
             bag: &self.bag,
+            wire,
+            native: &mut self.native,
             buffer: VecDeque::new(),
             done: false,
         }))
@@ -343,6 +368,8 @@ impl Drop for BagRecording {
 struct BagMessages<'a> {
     path: &'a Path,
     bag: &'a Py<PyAny>,
+    wire: Wire,
+    native: &'a mut NativeStats,
     buffer: VecDeque<Result<TimedMessage>>,
     done: bool,
 }
@@ -359,7 +386,12 @@ impl BagMessages<'_> {
             let mut out = Vec::with_capacity(rows.len());
             for row in rows.iter() {
                 let row = row.cast_into::<PyTuple>()?;
-                out.push(row_to_message(path, &row)?);
+                let kind = row.get_item(0)?;
+                if kind.cast::<pyo3::types::PyString>()?.to_str()? == "raw" {
+                    out.push(decode_raw_row(path, self.wire, self.native, &row)?);
+                } else {
+                    out.push(row_to_message(path, &row)?);
+                }
             }
             Ok(out)
         });
@@ -422,6 +454,46 @@ fn transform_from(t: &Bound<'_, PyTuple>) -> PyResult<TransformStamped> {
             position: [item(t, 3)?, item(t, 4)?, item(t, 5)?],
             orientation: [item(t, 6)?, item(t, 7)?, item(t, 8)?, item(t, 9)?],
         },
+    })
+}
+
+/// A `raw` row (a payload in the standard layout) decoded by [`cdr::decode_counted`], straight
+/// from the Python bytes object.
+fn decode_raw_row(
+    path: &Path,
+    wire: Wire,
+    native: &mut NativeStats,
+    row: &Bound<'_, PyTuple>,
+) -> PyResult<Result<TimedMessage>> {
+    let topic: String = item(row, 1)?;
+    let log_time_ns: i64 = item(row, 2)?;
+    let message_type: String = item(row, 3)?;
+    let payload = row.get_item(4)?.cast_into::<PyBytes>()?;
+    let data = payload.as_bytes();
+    let Some(kind) = MessageKind::from_type_name(&message_type) else {
+        return Err(pyo3::exceptions::PyValueError::new_err(format!(
+            "raw row of a type the decoder does not read: {message_type}"
+        )));
+    };
+    Ok(match cdr::decode_counted(kind, wire, data) {
+        Ok((message, used)) => {
+            native.decoded += 1;
+            if wire == Wire::Ros1 && kind.is_image() && used < data.len() {
+                *native.trailing.entry(topic.clone()).or_default() += 1;
+            }
+            Ok(TimedMessage {
+                topic,
+                log_time_ns,
+                message,
+            })
+        }
+        Err(e) => Err(Error::Decode {
+            path: path.to_path_buf(),
+            topic,
+            time_ns: log_time_ns,
+            message_type,
+            reason: e.to_string(),
+        }),
     })
 }
 
