@@ -438,12 +438,7 @@ impl LerobotWriter {
                                 )
                             })?
                             .to_rgb8();
-                        let px: Vec<f32> = img
-                            .pixels()
-                            .step_by(IMAGE_STAT_STRIDE)
-                            .flat_map(|p| p.0.map(|c| f32::from(c) / 255.0))
-                            .collect();
-                        acc.push_rows(&px, |_| true);
+                        acc.push_rgb8(img.as_raw(), IMAGE_STAT_STRIDE);
                     }
                 }
                 _ => {}
