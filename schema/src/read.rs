@@ -1,8 +1,10 @@
 //! [`DatasetReader`]: opens a dataset and reads one episode's steps at a time, with column
 //! projection, touching only that episode's part file and row groups.
 
+use std::collections::HashMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
 use arrow::array::{
     Array, AsArray, BinaryArray, BooleanArray, FixedSizeListArray, Float64Array, Int64Array,
@@ -10,7 +12,9 @@ use arrow::array::{
 };
 use arrow::datatypes::{ArrowPrimitiveType, Float32Type, Int64Type};
 use parquet::arrow::ProjectionMask;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::arrow_reader::{
+    ArrowReaderMetadata, ArrowReaderOptions, ParquetRecordBatchReaderBuilder,
+};
 use parquet::file::statistics::Statistics;
 
 use crate::data::{EncodedImage, EpisodeRecord, Step, TaskRecord};
@@ -62,6 +66,33 @@ pub struct DatasetReader {
     meta: DatasetMeta,
     episodes: Vec<EpisodeRecord>,
     tasks: Vec<TaskRecord>,
+    footers: Arc<FooterCache>,
+}
+
+/// Parsed footers of the part files read so far (parts never change once written), so that
+/// reading episode after episode of a part parses its footer once.
+#[derive(Default)]
+struct FooterCache(Mutex<HashMap<PathBuf, ArrowReaderMetadata>>);
+
+impl std::fmt::Debug for FooterCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.0.lock().map(|m| m.len()).unwrap_or(0);
+        write!(f, "FooterCache({n} parts)")
+    }
+}
+
+impl FooterCache {
+    fn get(&self, path: &Path, file: &File) -> Result<ArrowReaderMetadata> {
+        if let Some(m) = self.0.lock().ok().and_then(|c| c.get(path).cloned()) {
+            return Ok(m);
+        }
+        let metadata = ArrowReaderMetadata::load(file, ArrowReaderOptions::default())
+            .map_err(|e| Error::parquet(path, e))?;
+        if let Ok(mut cache) = self.0.lock() {
+            cache.insert(path.to_path_buf(), metadata.clone());
+        }
+        Ok(metadata)
+    }
 }
 
 impl DatasetReader {
@@ -84,6 +115,7 @@ impl DatasetReader {
             meta,
             episodes,
             tasks,
+            footers: Arc::default(),
         })
     }
 
@@ -123,8 +155,8 @@ impl DatasetReader {
         let record = self.episode(episode_index)?;
         let path = self.dir.join(&record.steps_file);
         let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
-        let builder =
-            ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(&path, e))?;
+        let metadata = self.footers.get(&path, &file)?;
+        let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(file, metadata);
         let arrow_schema = builder.schema().clone();
         let episode_col = arrow_schema
             .index_of(format::EPISODE_INDEX)
