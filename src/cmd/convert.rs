@@ -1,14 +1,14 @@
 //! `tracekit convert`: recordings (MCAP, ROS bags, LIBERO HDF5) into one tracekit dataset.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 
 use anyhow::Context;
 use tracekit_convert::episode::ImageCodec;
-use tracekit_convert::error::Result as ConvertResult;
-use tracekit_convert::pipeline::{ConvertOptions, Progress, Reader, Source, convert};
+use tracekit_convert::pipeline::{ConvertOptions, Progress, Reader, convert};
 use tracekit_convert::profile::{CameraRoleName, Profile};
+use tracekit_convert::rosbag::RosbagReader;
 
 /// Convert recordings into a tracekit dataset. Files are converted in parallel; episodes are
 /// written in input order. Re-running with the same output skips recordings already in it.
@@ -63,23 +63,6 @@ enum Codec {
     Jpeg,
 }
 
-/// ROS 1 bags and ROS 2 bag folders through the embedded `rosbags` reader.
-struct BagReader;
-
-impl Reader for BagReader {
-    fn name(&self) -> &'static str {
-        "rosbag"
-    }
-    fn accepts(&self, path: &Path) -> bool {
-        tracekit_convert::rosbag::is_ros_bag(path)
-    }
-    fn open(&self, path: &Path, _profile: Option<&Profile>) -> ConvertResult<Source> {
-        Ok(Source::Recording(tracekit_convert::rosbag::open_recording(
-            path,
-        )?))
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(jobs) = args.jobs {
         rayon::ThreadPoolBuilder::new()
@@ -101,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .part_size_bytes(args.part_size_mb.max(1) * 1024 * 1024)
         .command(command)
         .reader(Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()))
-        .reader(Arc::new(BagReader));
+        .reader(Arc::new(RosbagReader));
     if let Some(path) = &args.profile {
         let profile = Profile::load(path)?;
         if !profile
@@ -162,7 +145,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
 fn default_and_extra() -> Vec<Arc<dyn Reader>> {
     let mut readers: Vec<Arc<dyn Reader>> = vec![
-        Arc::new(BagReader),
+        Arc::new(RosbagReader),
         Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()),
     ];
     readers.extend(tracekit_convert::pipeline::default_readers());

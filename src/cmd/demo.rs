@@ -313,10 +313,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .iter()
             .any(|r| r.stage == "view" && r.outcome == Outcome::Ok)
         {
-            super::say(format!(
-                "open the traces with: rerun {}",
-                args.out.join("view.rrd").display()
-            ));
+            let rrd = args.out.join("view.rrd");
+            super::say(match super::view::find_rerun() {
+                Some(rerun) => format!(
+                    "open the traces with: {} {}",
+                    rerun.display(),
+                    rrd.display()
+                ),
+                None => format!(
+                    "open the traces with: rerun {}  (pip install rerun-sdk==0.36.3)",
+                    rrd.display()
+                ),
+            });
         }
     }
     Ok(if failed == 0 {

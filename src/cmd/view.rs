@@ -139,7 +139,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
 /// The Rerun viewer: `$TRACEKIT_RERUN`, `rerun` on PATH, or a `.venv/bin/rerun` in the current
 /// directory or beside the tracekit executable's checkout.
-fn find_rerun() -> Option<PathBuf> {
+pub(crate) fn find_rerun() -> Option<PathBuf> {
     if let Some(path) = std::env::var_os("TRACEKIT_RERUN") {
         return Some(PathBuf::from(path));
     }
