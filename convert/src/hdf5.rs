@@ -47,6 +47,7 @@ use std::path::{Path, PathBuf};
 
 use hdf5_pure::{AttrValue, FileBuilder, GroupBuilder};
 use nalgebra::{UnitQuaternion, Vector3};
+use rayon::prelude::*;
 use tracekit_schema::{Camera, CameraMeta, CameraRole, ImageFlip, Pose};
 
 use crate::episode::{ImageCodec, RawEpisode, RawFrame, encode_raw_image};
@@ -505,13 +506,20 @@ impl LiberoFile {
         }
 
         let frame_ns = 1e9 / self.fps;
+        // Encoding is the bulk of the work: frames in parallel (in order).
+        let encoded: Vec<Vec<Vec<u8>>> = (0..t)
+            .into_par_iter()
+            .map(|i| {
+                let mut images = vec![encode_frame(path, &third_name, &third, i, w, h, codec)?];
+                if let Some((bytes, _, ww, wh)) = &wrist {
+                    images.push(encode_frame(path, "wrist", bytes, i, *ww, *wh, codec)?);
+                }
+                Ok(images)
+            })
+            .collect::<Result<_>>()?;
         let mut frames = Vec::with_capacity(t);
-        for i in 0..t {
+        for (i, images) in encoded.into_iter().enumerate() {
             let time_ns = (i as f64 * frame_ns).round() as i64;
-            let mut images = vec![encode_frame(path, &third_name, &third, i, w, h, codec)?];
-            if let Some((bytes, _, ww, wh)) = &wrist {
-                images.push(encode_frame(path, "wrist", bytes, i, *ww, *wh, codec)?);
-            }
             let position = [pos[3 * i], pos[3 * i + 1], pos[3 * i + 2]];
             let orientation = if ori_cols == 4 {
                 [ori[4 * i], ori[4 * i + 1], ori[4 * i + 2], ori[4 * i + 3]]
