@@ -270,6 +270,31 @@ print(json.dumps(out))
         .collect();
     assert_eq!(got, expected);
     assert_eq!(got[0].1, "Hello, world! 0");
+    // metadata.yaml has no per-topic times: inspect gives each topic the bag's range.
+    let summary = tracekit_convert::inspect::inspect(&mut sq).unwrap();
+    assert_eq!(summary.start_time_ns, Some(1_585_866_235_112_411_371));
+    assert_eq!(summary.end_time_ns, Some(1_585_866_239_643_508_140));
+    assert!(
+        (summary.duration_secs - 4.531096769).abs() < 1e-6,
+        "{summary:?}"
+    );
+    assert!(
+        expected
+            .iter()
+            .all(|(t, _)| (1_585_866_235_112_411_371..=1_585_866_239_643_508_140).contains(t))
+    );
+    let topic = summary
+        .topics
+        .iter()
+        .find(|t| t.info.topic == "/topic")
+        .unwrap();
+    // 10 messages over 4.53 s
+    assert!(
+        topic
+            .rate_hz
+            .is_some_and(|r| (r - 9.0 / 4.531096769).abs() < 1e-6),
+        "{topic:?}"
+    );
 }
 
 #[test]

@@ -250,6 +250,15 @@ class Bag:
                 first, last = index[0].time, index[-1].time
                 entry[6] = first if entry[6] is None else min(entry[6], first)
                 entry[7] = last if entry[7] is None else max(entry[7], last)
+        if not self.ros1:
+            # metadata.yaml has no per-topic times: give each topic the bag's range, so the
+            # recording's duration is right and a topic's rate is its average over the bag.
+            start = getattr(self.reader, 'start_time', None)
+            end = getattr(self.reader, 'end_time', None)
+            if start is not None and end is not None and end >= start:
+                for entry in out.values():
+                    if entry[3] > 0 and entry[6] is None:
+                        entry[6], entry[7] = int(start), int(end)
         return [tuple(v) for v in out.values()]
 
     def message_count(self):
