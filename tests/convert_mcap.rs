@@ -905,3 +905,138 @@ fn images_stream_in_whatever_order_the_file_holds_them() {
         );
     }
 }
+
+/// A recording whose second read (the images, see docs/convert.md "Memory") stops after
+/// `keep` messages, as if the file had changed between the two reads.
+struct Shrinking {
+    inner: McapRecording,
+    reads: usize,
+    keep: usize,
+}
+
+impl Recording for Shrinking {
+    fn path(&self) -> &Path {
+        self.inner.path()
+    }
+    fn topics(
+        &mut self,
+    ) -> tracekit_convert::error::Result<Vec<tracekit_convert::messages::TopicInfo>> {
+        self.inner.topics()
+    }
+    fn messages<'a>(
+        &'a mut self,
+        topics: &[String],
+    ) -> tracekit_convert::error::Result<tracekit_convert::messages::MessageIter<'a>> {
+        self.reads += 1;
+        let all = self.inner.messages(topics)?;
+        Ok(if self.reads == 1 {
+            all
+        } else {
+            Box::new(all.take(self.keep))
+        })
+    }
+}
+
+/// Opens `*.shrinking.mcap` files as [`Shrinking`] recordings.
+struct ShrinkingReader {
+    keep: usize,
+}
+
+impl tracekit_convert::pipeline::Reader for ShrinkingReader {
+    fn name(&self) -> &'static str {
+        "shrinking"
+    }
+    fn accepts(&self, path: &Path) -> bool {
+        path.to_string_lossy().ends_with(".shrinking.mcap")
+    }
+    fn open(
+        &self,
+        path: &Path,
+        _profile: Option<&tracekit_convert::profile::Profile>,
+    ) -> tracekit_convert::error::Result<tracekit_convert::pipeline::Source> {
+        Ok(tracekit_convert::pipeline::Source::Recording(Box::new(
+            Shrinking {
+                inner: McapRecording::open(path)?,
+                reads: 0,
+                keep: self.keep,
+            },
+        )))
+    }
+}
+
+#[test]
+fn a_recording_that_changes_between_its_two_reads_fails_cleanly() {
+    use tracekit_convert::pipeline::{ConvertOptions, convert};
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("a.mcap");
+    write_recording(&good, Fault::default());
+    let profile = tracekit_convert::profile::Profile::from_toml(ONE_CAMERA_PROFILE, &good).unwrap();
+    let options = |keep| {
+        ConvertOptions::new()
+            .profile(profile.clone())
+            .part_size_bytes(1) // one part per episode
+            .reader(std::sync::Arc::new(ShrinkingReader { keep }))
+    };
+
+    // Short: nothing of it was written yet, so it is one failed input among good ones.
+    let short = tmp.path().join("b.shrinking.mcap");
+    write_recording(&short, Fault::default());
+    let later = tmp.path().join("c.mcap");
+    write_recording(&later, Fault::default());
+    let out = tmp.path().join("ds");
+    let summary = convert(&[good.clone(), short, later], &out, &options(3)).unwrap();
+    assert_eq!(summary.episodes_written, 2, "{summary:?}");
+    assert_eq!(summary.failures.len(), 1);
+    assert!(
+        summary.failures[0]
+            .error
+            .contains("the recording changed while it was converted"),
+        "{:?}",
+        summary.failures
+    );
+    assert!(validate_clean(&out));
+
+    // Long: 4096 of its steps were already a row group in the open part when it failed, so
+    // the part goes and the run stops; the dataset keeps the closed parts.
+    let long = tmp.path().join("d.shrinking.mcap");
+    write_recording(
+        &long,
+        Fault {
+            frames: Some(4200),
+            ..Fault::default()
+        },
+    );
+    let out = tmp.path().join("ds2");
+    let err = convert(&[good.clone(), long.clone()], &out, &options(4150)).unwrap_err();
+    let message = err.to_string();
+    assert!(
+        message.contains("d.shrinking.mcap")
+            && message.contains("the recording changed")
+            && message.contains("run the same command again to resume"),
+        "{message}"
+    );
+    let r = tracekit_schema::DatasetReader::open(&out).unwrap();
+    let sources: Vec<&str> = r.episodes().iter().map(|e| e.source.as_str()).collect();
+    assert_eq!(sources.len(), 1);
+    assert!(sources[0].ends_with("a.mcap"), "{sources:?}");
+    assert!(validate_clean(&out));
+    let leftovers: Vec<_> = std::fs::read_dir(out.join("steps"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // Resuming with the recording as it now reads converts it.
+    let fixed = ConvertOptions::new().profile(profile).part_size_bytes(1);
+    let renamed = tmp.path().join("d.mcap");
+    std::fs::rename(&long, &renamed).unwrap();
+    let summary = convert(&[good, renamed], &out, &fixed).unwrap();
+    assert_eq!((summary.skipped_existing, summary.episodes_written), (1, 1));
+    assert!(validate_clean(&out));
+}
+
+fn validate_clean(dir: &Path) -> bool {
+    use tracekit_schema::validate::{ValidateOptions, validate};
+    let report = validate(dir, &ValidateOptions::new());
+    report.is_clean()
+}
