@@ -1,8 +1,9 @@
 //! [`DatasetWriter`]: streams episodes into a dataset directory, atomically.
 //!
 //! Steps go to `steps/part-NNNNN.parquet`, one row group per episode (long episodes are split
-//! into row groups of at most [`WriterOptions::rows_per_group`] rows), zstd for everything but
-//! the image bytes (JPEG/PNG do not compress). A part is written under a hidden temporary name
+//! into row groups of at most [`WriterOptions::rows_per_group`] rows, and a streamed episode,
+//! [`DatasetWriter::begin_episode`], also at [`STREAM_BUFFER_BYTES`] of images), zstd for
+//! everything but the image bytes (JPEG/PNG do not compress). A part is written under a hidden temporary name
 //! and renamed into place when it reaches [`WriterOptions::part_size_bytes`] or at
 //! [`DatasetWriter::finish`]; then `episodes.parquet`, `tasks.parquet` and `dataset.json` are
 //! rewritten (each atomically), so at every moment the directory is a valid dataset of the
@@ -10,9 +11,15 @@
 //!
 //! ```no_run
 //! # use tracekit_schema::*;
-//! # fn demo(meta: DatasetMeta, episode: Episode) -> Result<()> {
+//! # fn demo(meta: DatasetMeta, episode: Episode, info: EpisodeInfo, steps: Vec<Step>) -> Result<()> {
 //! let mut writer = DatasetWriter::create("out".as_ref(), meta, WriterOptions::new())?;
 //! writer.write_episode(&episode)?;
+//! // or a step at a time, for episodes too long to hold:
+//! writer.begin_episode(info)?;
+//! for step in steps {
+//!     writer.push_step(step)?;
+//! }
+//! writer.end_episode()?;
 //! let summary = writer.finish()?;
 //! # Ok(()) }
 //! ```
