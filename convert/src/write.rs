@@ -20,6 +20,8 @@
 use std::collections::BTreeMap;
 use std::io::{Seek, Write};
 
+use crate::messages::Message;
+
 /// Errors of writing a recording.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
@@ -165,7 +167,7 @@ pub mod ros2 {
     use super::{CdrWriter, Ros2Message};
     use crate::messages::{
         CameraInfo, CompressedImage, Header, Image, JointState, PoseStamped, RawPose, StdString,
-        TfMessage,
+        TfMessage, TransformStamped,
     };
 
     const SEPARATOR: &str =
@@ -346,6 +348,22 @@ pub mod ros2 {
         }
     }
 
+    /// `geometry_msgs/msg/TransformStamped`.
+    impl Ros2Message for TransformStamped {
+        const TYPE_NAME: &'static str = "geometry_msgs/msg/TransformStamped";
+        fn definition() -> String {
+            with_deps(
+                TRANSFORM_STAMPED.1,
+                &[HEADER, TIME, TRANSFORM, VECTOR3, QUATERNION],
+            )
+        }
+        fn encode(&self, w: &mut CdrWriter) {
+            header(w, &self.header);
+            w.string(&self.child_frame_id);
+            pose(w, &self.transform);
+        }
+    }
+
     /// `tf2_msgs/msg/TFMessage`.
     impl Ros2Message for TfMessage {
         const TYPE_NAME: &'static str = "tf2_msgs/msg/TFMessage";
@@ -444,6 +462,20 @@ impl<W: Write + Seek> McapRecorder<W> {
             channels: BTreeMap::new(),
             schemas: BTreeMap::new(),
         })
+    }
+
+    /// [`Self::write`] of any decoded message.
+    pub fn write_message(&mut self, topic: &str, time_ns: u64, msg: &Message) -> Result<()> {
+        match msg {
+            Message::CompressedImage(m) => self.write(topic, time_ns, m),
+            Message::Image(m) => self.write(topic, time_ns, m),
+            Message::CameraInfo(m) => self.write(topic, time_ns, m),
+            Message::PoseStamped(m) => self.write(topic, time_ns, m),
+            Message::TransformStamped(m) => self.write(topic, time_ns, m),
+            Message::TfMessage(m) => self.write(topic, time_ns, m),
+            Message::JointState(m) => self.write(topic, time_ns, m),
+            Message::String(m) => self.write(topic, time_ns, m),
+        }
     }
 
     /// Writes `msg` on `topic` with log and publish time `time_ns` (nanoseconds on the

@@ -1,12 +1,14 @@
-//! The ROS 2 MCAP layout of a synthetic recording (see `docs/synth.md` for the topics).
+//! The ROS layout of a synthetic recording (see `docs/synth.md` for the topics), built once by
+//! [`RosSink`] and written through a [`MessageOut`]: an MCAP file ([`McapSink`], here) or a
+//! ROS 1 bag ([`crate::ros1::BagSink`]).
 
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 use tracekit_convert::messages::{
-    CameraInfo, CompressedImage, Header, JointState, PoseStamped, RawPose, StdString, TfMessage,
-    TransformStamped,
+    CameraInfo, CompressedImage, Header, JointState, Message, PoseStamped, RawPose, StdString,
+    TfMessage, TransformStamped,
 };
 use tracekit_convert::write::{McapRecorder, RecorderOptions};
 use tracekit_schema::{Camera, Pose};
@@ -57,56 +59,32 @@ pub fn raw_pose(p: &Pose) -> RawPose {
     }
 }
 
-/// Writes one episode as `REC/episode_NNNN.mcap` through a temporary name.
-pub struct McapSink {
-    tmp: PathBuf,
-    path: PathBuf,
-    rec: Option<McapRecorder<BufWriter<File>>>,
+/// Where the messages of a [`RosSink`] go.
+pub trait MessageOut {
+    /// One message on `topic` at `time_ns`.
+    fn put(&mut self, topic: &str, time_ns: i64, message: Message) -> Result<()>;
+    /// The recording is complete: write it and move it into place.
+    fn close(&mut self) -> Result<()>;
+}
+
+/// The messages of one episode in the ROS layout, written to `O`.
+pub struct RosSink<O> {
+    out: O,
     third_info: CameraInfo,
     wrist_info: CameraInfo,
 }
 
-impl McapSink {
-    pub fn create(path: &Path) -> Result<McapSink> {
-        let tmp = path.with_extension("mcap.partial");
-        let file = File::create(&tmp).map_err(Error::io(&tmp))?;
-        let rec =
-            McapRecorder::new(BufWriter::new(file), &RecorderOptions::new()).map_err(|source| {
-                Error::Recording {
-                    path: tmp.clone(),
-                    source,
-                }
-            })?;
-        Ok(McapSink {
-            tmp,
-            path: path.to_path_buf(),
-            rec: Some(rec),
+impl<O> RosSink<O> {
+    pub fn new(out: O) -> Self {
+        RosSink {
+            out,
             third_info: CameraInfo::default(),
             wrist_info: CameraInfo::default(),
-        })
-    }
-
-    fn rec(&mut self) -> Result<&mut McapRecorder<BufWriter<File>>> {
-        let path = self.path.clone();
-        self.rec
-            .as_mut()
-            .ok_or_else(|| Error::InvalidOption(format!("{} is already finished", path.display())))
-    }
-
-    fn write<M: tracekit_convert::write::Ros2Message>(
-        &mut self,
-        topic: &str,
-        t: i64,
-        m: &M,
-    ) -> Result<()> {
-        let tmp = self.tmp.clone();
-        self.rec()?
-            .write(topic, t.max(0) as u64, m)
-            .map_err(|source| Error::Recording { path: tmp, source })
+        }
     }
 }
 
-impl Sink for McapSink {
+impl<O: MessageOut> Sink for RosSink<O> {
     fn start(&mut self, start_ns: i64, task: &str, rig: &Rig) -> Result<()> {
         self.third_info = camera_info(0, THIRD_VIEW_FRAME, &rig.third_view);
         self.wrist_info = camera_info(0, WRIST_FRAME, &rig.wrist);
@@ -125,14 +103,11 @@ impl Sink for McapSink {
                 ),
             }],
         };
-        self.write(TF_STATIC, t0, &tf)?;
-        self.write(
-            TASK,
-            t0,
-            &StdString {
-                data: task.to_string(),
-            },
-        )
+        self.out.put(TF_STATIC, t0, Message::TfMessage(tf))?;
+        let task = StdString {
+            data: task.to_string(),
+        };
+        self.out.put(TASK, t0, Message::String(task))
     }
 
     fn frame(
@@ -143,28 +118,36 @@ impl Sink for McapSink {
         _truth: &FrameTruth,
         _hand: &HandState,
     ) -> Result<()> {
-        let header = |frame_id: &str| Header {
-            stamp_ns,
-            frame_id: frame_id.to_string(),
-        };
-        let img = CompressedImage {
-            header: header(THIRD_VIEW_FRAME),
-            format: "jpeg".into(),
-            data: third_view.to_vec(),
-        };
-        self.write(THIRD_VIEW_IMAGE, stamp_ns, &img)?;
-        let mut info = self.third_info.clone();
-        info.header.stamp_ns = stamp_ns;
-        self.write(THIRD_VIEW_INFO, stamp_ns, &info)?;
-        let img = CompressedImage {
-            header: header(WRIST_FRAME),
-            format: "jpeg".into(),
-            data: wrist.to_vec(),
-        };
-        self.write(WRIST_IMAGE, stamp_ns, &img)?;
-        let mut info = self.wrist_info.clone();
-        info.header.stamp_ns = stamp_ns;
-        self.write(WRIST_INFO, stamp_ns, &info)
+        let cameras = [
+            (
+                THIRD_VIEW_IMAGE,
+                THIRD_VIEW_INFO,
+                THIRD_VIEW_FRAME,
+                third_view,
+            ),
+            (WRIST_IMAGE, WRIST_INFO, WRIST_FRAME, wrist),
+        ];
+        for (k, (image_topic, info_topic, frame_id, jpeg)) in cameras.into_iter().enumerate() {
+            let img = CompressedImage {
+                header: Header {
+                    stamp_ns,
+                    frame_id: frame_id.to_string(),
+                },
+                format: "jpeg".into(),
+                data: jpeg.to_vec(),
+            };
+            self.out
+                .put(image_topic, stamp_ns, Message::CompressedImage(img))?;
+            let mut info = if k == 0 {
+                self.third_info.clone()
+            } else {
+                self.wrist_info.clone()
+            };
+            info.header.stamp_ns = stamp_ns;
+            self.out
+                .put(info_topic, stamp_ns, Message::CameraInfo(info))?;
+        }
+        Ok(())
     }
 
     fn pose(&mut self, stamp_ns: i64, pose: &Pose) -> Result<()> {
@@ -175,7 +158,7 @@ impl Sink for McapSink {
             },
             pose: raw_pose(pose),
         };
-        self.write(EE_POSE, stamp_ns, &msg)
+        self.out.put(EE_POSE, stamp_ns, Message::PoseStamped(msg))
     }
 
     fn gripper(&mut self, stamp_ns: i64, finger_m: f64) -> Result<()> {
@@ -189,18 +172,61 @@ impl Sink for McapSink {
             velocity: vec![0.0],
             effort: vec![0.0],
         };
-        self.write(GRIPPER, stamp_ns, &msg)
+        self.out.put(GRIPPER, stamp_ns, Message::JointState(msg))
     }
 
     fn finish(&mut self, end_ns: i64, success: bool) -> Result<()> {
-        let outcome = if success { "success" } else { "failure" };
-        self.write(
-            OUTCOME,
-            end_ns,
-            &StdString {
-                data: outcome.into(),
-            },
-        )?;
+        let outcome = StdString {
+            data: if success { "success" } else { "failure" }.into(),
+        };
+        self.out.put(OUTCOME, end_ns, Message::String(outcome))?;
+        self.out.close()
+    }
+}
+
+/// One episode as `REC/episode_NNNN.mcap`, written through a temporary name.
+pub type McapSink = RosSink<McapOut>;
+
+impl McapSink {
+    pub fn create(path: &Path) -> Result<McapSink> {
+        let tmp = path.with_extension("mcap.partial");
+        let file = File::create(&tmp).map_err(Error::io(&tmp))?;
+        let rec =
+            McapRecorder::new(BufWriter::new(file), &RecorderOptions::new()).map_err(|source| {
+                Error::Recording {
+                    path: tmp.clone(),
+                    source,
+                }
+            })?;
+        Ok(RosSink::new(McapOut {
+            tmp,
+            path: path.to_path_buf(),
+            rec: Some(rec),
+        }))
+    }
+}
+
+/// An MCAP file being written.
+pub struct McapOut {
+    tmp: PathBuf,
+    path: PathBuf,
+    rec: Option<McapRecorder<BufWriter<File>>>,
+}
+
+impl MessageOut for McapOut {
+    fn put(&mut self, topic: &str, time_ns: i64, message: Message) -> Result<()> {
+        let path = self.path.clone();
+        let rec = self.rec.as_mut().ok_or_else(|| {
+            Error::InvalidOption(format!("{} is already finished", path.display()))
+        })?;
+        rec.write_message(topic, time_ns.max(0) as u64, &message)
+            .map_err(|source| Error::Recording {
+                path: self.tmp.clone(),
+                source,
+            })
+    }
+
+    fn close(&mut self) -> Result<()> {
         let rec = self
             .rec
             .take()
@@ -220,7 +246,7 @@ impl Sink for McapSink {
     }
 }
 
-impl Drop for McapSink {
+impl Drop for McapOut {
     fn drop(&mut self) {
         // An unfinished recording leaves nothing behind.
         if self.rec.is_some() {
