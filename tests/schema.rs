@@ -18,21 +18,6 @@ use tracekit_schema::{
 
 use crate::common;
 
-fn jpeg(seed: u32, w: u32, h: u32) -> Vec<u8> {
-    let img = image::RgbImage::from_fn(w, h, |x, y| {
-        image::Rgb([
-            (x * 7 + seed) as u8,
-            (y * 5 + seed * 3) as u8,
-            (seed * 11) as u8,
-        ])
-    });
-    let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
-        .encode_image(&img)
-        .unwrap();
-    out
-}
-
 fn meta() -> DatasetMeta {
     let cal = Camera::pinhole(32, 24, 30.0, 30.0, 15.5, 11.5);
     DatasetMeta::new(
@@ -68,11 +53,11 @@ fn episode(n: usize, seed: u32, task: &str) -> Episode {
                 time_ns: 1_000_000_000 + i as i64 * 33_333_333,
                 images: vec![
                     EncodedImage {
-                        bytes: jpeg(seed + i as u32, 32, 24),
+                        bytes: common::jpeg(seed + i as u32, 32, 24),
                         path: None,
                     },
                     EncodedImage {
-                        bytes: jpeg(seed * 2 + i as u32, 16, 12),
+                        bytes: common::jpeg(seed * 2 + i as u32, 16, 12),
                         path: Some(format!("wrist/{i}.jpg")),
                     },
                 ],

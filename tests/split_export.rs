@@ -30,21 +30,6 @@ const W: u32 = 40;
 const H: u32 = 30;
 const K: usize = 5;
 
-fn jpeg(seed: u32, w: u32, h: u32) -> Vec<u8> {
-    let img = image::RgbImage::from_fn(w, h, |x, y| {
-        image::Rgb([
-            (x * 5 + seed) as u8,
-            (y * 7 + seed * 3) as u8,
-            (seed * 13) as u8,
-        ])
-    });
-    let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
-        .encode_image(&img)
-        .unwrap();
-    out
-}
-
 fn meta() -> DatasetMeta {
     let camera = |name: &str, role, w, h| CameraMeta {
         name: name.into(),
@@ -87,11 +72,11 @@ fn episode(seed: u32, task: &str, group: &str, success: bool) -> Episode {
                 time_ns: 1_000_000_000 + i as i64 * 33_333_333,
                 images: vec![
                     EncodedImage {
-                        bytes: jpeg(seed * 3 + i as u32, W, H),
+                        bytes: common::jpeg(seed * 3 + i as u32, W, H),
                         path: None,
                     },
                     EncodedImage {
-                        bytes: jpeg(seed + i as u32, 16, 12),
+                        bytes: common::jpeg(seed + i as u32, 16, 12),
                         path: None,
                     },
                 ],
