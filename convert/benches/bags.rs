@@ -217,6 +217,17 @@ fn child_convert(bag: &Path, out: &Path) {
     );
 }
 
+/// Runs `command`, which must succeed, and returns what it printed.
+fn stdout_of(command: &mut Command) -> String {
+    let out = command.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 fn json_field(line: &str, key: &str) -> f64 {
     let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
     v[key].as_f64().unwrap()
@@ -298,43 +309,25 @@ fn main() {
     drop(messages);
 
     // 1. Conversion, each in its own process for a clean peak RSS.
-    let out = Command::new(std::env::current_exe().unwrap())
-        .arg("--child-convert")
-        .arg(&bag)
-        .arg(dir.path().join("ds"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let exe = std::env::current_exe().unwrap();
+    let rust = stdout_of(
+        Command::new(&exe)
+            .arg("--child-convert")
+            .arg(&bag)
+            .arg(dir.path().join("ds")),
     );
-    let rust = String::from_utf8_lossy(&out.stdout).into_owned();
-    let out = Command::new(std::env::current_exe().unwrap())
-        .arg("--child-convert")
-        .arg(&mcap)
-        .arg(dir.path().join("ds-mcap"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let native = stdout_of(
+        Command::new(&exe)
+            .arg("--child-convert")
+            .arg(&mcap)
+            .arg(dir.path().join("ds-mcap")),
     );
-    let native = String::from_utf8_lossy(&out.stdout).into_owned();
-    let script = repo().join("scripts/reference_convert_bag.py");
-    let out = Command::new(venv_python())
-        .arg(&script)
-        .arg(&bag)
-        .arg(dir.path().join("reference.parquet"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let py = stdout_of(
+        Command::new(venv_python())
+            .arg(repo().join("scripts/reference_convert_bag.py"))
+            .arg(&bag)
+            .arg(dir.path().join("reference.parquet")),
     );
-    let py = String::from_utf8_lossy(&out.stdout).into_owned();
     let (rf, rs, rc, rm) = (
         json_field(&rust, "frames"),
         json_field(&rust, "seconds"),
