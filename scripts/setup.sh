@@ -2,14 +2,17 @@
 # Set up everything tracekit needs on a fresh machine, idempotently:
 #   - the Python virtual environment .venv with the pinned packages of scripts/requirements.txt
 #     (ONNX Runtime's shared library, rosbags, rerun-sdk, pyarrow, h5py, ...);
+#   - the Debian packages of apt_packages below;
 #   - the build of the tracekit binary (dev profile, see Cargo.toml).
 # Quick when already done: pip is skipped when the requirements have not changed.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
-# Debian packages the build or the tests need (none so far); installed only when missing.
-apt_packages=()
+# Debian packages the build or the tests need; installed only when missing.
+# xvfb, mesa-vulkan-drivers, libvulkan1: the real Rerun viewer without a GPU (an X server
+# in memory and Mesa's software Vulkan), for the screenshot check of tests/viewer.rs.
+apt_packages=(xvfb mesa-vulkan-drivers libvulkan1)
 missing=()
 for pkg in "${apt_packages[@]}"; do
     dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")

@@ -267,7 +267,7 @@ fn rrd_holds_episodes_images_and_traces() {
         let (task, len) = EPISODES[e];
         let name = rec["name"].as_str().unwrap();
         assert!(
-            name.starts_with(&format!("episode {e:04}")) && name.contains(task),
+            name == format!("{e:04} {} · {task}", if e == 2 { "failed" } else { "ok" }),
             "{name}"
         );
         let rows = &rec["rows"];
@@ -364,7 +364,7 @@ fn selects_by_task_and_by_flag() {
     let names = recording_names(&read_rrd(&rrd));
     assert_eq!(names.len(), 2);
     assert!(
-        names[0].starts_with("episode 0001") && names[1].starts_with("episode 0003"),
+        names[0].starts_with("0001 ok") && names[1].starts_with("0003 ok"),
         "{names:?}"
     );
 
@@ -478,4 +478,210 @@ fn bad_input_is_an_error_without_output() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("no episode 9"));
+}
+
+// ---------------------------------------------------------------------------------------
+// The audit in the real viewer: scripts/viewer_check.py opens an .rrd in Rerun's native
+// viewer (Xvfb + Mesa's software Vulkan), takes the viewer's screenshot and checks it.
+
+/// Third view of the screenshot fixture: a gradient (red grows with u, green with v, blue
+/// per episode), shifted in green per frame, so the screenshot shows which episode and
+/// frame the viewer opened on.
+const SHOT_W: u32 = 160;
+const SHOT_H: u32 = 120;
+const SHOT_FRAMES: i64 = 6;
+const SHOT_BLUE: [u8; 2] = [150, 60];
+
+fn gradient(frame: i64, blue: u8) -> image::RgbImage {
+    image::RgbImage::from_fn(SHOT_W, SHOT_H, |u, v| {
+        image::Rgb([40 + u as u8, (30 + 20 * frame as u32 + v) as u8, blue])
+    })
+}
+
+/// The gripper pixel of the fixture (dataset coordinates: pixel centres at integers).
+fn shot_gripper_px(frame: i64) -> [f32; 2] {
+    [30.0 + 20.0 * frame as f32, 30.0 + 12.0 * frame as f32]
+}
+
+fn shot_dataset(dir: &Path) {
+    // The camera in front of the robot, looking back at it (optical frame: x right, y down,
+    // z forward = -x of the base).
+    let third = Camera::pinhole(SHOT_W, SHOT_H, 150.0, 150.0, 79.5, 59.5).with_base_from_camera(
+        Pose::from_xyz_xyzw([1.3, 0.0, 0.35], [-0.5, -0.5, 0.5, 0.5]).unwrap(),
+    );
+    let cameras = vec![
+        CameraMeta {
+            name: "third_view".into(),
+            role: CameraRole::ThirdView,
+            width: SHOT_W,
+            height: SHOT_H,
+            encoding: "jpeg".into(),
+            calibration: Some(third),
+        },
+        CameraMeta {
+            name: "wrist".into(),
+            role: CameraRole::Wrist,
+            width: 80,
+            height: 60,
+            encoding: "jpeg".into(),
+            calibration: None,
+        },
+    ];
+    let mut writer =
+        DatasetWriter::create(dir, DatasetMeta::new(30.0, cameras), WriterOptions::new()).unwrap();
+    for (e, blue) in SHOT_BLUE.iter().enumerate() {
+        let steps = (0..SHOT_FRAMES)
+            .map(|f| {
+                let a = f as f32 / (SHOT_FRAMES - 1) as f32;
+                Step {
+                    timestamp: f as f64 / 30.0,
+                    time_ns: f * 33_333_333,
+                    images: vec![
+                        EncodedImage {
+                            bytes: common::encode_jpeg(&gradient(f, *blue), 95),
+                            path: None,
+                        },
+                        EncodedImage {
+                            bytes: common::encode_jpeg(
+                                &image::RgbImage::from_pixel(80, 60, image::Rgb([200, 120, 40])),
+                                95,
+                            ),
+                            path: None,
+                        },
+                    ],
+                    // A path that reaches down to the table and up again.
+                    state: [
+                        0.35 + 0.3 * a,
+                        -0.2 + 0.4 * a,
+                        0.4 - 0.35 * (std::f32::consts::PI * a).sin(),
+                        0.0,
+                        0.0,
+                        0.0,
+                        1.0,
+                        (f % 2) as f32,
+                    ],
+                    action: [0.06, 0.08, 0.0, 0.0, 0.0, 0.0, ((f + 1) % 2) as f32],
+                    joints: None,
+                }
+            })
+            .collect();
+        writer
+            .write_episode(&Episode {
+                task: TASK_A.to_string(),
+                group: "kitchen".into(),
+                success: true,
+                source: format!("episode_{e:04}"),
+                start_time_ns: 0,
+                steps,
+            })
+            .unwrap();
+    }
+    writer.finish().unwrap();
+
+    let meta = AnnotationMeta::new("projection", K, "third_view", SHOT_W, SHOT_H);
+    let mut writer = AnnotationsWriter::create(&dir.join("annotations"), meta).unwrap();
+    for e in 0..SHOT_BLUE.len() as i64 {
+        let points = EpisodePoints {
+            episode_index: e,
+            point_px: (0..SHOT_FRAMES).map(|f| Some(shot_gripper_px(f))).collect(),
+            confidence: vec![0.9; SHOT_FRAMES as usize],
+            filled: vec![false; SHOT_FRAMES as usize],
+        };
+        let mut traces = EpisodeTraces {
+            episode_index: e,
+            k: K,
+            ..EpisodeTraces::default()
+        };
+        for f in 0..SHOT_FRAMES {
+            for src in trace_frames(f, SHOT_FRAMES) {
+                let p = shot_gripper_px(src);
+                traces.px.extend(p);
+                traces
+                    .norm
+                    .extend([p[0] / SHOT_W as f32, p[1] / SHOT_H as f32]);
+                traces.frames.push(src as i32);
+                traces.valid.push(true);
+            }
+        }
+        let mut quality = EpisodeQuality {
+            episode_index: e,
+            frames: SHOT_FRAMES,
+            valid: SHOT_FRAMES,
+            ..EpisodeQuality::default()
+        };
+        quality.set_flags(0.5);
+        writer.write_episode(&points, &traces, quality).unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+#[test]
+fn real_viewer_opens_on_the_first_episode_with_its_trace() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("ds");
+    shot_dataset(&ds);
+    let rrd = tmp.path().join("shot.rrd");
+    view(&[
+        "view",
+        ds.to_str().unwrap(),
+        "--save",
+        rrd.to_str().unwrap(),
+    ]);
+
+    // What the viewer must show on opening: episode 0 at frame 0, in Rerun's pixel space
+    // (dataset coordinates + 0.5).
+    let trace: Vec<[f32; 2]> = trace_frames(0, SHOT_FRAMES)
+        .into_iter()
+        .map(|f| {
+            let p = shot_gripper_px(f);
+            [p[0] + 0.5, p[1] + 0.5]
+        })
+        .collect();
+    let expect = serde_json::json!({
+        "image": {"width": SHOT_W, "height": SHOT_H, "r": [40, 1], "g": [30, 1], "b": SHOT_BLUE[0]},
+        "trace": trace,
+        "trace_color": [0, 200, 255],
+        "trace_end_color": [255, 30, 20],
+        "path_color": [230, 40, 210],
+    });
+    let expect_path = tmp.path().join("expect.json");
+    std::fs::write(&expect_path, expect.to_string()).unwrap();
+    let shot = tmp.path().join("shot.png");
+    let report = tmp.path().join("report.json");
+    let script = common::repo().join("scripts/viewer_check.py");
+    let out = std::process::Command::new(common::venv_python())
+        .arg(&script)
+        .arg(&rrd)
+        .arg("--expect")
+        .arg(&expect_path)
+        .arg("--screenshot")
+        .arg(&shot)
+        .arg("--report")
+        .arg(&report)
+        .output()
+        .expect("python runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if out.status.code() == Some(2) {
+        // Xvfb, Mesa's software Vulkan driver or the viewer is not installed
+        // (scripts/setup.sh installs them): say so, the way cargo shows a test's output.
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!("{}", stdout.trim());
+        }
+        return;
+    }
+    if let Some(keep) = std::env::var_os("TRACEKIT_KEEP_SCREENSHOT") {
+        let _ = std::fs::copy(&shot, keep);
+    }
+    assert!(
+        out.status.success(),
+        "the viewer check failed:\n{stdout}\n{stderr}"
+    );
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    let checks = report["checks"].as_array().unwrap();
+    assert!(checks.len() >= 7, "{report}");
+    assert!(checks.iter().all(|c| c["ok"] == true), "{report}");
+    assert_eq!(report["size"], serde_json::json!([3200, 2000]), "{report}");
 }

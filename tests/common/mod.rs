@@ -67,9 +67,14 @@ pub fn jpeg(seed: u32, w: u32, h: u32) -> Vec<u8> {
             (seed * 11) as u8,
         ])
     });
+    encode_jpeg(&img, 80)
+}
+
+/// `img` as JPEG bytes at `quality`.
+pub fn encode_jpeg(img: &image::RgbImage, quality: u8) -> Vec<u8> {
     let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 80)
-        .encode_image(&img)
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
+        .encode_image(img)
         .unwrap();
     out
 }

@@ -10,8 +10,8 @@
 use rerun::components::MediaType;
 use rerun::datatypes::{Quaternion, Rgba32};
 use rerun::{
-    Color, EncodedImage, LineStrips2D, LineStrips3D, Pinhole, Points2D, Points3D, RecordingStream,
-    Scalars, SeriesLines, TextDocument, TimeColumn, Transform3D, ViewCoordinates,
+    Boxes2D, Color, EncodedImage, LineStrips2D, LineStrips3D, Pinhole, Points2D, Points3D,
+    RecordingStream, Scalars, SeriesLines, TextDocument, TimeColumn, Transform3D, ViewCoordinates,
 };
 use tracekit_schema::format::{ACTION_DIM, STATE_DIM};
 use tracekit_schema::{Camera, CameraMeta, DatasetMeta, EpisodeRecord, ImageFlip};
@@ -48,8 +48,10 @@ pub mod paths {
     pub const TRACE: &str = "world/third_view/image/trace";
     /// The step's trace points, coloured from now (k = 0) to the episode end (k = K-1).
     pub const TRACE_POINTS: &str = "world/third_view/image/trace_points";
-    /// The annotated gripper point with its confidence and flags.
+    /// The annotated gripper point, coloured by its flags.
     pub const GRIPPER: &str = "world/third_view/image/gripper";
+    /// A thin box around the gripper point carrying its confidence and flags as a label.
+    pub const GRIPPER_LABEL: &str = "world/third_view/image/gripper_label";
     /// State components (position, orientation) as scalar series.
     pub const STATE: &str = "state";
     /// Action components as scalar series.
@@ -86,11 +88,57 @@ const fn rgb(r: u8, g: u8, b: u8) -> Color {
     Color(Rgba32::from_rgb(r, g, b))
 }
 
-const TRACE_COLOR: Color = rgb(0, 200, 255);
+/// The trace line (cyan: rare in table-top scenes, apart from the trace-point ramp's hues).
+pub const TRACE_COLOR: Color = rgb(0, 200, 255);
+/// Trace point k = 0 (now) ...
+pub const TRACE_START_COLOR: Color = rgb(255, 230, 40);
+/// ... to k = K-1 (the episode end): yellow to red.
+pub const TRACE_END_COLOR: Color = rgb(255, 30, 20);
 const GRIPPER_OK: Color = rgb(40, 230, 60);
 const GRIPPER_FILLED: Color = rgb(255, 210, 0);
 const GRIPPER_FLAGGED: Color = rgb(255, 60, 40);
+/// The label box: near-white text (the label takes the box's colour) on the viewer's dark
+/// label background, readable over any image and apart from the flag colours.
+const GRIPPER_LABEL_COLOR: Color = rgb(240, 240, 240);
 const EE_COLOR: Color = rgb(230, 40, 210);
+/// Gripper state and command: a solid blue and a thinner orange, apart where they overlap.
+const GRIPPER_STATE_COLOR: Color = rgb(60, 140, 255);
+const GRIPPER_COMMAND_COLOR: Color = rgb(255, 150, 30);
+/// Colours of the components of one plot (x, y, z, then rotations), told apart in a legend.
+const SERIES_PALETTE: [Color; 7] = [
+    rgb(235, 80, 70),
+    rgb(90, 200, 90),
+    rgb(80, 140, 255),
+    rgb(240, 190, 40),
+    rgb(200, 110, 230),
+    rgb(60, 210, 210),
+    rgb(200, 200, 200),
+];
+
+/// Sizes in image pixels scale with the image, so marks look alike on any camera
+/// resolution (they are given for a 480-pixel-high image).
+fn image_scale(height: u32) -> f32 {
+    (height as f32 / 480.0).max(0.1)
+}
+
+/// Sizes of the marks drawn over the third view, in its image pixels.
+#[derive(Debug, Clone, Copy)]
+struct Marks {
+    line: f32,
+    point: f32,
+    gripper: f32,
+}
+
+impl Marks {
+    fn for_height(height: u32) -> Marks {
+        let s = image_scale(height);
+        Marks {
+            line: 3.0 * s,
+            point: 6.0 * s,
+            gripper: 10.0 * s,
+        }
+    }
+}
 
 /// Everything about one episode that gets logged.
 pub struct EpisodeView<'a> {
@@ -156,15 +204,17 @@ pub fn trace_strips(trace: &StepTrace) -> Vec<Vec<[f32; 2]>> {
     strips
 }
 
-/// Colour of trace point k of K: from yellow (now) to magenta-red (the episode end).
-fn ramp(k: usize, count: usize) -> Color {
+/// Colour of trace point k of K: from yellow (now) to red (the episode end).
+pub fn ramp(k: usize, count: usize) -> Color {
     let t = if count > 1 {
         k as f32 / (count - 1) as f32
     } else {
         0.0
     };
-    let lerp = |a: f32, b: f32| (a + (b - a) * t).round() as u8;
-    Color::from_rgb(lerp(255.0, 255.0), lerp(230.0, 30.0), lerp(40.0, 160.0))
+    let [r0, g0, b0, _] = TRACE_START_COLOR.0.to_array();
+    let [r1, g1, b1, _] = TRACE_END_COLOR.0.to_array();
+    let lerp = |a: u8, b: u8| (f32::from(a) + (f32::from(b) - f32::from(a)) * t).round() as u8;
+    Color::from_rgb(lerp(r0, r1), lerp(g0, g1), lerp(b0, b1))
 }
 
 fn gripper_label(point: &FramePoint) -> String {
@@ -225,6 +275,7 @@ impl EpisodeView<'_> {
         }
 
         if let Some(annotations) = self.annotations {
+            let marks = Marks::for_height(self.annotation_height());
             for row in 0..n {
                 let frame = frames.frame_index[row];
                 self.set_time(rec, row);
@@ -235,7 +286,7 @@ impl EpisodeView<'_> {
                         paths::TRACE,
                         &LineStrips2D::new(strips)
                             .with_colors([TRACE_COLOR])
-                            .with_radii([1.5]),
+                            .with_radii([marks.line]),
                     )?;
                     let k = trace.points_px.len();
                     let (points, colors): (Vec<[f32; 2]>, Vec<Color>) = trace
@@ -248,7 +299,9 @@ impl EpisodeView<'_> {
                         .unzip();
                     rec.log(
                         paths::TRACE_POINTS,
-                        &Points2D::new(points).with_colors(colors).with_radii([3.0]),
+                        &Points2D::new(points)
+                            .with_colors(colors)
+                            .with_radii([marks.point]),
                     )?;
                 } else {
                     rec.log(
@@ -263,22 +316,44 @@ impl EpisodeView<'_> {
                             point_px: Some(px), ..
                         },
                     ) => {
+                        let at = stored_px(*px);
                         rec.log(
                             paths::GRIPPER,
-                            &Points2D::new([stored_px(*px)])
+                            &Points2D::new([at])
                                 .with_colors([gripper_color(point)])
-                                .with_radii([5.0])
+                                .with_radii([marks.gripper]),
+                        )?;
+                        // The label hangs below the box, clear of the point; a label takes
+                        // its entity's colour, so it lives on its own near-white entity.
+                        let half = marks.gripper + marks.line;
+                        rec.log(
+                            paths::GRIPPER_LABEL,
+                            &Boxes2D::from_centers_and_half_sizes([at], [(half, half)])
+                                .with_colors([GRIPPER_LABEL_COLOR])
+                                .with_radii([0.25 * marks.line])
                                 .with_labels([gripper_label(point)])
                                 .with_show_labels(true),
                         )?;
                     }
-                    _ => rec.log(paths::GRIPPER, &Points2D::new(Vec::<[f32; 2]>::new()))?,
+                    _ => {
+                        rec.log(paths::GRIPPER, &Points2D::new(Vec::<[f32; 2]>::new()))?;
+                        rec.log(paths::GRIPPER_LABEL, &Boxes2D::clear_fields())?;
+                    }
                 }
             }
             self.log_confidence(rec, annotations)?;
         }
         rec.reset_time();
         Ok(logged)
+    }
+
+    /// Height of the image the annotation's pixels refer to (the third view's).
+    fn annotation_height(&self) -> u32 {
+        self.meta
+            .third_view()
+            .map(|c| c.height)
+            .or_else(|| self.calibration.map(|c| c.height))
+            .unwrap_or(480)
     }
 
     fn set_time(&self, rec: &RecordingStream, row: usize) {
@@ -345,40 +420,56 @@ impl EpisodeView<'_> {
                 .cloned()
                 .unwrap_or_else(|| format!("{fallback}{i}"))
         };
-        let mut series: Vec<(String, String, Vec<f64>)> = Vec::new();
+        // (entity, legend name, colour, line width, values)
+        let mut series: Vec<(String, String, Color, f32, Vec<f64>)> = Vec::new();
         for i in 0..STATE_DIM {
             let label = name(&meta.state_names, i, "state_");
-            let group = match i {
-                0..=2 => "position",
-                3..=6 => "orientation",
-                _ => "",
+            let (entity, color, width) = match i {
+                0..=2 => (
+                    format!("{}/position/{}", paths::STATE, entity_name(&label)),
+                    SERIES_PALETTE[i],
+                    1.5,
+                ),
+                3..=6 => (
+                    format!("{}/orientation/{}", paths::STATE, entity_name(&label)),
+                    SERIES_PALETTE[i - 3],
+                    1.5,
+                ),
+                _ => (
+                    format!("{}/state", paths::GRIPPER_SERIES),
+                    GRIPPER_STATE_COLOR,
+                    3.0,
+                ),
             };
-            let entity = if group.is_empty() {
-                format!("{}/state", paths::GRIPPER_SERIES)
-            } else {
-                format!("{}/{group}/{}", paths::STATE, entity_name(&label))
-            };
-            series.push((
-                entity,
-                label,
-                frames.state.iter().map(|s| f64::from(s[i])).collect(),
-            ));
+            let values = frames.state.iter().map(|s| f64::from(s[i])).collect();
+            series.push((entity, label, color, width, values));
         }
         for i in 0..ACTION_DIM {
             let label = name(&meta.action_names, i, "action_");
-            let entity = if i + 1 == ACTION_DIM {
-                format!("{}/command", paths::GRIPPER_SERIES)
+            let (entity, color, width) = if i + 1 == ACTION_DIM {
+                (
+                    format!("{}/command", paths::GRIPPER_SERIES),
+                    GRIPPER_COMMAND_COLOR,
+                    1.5,
+                )
             } else {
-                format!("{}/{}", paths::ACTION, entity_name(&label))
+                (
+                    format!("{}/{}", paths::ACTION, entity_name(&label)),
+                    SERIES_PALETTE[i % SERIES_PALETTE.len()],
+                    1.5,
+                )
             };
-            series.push((
-                entity,
-                label,
-                frames.action.iter().map(|a| f64::from(a[i])).collect(),
-            ));
+            let values = frames.action.iter().map(|a| f64::from(a[i])).collect();
+            series.push((entity, label, color, width, values));
         }
-        for (entity, label, values) in series {
-            rec.log_static(entity.as_str(), &SeriesLines::new().with_names([label]))?;
+        for (entity, label, color, width, values) in series {
+            rec.log_static(
+                entity.as_str(),
+                &SeriesLines::new()
+                    .with_names([label])
+                    .with_colors([color])
+                    .with_widths([width]),
+            )?;
             rec.send_columns(
                 entity.as_str(),
                 self.time_columns(),
@@ -431,7 +522,9 @@ impl EpisodeView<'_> {
         ];
         rec.log_static(
             paths::CONFIDENCE,
-            &SeriesLines::new().with_names(["confidence"]),
+            &SeriesLines::new()
+                .with_names(["confidence"])
+                .with_colors([GRIPPER_OK]),
         )?;
         rec.send_columns(
             paths::CONFIDENCE,
@@ -441,15 +534,16 @@ impl EpisodeView<'_> {
         Ok(())
     }
 
+    /// The episode card: one short line per fact, so all of it fits the card's panel.
     fn markdown(&self) -> String {
         let r = self.record;
         let frames = self.frames;
         let duration = frames.timestamp.last().copied().unwrap_or(0.0);
         let mut md = format!(
-            "# Episode {}\n\n**Task:** {}\n\n**Outcome:** {}\n\n**Frames:** {} ({:.2} s at {} fps)\n\n**Source:** `{}`\n",
+            "### Episode {} · {}\n\n- **task:** {}\n- **frames:** {} ({:.2} s at {} fps)\n- **source:** `{}`\n",
             r.episode_index,
-            self.task,
             if r.success { "success" } else { "failure" },
+            self.task,
             frames.len(),
             duration,
             self.meta.fps,
@@ -464,7 +558,7 @@ impl EpisodeView<'_> {
                     .unwrap_or_default();
                 let valid = ann.points.values().filter(|p| p.point_px.is_some()).count();
                 md.push_str(&format!(
-                    "\n## Annotation\n\n- method: {}\n- points per trace: {}\n- gripper found in {} of {} frames\n{}",
+                    "- **annotation:** {}, K = {}, gripper found in {} of {} frames\n{}",
                     info.method.as_deref().unwrap_or("unknown"),
                     info.k.map_or_else(|| "?".to_string(), |k| k.to_string()),
                     valid,
@@ -472,14 +566,14 @@ impl EpisodeView<'_> {
                     flag_lines(&flags),
                 ));
                 md.push_str(
-                    "\nGripper point: green = confident, yellow = filled by interpolation, red = flagged; the label is the confidence. Trace points run from yellow (now) to red (episode end); invalid points are left out and break the line.\n",
+                    "- **gripper point:** green = confident, yellow = filled by interpolation, red = flagged; its label: confidence and flags\n- **trace:** cyan line; points from yellow (now) to red (episode end); an invalid point is left out and breaks the line\n",
                 );
             }
-            _ => md.push_str("\n_No annotations: run `tracekit annotate` to see traces._\n"),
+            _ => md.push_str("- _no annotations: run `tracekit annotate` to see traces_\n"),
         }
         if self.calibration.is_none() {
             md.push_str(
-                "\n_No third-view calibration: the 3-D view shows the end-effector path only._\n",
+                "- _no third-view calibration: the 3-D view shows the end-effector path only_\n",
             );
         }
         md
@@ -488,7 +582,7 @@ impl EpisodeView<'_> {
 
 fn flag_lines(flags: &EpisodeFlags) -> String {
     format!(
-        "- flagged: **{}**\n- low-confidence frames: {}\n- jumps: {}\n- points outside the image: {}\n- rejected points: {}\n- frames left in gaps: {}\n- filled frames: {}\n",
+        "- **flagged:** {}\n- **frames:** {} low confidence · {} jumps · {} outside · {} rejected · {} in gaps · {} filled\n",
         if flags.is_flagged() {
             format!("yes ({})", flags.names.join(", "))
         } else {

@@ -11,7 +11,7 @@ use rerun::{RecordingStream, RecordingStreamBuilder};
 use tracekit_schema::{CameraMeta, DatasetReader};
 
 use crate::annotations::Annotations;
-use crate::blueprint::blueprint;
+use crate::blueprint::{Framing, blueprint};
 use crate::error::{Error, Result};
 use crate::frames::EpisodeFrames;
 use crate::log::{EpisodeView, LoggedEpisode};
@@ -148,7 +148,28 @@ pub fn view(
         episodes: episodes.clone(),
         ..ViewSummary::default()
     };
-    for (i, &episode) in episodes.iter().enumerate() {
+    // One layout for every episode (they share the application id), its 3-D view framed on
+    // the first episode's path and the camera (only that episode's small columns are read).
+    let mut layout = match episodes.first() {
+        Some(&episode) => {
+            let camera = calibration
+                .and_then(|c| c.base_from_camera.as_ref())
+                .map(|pose| pose.xyz().map(|v| v as f32));
+            let path = EpisodeFrames::read(&reader, episode, &[])?
+                .state
+                .iter()
+                .map(|s| [s[0], s[1], s[2]])
+                .collect::<Vec<_>>();
+            Some(blueprint(
+                meta,
+                Framing::around(path.into_iter().chain(camera)),
+            ))
+        }
+        None => None,
+    };
+    // The viewer makes the recording it heard of last the active one (and lists them by
+    // name): logging the episodes last to first opens the audit on the first.
+    for &episode in episodes.iter().rev() {
         let record = reader.episode(episode)?;
         let task = reader
             .task(record.task_index)
@@ -159,20 +180,13 @@ pub fn view(
             Some(a) => a.load(episode)?,
             None => None,
         };
-        let name = format!(
-            "episode {episode:04} · {} · {}",
-            task,
-            if record.success { "success" } else { "failure" }
-        );
         let builder = RecordingStreamBuilder::new(APPLICATION_ID)
-            .recording_name(name)
+            .recording_name(recording_name(episode, record.success, task))
             .send_properties(true);
-        let builder = if i == 0 {
-            builder.with_blueprint(blueprint(meta))
-        } else {
-            builder
-        };
         let rec = sink.recording(builder)?;
+        if let Some(layout) = layout.take() {
+            layout.send(&rec)?;
+        }
         let logged = EpisodeView {
             meta,
             record,
@@ -195,6 +209,17 @@ pub fn view(
     summary.rrd_bytes = sink.finish()?;
     summary.elapsed_secs = start.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// The name the viewer's recording list shows. The list is narrow (about a dozen characters
+/// before it is cut), so the episode number and outcome come first; the card has the task.
+pub fn recording_name(episode: i64, success: bool, task: &str) -> String {
+    let outcome = if success { "ok" } else { "failed" };
+    if task.is_empty() {
+        format!("{episode:04} {outcome}")
+    } else {
+        format!("{episode:04} {outcome} · {task}")
+    }
 }
 
 /// The output side: a file encoder fed from per-recording memory sinks, or gRPC streams.
