@@ -169,7 +169,14 @@ const READ_RRD: &str = r#"
 import json, sys
 import rerun.experimental as rrx
 reader = rrx.RrdReader(sys.argv[1])
-out = {"blueprints": len(reader.blueprints()), "recordings": []}
+out = {"blueprints": len(reader.blueprints()), "recordings": [], "layout": {}}
+for store in reader.blueprints():
+    for chunk in reader.stream(store=store).to_chunks():
+        batch = chunk.to_record_batch()
+        for n in batch.schema.names:
+            if n.startswith(("TimePanelBlueprint:", "PanelBlueprint:", "EyeControls3D:")):
+                key = chunk.entity_path.split("/")[-1] + "." + n.split(":")[1]
+                out["layout"][key] = batch.column(n).to_pylist()[0]
 for store in reader.recordings():
     rec = {"name": None, "rows": {}, "static": {}, "trace": {}, "trace_points": {}, "gripper": {}}
     for chunk in reader.stream(store=store).to_chunks():
@@ -260,6 +267,35 @@ fn rrd_holds_episodes_images_and_traces() {
     assert!(
         read["blueprints"].as_u64().unwrap() >= 1,
         "no blueprint in the file"
+    );
+    // The layout opens paused (PlayState 1) on frame_index, the time and selection panels
+    // collapsed (PanelState 2), and places the 3-D eye above the scene it looks at.
+    let layout = &read["layout"];
+    assert_eq!(
+        layout["time_panel.timeline"],
+        serde_json::json!(["frame_index"]),
+        "{layout}"
+    );
+    assert_eq!(
+        layout["time_panel.play_state"],
+        serde_json::json!([1]),
+        "{layout}"
+    );
+    assert_eq!(
+        layout["time_panel.state"],
+        serde_json::json!([2]),
+        "{layout}"
+    );
+    assert_eq!(
+        layout["selection_panel.state"],
+        serde_json::json!([2]),
+        "{layout}"
+    );
+    let eye = &layout["EyeControls3D.position"][0];
+    let target = &layout["EyeControls3D.look_target"][0];
+    assert!(
+        eye[2].as_f64().unwrap() > target[2].as_f64().unwrap(),
+        "{layout}"
     );
     let recordings = read["recordings"].as_array().unwrap();
     assert_eq!(recordings.len(), EPISODES.len());
