@@ -5,7 +5,7 @@
 //! views get the width.
 //!
 //! The SDK's [`Blueprint`] describes containers, views and panels; view properties it has no
-//! builder for (the 3-D eye, the plot legends) are logged into the same blueprint store
+//! builder for (the 3-D eye) are logged into the same blueprint store
 //! before the blueprint is activated, so the viewer never shows a half-configured layout.
 
 use rerun::blueprint::components::{Eye3DKind, PanelState, PlayState};
