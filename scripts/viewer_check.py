@@ -344,6 +344,8 @@ def main():
     ap.add_argument("--rerun", help="the viewer binary (default: .venv/bin/rerun, PATH)")
     ap.add_argument("--no-check", action="store_true")
     args = ap.parse_args()
+    if not args.no_check and not args.expect:
+        ap.error("--expect is needed unless --no-check is given")
 
     viewer = find_viewer(args.rerun)
     missing = [
@@ -359,29 +361,39 @@ def main():
         print("viewer check skipped: missing " + ", ".join(missing))
         return 2
 
-    start = time.monotonic()
-    ok, log = screenshot(viewer, args.rrd, args.screenshot)
-    secs = time.monotonic() - start
-    if not ok:
-        print(f"the viewer wrote no screenshot in {secs:.0f} s; its log ends:\n{log}")
-        return 3
-    print(f"screenshot {args.screenshot} in {secs:.1f} s")
-    if args.no_check:
-        return 0
-
     import numpy as np
     from PIL import Image
 
-    shot = np.asarray(Image.open(args.screenshot).convert("RGB"))
-    expect = json.loads(Path(args.expect).read_text())
+    expect = None if args.no_check else json.loads(Path(args.expect).read_text())
+    # The viewer takes its screenshot a fixed number of frames after it starts; on a
+    # loaded machine the file may not be drawn yet. A screenshot without the third view's
+    # image at all is taken once more; every check then runs on the second one.
+    for attempt in (1, 2):
+        start = time.monotonic()
+        try:
+            ok, log = screenshot(viewer, args.rrd, args.screenshot)
+        except (OSError, RuntimeError) as err:
+            print(f"could not run the viewer: {err}")
+            return 3
+        secs = time.monotonic() - start
+        if not ok:
+            print(f"the viewer wrote no screenshot in {secs:.0f} s; its log ends:\n{log}")
+            return 3
+        print(f"screenshot {args.screenshot} in {secs:.1f} s")
+        if expect is None:
+            return 0
+        shot = np.asarray(Image.open(args.screenshot).convert("RGB"))
+        if attempt == 1 and find_image(shot, expect["image"]) is None:
+            print("the third view is not drawn yet: taking the screenshot again")
+            continue
+        break
     checks = Checks()
     check(shot, expect, checks)
     if args.report:
         Path(args.report).write_text(json.dumps(
-            {"screenshot_secs": round(secs, 1), "size": list(shot.shape[1::-1]),
-             "checks": checks.results}, indent=1))
+            {"screenshot_secs": round(secs, 1), "attempts": attempt,
+             "size": list(shot.shape[1::-1]), "checks": checks.results}, indent=1))
     return 0 if checks.ok else 1
-
 
 if __name__ == "__main__":
     sys.exit(main())
