@@ -8,15 +8,16 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
-# Debian packages the build or the tests need (none so far); installed only when missing.
-apt_packages=()
+# Debian packages the build or the tests need; installed only when missing.
+#   slurm-wlm, munge: the one-node SLURM of scripts/slurm/local-cluster.sh (tests/scale.rs)
+apt_packages=(slurm-wlm munge)
 missing=()
 for pkg in "${apt_packages[@]}"; do
     dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if [ "${#missing[@]}" -gt 0 ]; then
     echo "setup: installing ${missing[*]}"
-    apt-get update -qq && apt-get install -y -qq "${missing[@]}"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
 fi
 
 python="${PYTHON:-python3}"

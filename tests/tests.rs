@@ -11,6 +11,7 @@ mod convert_bags;
 mod convert_mcap;
 mod layers;
 mod pointer;
+mod scale;
 mod schema;
 mod split_export;
 mod synth;

@@ -52,56 +52,9 @@ const SETTINGS_JSON: &str = "settings.json";
 const SHARD_JSON: &str = "shard.json";
 const QUALITY_KEY: &str = "tracekit.quality";
 
-/// One of N parts of a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Shard {
-    /// 0-based.
-    pub index: usize,
-    pub count: usize,
-}
-
-impl Shard {
-    /// Parses `I/N` (0 <= I < N).
-    pub fn parse(text: &str) -> Result<Self> {
-        let bad = |message: String| Error::Option {
-            option: "--shard",
-            message,
-        };
-        let (i, n) = text
-            .split_once('/')
-            .ok_or_else(|| bad(format!("`{text}`: expected I/N, e.g. 0/4")))?;
-        let index: usize = i
-            .trim()
-            .parse()
-            .map_err(|_| bad(format!("`{text}`: `{i}` is not a shard number")))?;
-        let count: usize = n
-            .trim()
-            .parse()
-            .map_err(|_| bad(format!("`{text}`: `{n}` is not a shard count")))?;
-        if count == 0 || index >= count {
-            return Err(bad(format!(
-                "`{text}`: the shard index counts from 0 and must be below the count (0/{count}..{}/{count})",
-                count.saturating_sub(1)
-            )));
-        }
-        Ok(Self { index, count })
-    }
-
-    /// The folder name: `shard-IIIII-of-NNNNN`.
-    pub fn dir_name(&self) -> String {
-        format!("shard-{:05}-of-{:05}", self.index, self.count)
-    }
-
-    fn from_dir_name(name: &str) -> Option<Self> {
-        let rest = name.strip_prefix("shard-")?;
-        let (i, n) = rest.split_once("-of-")?;
-        let shard = Self {
-            index: i.parse().ok()?,
-            count: n.parse().ok()?,
-        };
-        (shard.index < shard.count).then_some(shard)
-    }
-}
+/// One of N parts of a run (`--shard I/N`); the folder prefix of an annotation shard.
+pub use tracekit_schema::sharding::Shard;
+const SHARD_PREFIX: &str = "shard";
 
 /// Parses an episode list: comma-separated `N`, `A..B` (B excluded) and `A..=B`.
 pub fn parse_episodes(text: &str) -> Result<Vec<i64>> {
@@ -352,7 +305,7 @@ pub fn annotate(
     };
     let annotations_dir = reader.dir().join(ANNOTATIONS_DIR);
     let out_dir = match options.shard {
-        Some(shard) => annotations_dir.join(shard.dir_name()),
+        Some(shard) => annotations_dir.join(shard.dir_name(SHARD_PREFIX)),
         None => annotations_dir.clone(),
     };
     let work = out_dir.join(WORK_DIR);
@@ -694,7 +647,7 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
         for entry in io(&dir, std::fs::read_dir(&dir))? {
             let entry = io(&dir, entry)?;
             let name = entry.file_name().to_string_lossy().into_owned();
-            if let Some(shard) = Shard::from_dir_name(&name) {
+            if let Some(shard) = Shard::from_dir_name(SHARD_PREFIX, &name) {
                 counts.insert(shard.count);
                 shards.insert(shard.index, (shard, entry.path()));
             }
@@ -819,21 +772,6 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn shard_parsing() {
-        assert_eq!(Shard::parse("1/3").unwrap(), Shard { index: 1, count: 3 });
-        assert!(Shard::parse("3/3").is_err());
-        assert!(Shard::parse("0/0").is_err());
-        assert!(Shard::parse("a/3").is_err());
-        assert!(Shard::parse("2").is_err());
-        let s = Shard {
-            index: 2,
-            count: 10,
-        };
-        assert_eq!(Shard::from_dir_name(&s.dir_name()), Some(s));
-        assert_eq!(Shard::from_dir_name("shard-00003-of-00003"), None);
-    }
 
     /// An image method that waits for rayon work it spawns from another thread, like the
     /// ONNX pointer's decode-ahead pipeline.

@@ -199,6 +199,41 @@ impl ConvertOptions {
     }
 }
 
+/// What a sharded run records and compares ([`crate::shard`]).
+impl ConvertOptions {
+    /// The readers tried on each input.
+    pub fn readers(&self) -> &[Arc<dyn Reader>] {
+        &self.readers
+    }
+
+    /// The command line recorded in `dataset.json`.
+    pub fn command_line(&self) -> &str {
+        &self.command
+    }
+
+    /// The part size bound the writer uses.
+    pub fn effective_part_size(&self) -> u64 {
+        self.part_size_bytes
+            .unwrap_or_else(|| WriterOptions::new().part_size_bytes_value())
+    }
+
+    /// Every option that shapes the output, for shards to compare: an option added to
+    /// [`ConvertOptions`] that changes what is written belongs here too. (Failing fast,
+    /// progress and parallelism change only how a run goes, not what it writes.)
+    pub fn settings(&self) -> serde_json::Value {
+        let mut failed: Vec<&String> = self.failed_list.iter().collect();
+        failed.sort();
+        serde_json::json!({
+            "profile": self.profile,
+            "episode": format!("{:?}", self.episode),
+            "keep_failed": self.keep_failed,
+            "allow_gaps": self.allow_gaps,
+            "image_codec": format!("{:?}", self.image_codec),
+            "failed_list": failed,
+        })
+    }
+}
+
 /// An input that could not be converted.
 #[derive(Debug, Clone, Serialize)]
 pub struct InputFailure {

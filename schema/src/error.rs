@@ -61,6 +61,10 @@ pub enum Error {
     InvalidPose(String),
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
+    #[error("shard `{spec}`: {message}")]
+    ShardSpec { spec: String, message: String },
+    #[error("{}: cannot merge the shards: {message}", dir.display())]
+    Merge { dir: PathBuf, message: String },
     #[error("{0}")]
     Invalid(String),
 }

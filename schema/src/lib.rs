@@ -9,6 +9,8 @@
 //!   [`DatasetReader`] that never loads a whole dataset;
 //! - [`annotations`]: the `annotations/` sidecar (gripper points and traces);
 //! - [`shards`]: splits, training-shard manifests and statistics;
+//! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
+//!   a sharded convert's datasets into one, byte-identical to a one-process convert;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
 
 pub mod annotations;
@@ -17,8 +19,10 @@ pub mod data;
 pub mod error;
 pub mod format;
 pub mod geometry;
+pub mod merge;
 pub mod meta;
 pub mod read;
+pub mod sharding;
 pub mod shards;
 pub mod validate;
 pub mod write;

@@ -105,6 +105,23 @@ impl DatasetMeta {
         self.cameras.iter().map(|c| c.name.clone()).collect()
     }
 
+    /// The description of this dataset continued by episodes described by `later` (a resumed
+    /// convert, or the next shard of a merge), as one run over all of them would describe it.
+    /// A run takes fps, cameras, calibration and names from its first episode, so those stay
+    /// `self`'s; the sources are `self`'s followed by `later`'s new ones, and the command is
+    /// `later`'s (the last that wrote). A field that summarises the episodes (a count, a
+    /// largest offset) must be combined here: resume and merge both come through this.
+    pub fn absorb(&self, later: &DatasetMeta) -> DatasetMeta {
+        let mut out = self.clone();
+        for s in &later.provenance.sources {
+            if !out.provenance.sources.contains(s) {
+                out.provenance.sources.push(s.clone());
+            }
+        }
+        out.provenance.command = later.provenance.command.clone();
+        out
+    }
+
     /// Reads `DIR/dataset.json` and checks format name and version.
     pub fn load(dir: &Path) -> Result<DatasetMeta> {
         let path = dir.join(DATASET_JSON);
@@ -172,5 +189,40 @@ impl DatasetMeta {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn measured_rates_read_back_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        // Frame rates as measured from median periods; the default JSON float parse reads
+        // these one ulp off.
+        for fps in [30.014156777327162, 29.998582866945366, 1e9 / 33_366_700.0] {
+            let meta = DatasetMeta::new(fps, Vec::new());
+            meta.save(dir.path()).unwrap();
+            let text = std::fs::read(dir.path().join(DATASET_JSON)).unwrap();
+            let back = DatasetMeta::load(dir.path()).unwrap();
+            assert_eq!(back.fps.to_bits(), fps.to_bits());
+            back.save(dir.path()).unwrap();
+            assert_eq!(std::fs::read(dir.path().join(DATASET_JSON)).unwrap(), text);
+        }
+    }
+
+    #[test]
+    fn absorb_keeps_the_description_and_adds_sources() {
+        let mut a = DatasetMeta::new(30.0, Vec::new());
+        a.provenance.sources = vec!["x".into(), "y".into()];
+        a.provenance.command = "first".into();
+        let mut b = DatasetMeta::new(29.0, Vec::new());
+        b.provenance.sources = vec!["y".into(), "z".into()];
+        b.provenance.command = "second".into();
+        let c = a.absorb(&b);
+        assert_eq!(c.fps, 30.0);
+        assert_eq!(c.provenance.sources, ["x", "y", "z"]);
+        assert_eq!(c.provenance.command, "second");
     }
 }

@@ -78,6 +78,10 @@ impl WriterOptions {
         self.rows_per_group = rows.max(1);
         self
     }
+    /// The part size bound.
+    pub fn part_size_bytes_value(&self) -> u64 {
+        self.part_size_bytes
+    }
     /// Continue an existing dataset in the directory instead of refusing it.
     pub fn resume(mut self, resume: bool) -> Self {
         self.resume = resume;
@@ -148,7 +152,7 @@ pub struct DatasetWriter {
 impl DatasetWriter {
     /// Creates a dataset in `dir` (made if missing), or, with [`WriterOptions::resume`],
     /// continues the one there. `meta` must describe the same cameras when resuming.
-    pub fn create(dir: &Path, mut meta: DatasetMeta, options: WriterOptions) -> Result<Self> {
+    pub fn create(dir: &Path, meta: DatasetMeta, options: WriterOptions) -> Result<Self> {
         std::fs::create_dir_all(dir.join(format::STEPS_DIR))
             .map_err(|e| Error::io(dir.join(format::STEPS_DIR), e))?;
         let exists = dir.join(format::DATASET_JSON).exists();
@@ -187,15 +191,8 @@ impl DatasetWriter {
                     message: "the existing dataset has other cameras than this run: choose another output".into(),
                 });
             }
-            // Keep what was recorded about the sources converted before.
-            let mut sources = old.provenance.sources.clone();
-            for s in &meta.provenance.sources {
-                if !sources.contains(s) {
-                    sources.push(s.clone());
-                }
-            }
-            meta.provenance.sources = sources;
-            writer.meta = meta;
+            // The dataset stays described as it was; this run adds its sources and command.
+            writer.meta = old.absorb(&meta);
             writer.load_existing()?;
         }
         writer.write_metadata()?;
@@ -421,20 +418,139 @@ impl DatasetWriter {
             current.rows_written,
             &current.info.source,
         )?;
+        self.write_row_group(&batch)
+    }
+
+    /// Writes a batch of rows of the episode in progress as one row group.
+    fn write_row_group(&mut self, batch: &RecordBatch) -> Result<()> {
+        let rows = batch.num_rows();
         let part = self
             .part
             .as_mut()
             .ok_or_else(|| Error::Invalid("no open part".into()))?;
         let tmp = part.tmp_path.clone();
         part.writer
-            .write(&batch)
+            .write(batch)
             .map_err(|e| Error::parquet(&tmp, e))?;
         part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
-        self.next_global_index += steps.len() as i64;
+        self.next_global_index += rows as i64;
         if let Some(current) = self.current.as_mut() {
-            current.rows_written += steps.len();
+            current.rows_written += rows;
         }
         Ok(())
+    }
+
+    /// Appends an episode of another dataset with the same step schema, row group by row
+    /// group as it was written there (`row_groups`, in frame order), renumbered: its episode,
+    /// task and global step indices become this dataset's. Every other column is kept, so
+    /// the bytes are those this writer would have written from the original steps.
+    pub(crate) fn copy_episode(
+        &mut self,
+        info: EpisodeInfo,
+        row_groups: impl IntoIterator<Item = Result<RecordBatch>>,
+    ) -> Result<i64> {
+        let source = info.source.clone();
+        self.begin_episode(info)?;
+        let copied = (|| {
+            let columns = [format::EPISODE_INDEX, format::TASK_INDEX, format::INDEX]
+                .map(|name| self.schema.index_of(name));
+            let [Ok(episode_col), Ok(task_col), Ok(index_col)] = columns else {
+                return Err(Error::Invalid(
+                    "the step schema lacks its index columns".into(),
+                ));
+            };
+            for batch in row_groups {
+                let batch = batch?;
+                let current = self
+                    .current
+                    .as_ref()
+                    .ok_or_else(|| Error::Invalid("no episode begun".into()))?;
+                let n = batch.num_rows();
+                let mut columns = batch.columns().to_vec();
+                columns[episode_col] = Arc::new(Int64Array::from(vec![current.episode_index; n]));
+                columns[task_col] = Arc::new(Int64Array::from(vec![current.task_index; n]));
+                columns[index_col] = Arc::new(Int64Array::from_iter_values(
+                    self.next_global_index..self.next_global_index + n as i64,
+                ));
+                let batch = RecordBatch::try_new(self.schema.clone(), columns).map_err(|e| {
+                    Error::Episode {
+                        episode: current.episode_index,
+                        message: format!("{source}: its steps do not fit this dataset: {e}"),
+                    }
+                })?;
+                self.write_row_group(&batch)?;
+            }
+            self.end_episode()
+        })();
+        if copied.is_err() {
+            let _ = self.abort_episode();
+        }
+        copied
+    }
+
+    /// Whether the next episode would start a new part (none is open).
+    pub(crate) fn between_parts(&self) -> bool {
+        self.part.is_none() && self.current.is_none()
+    }
+
+    /// The index the next episode gets, the global index of its first step, and the task
+    /// index a label would get.
+    pub(crate) fn next_episode_index(&self) -> i64 {
+        self.episodes.len() as i64 + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64)
+    }
+    pub(crate) fn next_global_index(&self) -> i64 {
+        self.next_global_index
+    }
+    pub(crate) fn known_task(&self, task: &str) -> Option<i64> {
+        self.task_lookup.get(task).copied()
+    }
+    pub(crate) fn task_count(&self) -> usize {
+        self.tasks.len()
+    }
+
+    /// Takes a closed part of another dataset whole, as the next part: `file` is linked (or,
+    /// where the file system cannot link, copied) into `steps/`, never rewritten. The caller
+    /// guarantees that the part holds exactly `episodes` (with their lengths), numbered as
+    /// this writer numbers them next ([`Self::next_episode_index`],
+    /// [`Self::next_global_index`], [`Self::known_task`]), and that this writer would
+    /// have closed a part after them; then the part's bytes are the ones it would write.
+    pub(crate) fn adopt_part(
+        &mut self,
+        file: &Path,
+        episodes: Vec<(EpisodeInfo, i64)>,
+    ) -> Result<()> {
+        if !self.between_parts() {
+            return Err(Error::Invalid("adopt_part: a part is open".into()));
+        }
+        let number = self.next_part;
+        self.next_part += 1;
+        let rel = format::part_file(number);
+        let target = self.dir.join(&rel);
+        if std::fs::hard_link(file, &target).is_err() {
+            let tmp = tmp_path(&target);
+            std::fs::copy(file, &tmp).map_err(|e| Error::io(file, e))?;
+            std::fs::rename(&tmp, &target).map_err(|e| Error::io(&target, e))?;
+        }
+        for (info, length) in episodes {
+            let task_index = self.task_index(&info.task, &info.group);
+            self.episodes.push(EpisodeRecord {
+                episode_index: self.episodes.len() as i64,
+                task_index,
+                length,
+                success: info.success,
+                source: info.source.clone(),
+                start_time_ns: info.start_time_ns,
+                steps_file: rel.clone(),
+            });
+            self.sources.insert(info.source);
+            self.next_global_index += length;
+        }
+        self.write_metadata()
+    }
+
+    /// The part size bound.
+    pub(crate) fn part_size_bytes(&self) -> u64 {
+        self.options.part_size_bytes
     }
 
     /// Closes the last part and writes the metadata files.

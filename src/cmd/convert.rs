@@ -10,17 +10,28 @@ use tracekit_convert::pipeline::{ConvertOptions, Progress, Reader, convert};
 use tracekit_convert::profile::{CameraRoleName, Profile};
 use tracekit_convert::rosbag::RosbagReader;
 
+mod scale;
+
 /// Convert recordings into a tracekit dataset. Files are converted in parallel; episodes are
 /// written in input order. Re-running with the same output skips recordings already in it.
 #[derive(clap::Args)]
 pub struct Args {
     /// Recordings: `.mcap` files, ROS 1 `.bag` files, ROS 2 bag folders or `.db3` files,
     /// LIBERO `.hdf5` files, or folders holding them.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "merge")]
     recordings: Vec<PathBuf>,
     /// The dataset directory to write (or to continue).
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required_unless_present = "merge")]
+    out: Option<PathBuf>,
+    /// Convert only shard I of N (0-based) of the sorted inputs, into
+    /// `OUT/shards/convert-IIIII-of-NNNNN/`; `--merge OUT` joins the shards.
+    #[arg(long, value_name = "I/N")]
+    shard: Option<String>,
+    /// Join the finished shards of a sharded convert into the dataset DATASET.
+    #[arg(long, value_name = "DATASET", conflicts_with_all = [
+        "recordings", "out", "shard", "profile", "failed_list", "keep_noops", "keep_failed", "allow_gaps",
+    ])]
+    merge: Option<PathBuf>,
     /// Profile (TOML) mapping topics to cameras, pose, gripper, task (default: the synthetic
     /// recordings' layout, else one suggested from the topics; see `tracekit inspect`).
     #[arg(long)]
@@ -64,6 +75,10 @@ enum Codec {
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    if let Some(dataset) = &args.merge {
+        return scale::merge(dataset, args.json);
+    }
+    let out = args.out.clone().context("--out is required")?;
     if let Some(jobs) = args.jobs {
         rayon::ThreadPoolBuilder::new()
             .num_threads(jobs.max(1))
@@ -74,7 +89,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Codec::Png => ImageCodec::Png,
         Codec::Jpeg => ImageCodec::Jpeg(args.jpeg_quality),
     };
-    let command = std::env::args().collect::<Vec<_>>().join(" ");
+    let command = scale::one_process_command(std::env::args());
     let mut options = ConvertOptions::new()
         .keep_noops(args.keep_noops)
         .keep_failed(args.keep_failed)
@@ -105,6 +120,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             .filter(|l| !l.is_empty());
         options = options.failed_list(names);
     }
+    if let Some(spec) = &args.shard {
+        return scale::shard(&args.recordings, &out, spec, options, args.json);
+    }
     let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, &default_and_extra())?;
     let bar = super::progress(inputs.len() as u64, "convert", args.json);
     let ticker = bar.clone();
@@ -112,9 +130,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Progress::InputDone { .. } => ticker.inc(1),
     });
     let started = std::time::Instant::now();
-    let result = convert(&args.recordings, &args.out, &options);
+    let result = convert(&args.recordings, &out, &options);
     bar.finish_and_clear();
-    let summary = result.with_context(|| format!("converting into {}", args.out.display()))?;
+    let summary = result.with_context(|| format!("converting into {}", out.display()))?;
     let secs = started.elapsed().as_secs_f64();
     if args.json {
         super::say(serde_json::to_string_pretty(&serde_json::json!({
