@@ -909,3 +909,53 @@ impl PartIndex {
         Ok(batch)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_episode_names_its_input_or_a_part_of_it() {
+        let inputs = ["/r/a.mcap", "/r/b#1.hdf5", "/r/c_demo.hdf5"];
+        let position: HashMap<&str, usize> =
+            inputs.iter().enumerate().map(|(i, s)| (*s, i)).collect();
+        assert_eq!(input_of("/r/a.mcap", &position), Some(0));
+        assert_eq!(input_of("/r/b#1.hdf5", &position), Some(1));
+        assert_eq!(input_of("/r/b#1.hdf5#demo_3", &position), Some(1));
+        assert_eq!(input_of("/r/c_demo.hdf5#demo_0", &position), Some(2));
+        assert_eq!(input_of("/r/d.mcap", &position), None);
+        assert_eq!(input_of("/r/a.mcap.old", &position), None);
+    }
+
+    #[test]
+    fn a_merge_stopped_while_moving_its_files_is_completed() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dataset = tmp.path().join("ds");
+        let shard = shard_dir(&dataset, Shard { index: 0, count: 1 });
+        std::fs::create_dir_all(&shard).unwrap();
+        let staging = dataset.join(STAGING_DIR);
+        let writer = DatasetWriter::create(
+            &staging,
+            DatasetMeta::new(30.0, Vec::new()),
+            WriterOptions::new(),
+        )
+        .unwrap();
+        writer.finish().unwrap();
+        crate::write::atomic_write(&staging.join(COMMITTING), b"").unwrap();
+        // Stopped after the tables moved, before dataset.json did.
+        for name in [TASKS_FILE, EPISODES_FILE] {
+            std::fs::rename(staging.join(name), dataset.join(name)).unwrap();
+        }
+        let merge = Merge::plan(&dataset).unwrap();
+        let summary = merge.run(&|| {}).unwrap();
+        assert!(summary.completed_earlier_merge);
+        assert!(dataset.join(DATASET_JSON).exists());
+        assert!(!staging.exists() && !dataset.join(SHARDS_DIR).exists());
+        // Now it is a dataset: another merge is refused.
+        let err = Merge::plan(&dataset).err().unwrap().to_string();
+        assert!(
+            err.contains("already holds a dataset (0 episodes)"),
+            "{err}"
+        );
+    }
+}
