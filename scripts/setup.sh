@@ -12,14 +12,15 @@ cd "$root"
 # Debian packages the build or the tests need; installed only when missing.
 # xvfb, mesa-vulkan-drivers, libvulkan1: the real Rerun viewer without a GPU (an X server
 # in memory and Mesa's software Vulkan), for the screenshot check of tests/viewer.rs.
-apt_packages=(xvfb mesa-vulkan-drivers libvulkan1)
+# slurm-wlm, munge: the one-node SLURM of scripts/slurm/local-cluster.sh (tests/scale.rs).
+apt_packages=(xvfb mesa-vulkan-drivers libvulkan1 slurm-wlm munge)
 missing=()
 for pkg in "${apt_packages[@]}"; do
     dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
 done
 if [ "${#missing[@]}" -gt 0 ]; then
     echo "setup: installing ${missing[*]}"
-    apt-get update -qq && apt-get install -y -qq "${missing[@]}"
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
 fi
 
 python="${PYTHON:-python3}"
