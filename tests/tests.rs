@@ -9,6 +9,7 @@ mod common;
 mod annotate;
 mod convert_bags;
 mod convert_mcap;
+mod convert_rig;
 mod layers;
 mod pointer;
 mod schema;

@@ -2,8 +2,9 @@
 //! gripper interpolation or hold.
 //!
 //! One step per third-view frame. For each frame time `t`:
-//! - every other camera takes its nearest frame within `tolerance_periods` third-view frame
-//!   periods;
+//! - every other camera takes its nearest frame within `tolerance_periods` of *its own* frame
+//!   period ([`frame_period_ns`]) (default 1.0, see [`DEFAULT_TOLERANCE_PERIODS`] for why), so cameras at any mix of
+//!   rates (30/15, 30/10, 60/30 Hz) match every step while a camera that stops drops them;
 //! - the end-effector pose is interpolated (lerp + slerp, [`tracekit_schema::geometry::interpolate`])
 //!   between the poses bracketing `t`, never extrapolated before the first or after the last
 //!   pose, and never across a gap in the pose stream wider than [`gap_limit_ns`];
@@ -27,6 +28,20 @@ pub fn median_period_ns(times: &[i64]) -> Option<i64> {
     let mid = d.len() / 2;
     let (_, m, _) = d.select_nth_unstable(mid);
     Some(*m)
+}
+
+/// A camera's frame period: the mean of its intervals no longer than 1.5 median intervals.
+/// The median alone is biased by jitter that is not independent from frame to frame; the
+/// plain mean counts dropouts. None with fewer than two frames.
+pub fn frame_period_ns(times: &[i64]) -> Option<i64> {
+    let median = median_period_ns(times)?;
+    let limit = median + median / 2;
+    let (sum, n) = times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|d| *d > 0 && *d <= limit)
+        .fold((0i128, 0i128), |(s, n), d| (s + d as i128, n + 1));
+    Some(if n == 0 { median } else { (sum / n) as i64 })
 }
 
 /// Widest gap between two samples of a stream across which values are still interpolated:
@@ -98,16 +113,35 @@ pub fn gripper_at(samples: &[(i64, f64)], t: i64, gap_limit: i64) -> Result<f64,
 /// Options of [`align`].
 #[derive(Debug, Clone, Copy)]
 pub struct AlignOptions {
-    /// Tolerance of other cameras, in third-view frame periods.
+    /// Tolerance of other cameras, in *each camera's own* frame periods (median interval
+    /// between its frames): a camera at 15 Hz next to a 30 Hz reference gets 67 ms at 1.0.
     pub tolerance_periods: f64,
 }
+
+/// Default of [`AlignOptions::tolerance_periods`]. The frame of a camera nearest a step is
+/// never more than half the local interval between that camera's frames away, so one of its
+/// own periods matches every step while the camera keeps publishing (any mix of rates, heavy
+/// jitter, a single lost frame: intervals up to two periods), and drops the steps of a camera
+/// that stopped (an interval of more than two periods). Half a period, the obvious choice,
+/// fails on jitter alone: a 30 Hz step half-way between two 15 Hz frames sits at exactly half
+/// the wrist period from both.
+pub const DEFAULT_TOLERANCE_PERIODS: f64 = 1.0;
 
 impl Default for AlignOptions {
     fn default() -> Self {
         Self {
-            tolerance_periods: 0.5,
+            tolerance_periods: DEFAULT_TOLERANCE_PERIODS,
         }
     }
+}
+
+/// A non-reference camera's frames.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct OtherCamera<'a> {
+    /// Dataset camera name (for messages).
+    pub name: &'a str,
+    /// Sorted stamps.
+    pub times: &'a [i64],
 }
 
 /// The times of the streams to align.
@@ -115,8 +149,8 @@ impl Default for AlignOptions {
 pub struct StreamTimes<'a> {
     /// Sorted stamps of the reference (third-view) camera.
     pub reference: &'a [i64],
-    /// Sorted stamps of each other camera.
-    pub others: Vec<&'a [i64]>,
+    /// The other cameras.
+    pub others: Vec<OtherCamera<'a>>,
     /// Sorted, validated end-effector poses.
     pub poses: &'a [StampedPose],
     /// Sorted gripper values (0..1); `None` when the profile has no gripper.
@@ -135,6 +169,26 @@ pub struct AlignedFrame {
     pub gripper: f64,
 }
 
+/// How one camera's frames were matched to the steps.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CameraMatch {
+    /// The camera's frame period, [`frame_period_ns`] (0 with fewer than two frames).
+    pub period_ns: i64,
+    /// The tolerance it was matched with (0 for the reference).
+    pub tolerance_ns: i64,
+    /// Largest |frame stamp - step time| over the matched steps.
+    pub max_offset_ns: i64,
+    /// Reference frames dropped because this camera had no frame within its tolerance.
+    pub dropped: usize,
+}
+
+impl CameraMatch {
+    /// The measured frame rate (1 / median interval), if the camera has two frames.
+    pub fn rate_hz(&self) -> Option<f64> {
+        (self.period_ns > 0).then(|| 1e9 / self.period_ns as f64)
+    }
+}
+
 /// The result of [`align`].
 #[derive(Debug, Clone, Default)]
 pub struct Aligned {
@@ -144,18 +198,33 @@ pub struct Aligned {
     pub first_drop: Option<(i64, String)>,
     /// Median reference frame period.
     pub frame_period_ns: i64,
+    /// Per camera: the reference first, then the others in their order.
+    pub cameras: Vec<CameraMatch>,
 }
 
 /// Align every stream to the reference camera's frames.
 pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
     let period = median_period_ns(streams.reference).unwrap_or(1);
-    let tolerance = ((period as f64) * options.tolerance_periods).round() as i64;
     let pose_times: Vec<i64> = streams.poses.iter().map(|p| p.time_ns).collect();
     let pose_gap = gap_limit_ns(period, median_period_ns(&pose_times));
     let gripper_gap = streams.gripper.map(|g| {
         let times: Vec<i64> = g.iter().map(|s| s.0).collect();
         gap_limit_ns(period, median_period_ns(&times))
     });
+    let mut cameras = vec![CameraMatch {
+        period_ns: frame_period_ns(streams.reference).unwrap_or(0),
+        ..CameraMatch::default()
+    }];
+    for other in &streams.others {
+        // A camera with a single frame has no period of its own: it gets the reference's.
+        let own = frame_period_ns(other.times);
+        let tolerance = ((own.unwrap_or(period) as f64) * options.tolerance_periods).round() as i64;
+        cameras.push(CameraMatch {
+            period_ns: own.unwrap_or(0),
+            tolerance_ns: tolerance,
+            ..CameraMatch::default()
+        });
+    }
     let mut out = Aligned {
         frame_period_ns: period,
         ..Aligned::default()
@@ -163,13 +232,18 @@ pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
     for (reference, &t) in streams.reference.iter().enumerate() {
         let matched = (|| {
             let mut others = Vec::with_capacity(streams.others.len());
-            for (k, times) in streams.others.iter().enumerate() {
-                match nearest_within(times, t, tolerance) {
+            for (k, other) in streams.others.iter().enumerate() {
+                let tolerance = cameras[k + 1].tolerance_ns;
+                match nearest_within(other.times, t, tolerance) {
                     Some(j) => others.push(j),
                     None => {
+                        cameras[k + 1].dropped += 1;
                         return Err(format!(
-                            "camera {} has no frame within {tolerance} ns",
-                            k + 1
+                            "camera {} has no frame within {:.1} ms ({} of its {:.1} ms period)",
+                            other.name,
+                            tolerance as f64 * 1e-6,
+                            options.tolerance_periods,
+                            cameras[k + 1].period_ns as f64 * 1e-6,
                         ));
                     }
                 }
@@ -188,7 +262,14 @@ pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
             })
         })();
         match matched {
-            Ok(f) => out.frames.push(f),
+            Ok(f) => {
+                for (k, &j) in f.others.iter().enumerate() {
+                    let offset = (streams.others[k].times[j] - t).abs();
+                    let cam = &mut cameras[k + 1];
+                    cam.max_offset_ns = cam.max_offset_ns.max(offset);
+                }
+                out.frames.push(f);
+            }
             Err(reason) => {
                 out.dropped += 1;
                 if out.first_drop.is_none() {
@@ -197,6 +278,7 @@ pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
             }
         }
     }
+    out.cameras = cameras;
     out
 }
 
@@ -257,11 +339,19 @@ mod tests {
         let gripper = [(0, 0.0), (400, 1.0)];
         let streams = StreamTimes {
             reference: &reference,
-            others: vec![&wrist],
+            others: vec![OtherCamera {
+                name: "wrist",
+                times: &wrist,
+            }],
             poses: &poses,
             gripper: Some(&gripper),
         };
-        let a = align(&streams, &AlignOptions::default());
+        let a = align(
+            &streams,
+            &AlignOptions {
+                tolerance_periods: 0.5,
+            },
+        );
         assert_eq!(a.frame_period_ns, 100);
         let kept: Vec<i64> = a.frames.iter().map(|f| f.time_ns).collect();
         assert_eq!(kept, vec![100, 200, 400]);
@@ -269,5 +359,104 @@ mod tests {
         assert_eq!(a.first_drop.as_ref().unwrap().0, 0);
         assert_eq!(a.frames[1].others, vec![2]);
         assert!((a.frames[1].pose.position.x - 20.0).abs() < 1e-9);
+        assert_eq!(a.cameras[1].dropped, 1);
+        assert_eq!(a.cameras[1].max_offset_ns, 10);
+    }
+
+    /// Stamps at `hz` from `start_s` to `end_s` seconds, jittered by up to `jitter_ns`
+    /// (a fixed pseudo-random pattern), with no frame inside `gap` (seconds).
+    fn stamps(
+        hz: f64,
+        start_s: f64,
+        end_s: f64,
+        jitter_ns: i64,
+        gap: Option<(f64, f64)>,
+    ) -> Vec<i64> {
+        let period = 1e9 / hz;
+        let mut out = Vec::new();
+        let mut i = 0u64;
+        loop {
+            let nominal = start_s * 1e9 + i as f64 * period;
+            if nominal > end_s * 1e9 {
+                return out;
+            }
+            let j = ((i.wrapping_mul(2_654_435_761) >> 7) % 2001) as i64 - 1000;
+            let t = nominal as i64 + j * jitter_ns / 1000;
+            let s = nominal * 1e-9;
+            if gap.is_none_or(|(a, b)| s < a || s >= b) {
+                out.push(t);
+            }
+            i += 1;
+        }
+    }
+
+    fn rig(reference: &[i64], wrist: &[i64]) -> Aligned {
+        let poses: Vec<StampedPose> = (0..=1000)
+            .map(|i| sp(i * 10_000_000, i as f64, 0.0))
+            .collect();
+        let gripper = [(0, 0.0)];
+        let streams = StreamTimes {
+            reference,
+            others: vec![OtherCamera {
+                name: "wrist",
+                times: wrist,
+            }],
+            poses: &poses,
+            gripper: Some(&gripper),
+        };
+        align(&streams, &AlignOptions::default())
+    }
+
+    #[test]
+    fn cameras_at_any_mix_of_rates_match_every_step_by_default() {
+        // third view / other camera: 30/15, 30/10, 60/30 and a faster wrist, 30/60 Hz, with
+        // 2 ms of stamp jitter on both
+        for (third_hz, other_hz) in [(30.0, 15.0), (30.0, 10.0), (60.0, 30.0), (30.0, 60.0)] {
+            let third = stamps(third_hz, 0.01, 9.0, 2_000_000, None);
+            let other = stamps(other_hz, 0.011, 9.05, 2_000_000, None);
+            let a = rig(&third, &other);
+            assert_eq!(a.dropped, 0, "{third_hz}/{other_hz} Hz: {:?}", a.first_drop);
+            assert_eq!(a.frames.len(), third.len());
+            let cam = a.cameras[1];
+            assert!((cam.rate_hz().unwrap() - other_hz).abs() < 0.5, "{cam:?}");
+            // the nearest frame: never more than half its period plus the jitter away
+            let bound = (0.5e9 / other_hz) as i64 + 4_000_000;
+            assert!(cam.max_offset_ns <= bound, "{third_hz}/{other_hz}: {cam:?}");
+            assert!(cam.max_offset_ns > 0);
+            assert!((a.cameras[0].rate_hz().unwrap() - third_hz).abs() < 0.5);
+        }
+    }
+
+    #[test]
+    fn a_camera_that_starts_late_or_stops_drops_the_steps_it_misses() {
+        let third = stamps(30.0, 0.01, 9.0, 1_000_000, None);
+        // the wrist starts 0.5 s late: the steps before its first frame (less one of its
+        // periods) have no wrist image
+        let late = stamps(15.0, 0.5, 9.0, 1_000_000, None);
+        let a = rig(&third, &late);
+        let first = a.frames[0].time_ns;
+        assert!((430_000_000..=470_000_000).contains(&first), "{first}");
+        assert_eq!(a.dropped, third.len() - a.frames.len());
+        assert!((13..=16).contains(&a.dropped), "{}", a.dropped);
+        assert_eq!(a.cameras[1].dropped, a.dropped);
+        assert!(a.first_drop.as_ref().unwrap().1.contains("camera wrist"));
+        // a 2 s dropout from 3 s to 5 s: steps more than one wrist period from the frames
+        // around it are dropped, the rest kept
+        let dropout = stamps(15.0, 0.0, 9.0, 1_000_000, Some((3.0, 5.0)));
+        let a = rig(&third, &dropout);
+        // the wrist's frames around the gap are at 2.933 s and 5.0 s: no frame within 1/15 s of
+        // the steps from 3.0 s to 4.933 s
+        let missing = 2.0 - 1.0 / 15.0;
+        let expected = (missing * 30.0) as usize;
+        assert!(
+            a.dropped.abs_diff(expected) <= 2,
+            "{} vs {expected}",
+            a.dropped
+        );
+        assert!(a.frames.iter().all(|f| {
+            let s = f.time_ns as f64 * 1e-9;
+            !(3.01..5.0 - 1.0 / 15.0 - 0.01).contains(&s)
+        }));
+        assert!(a.cameras[1].max_offset_ns <= 67_000_000 + 2_000_000);
     }
 }

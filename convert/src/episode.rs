@@ -15,7 +15,7 @@
 
 use std::path::PathBuf;
 
-use tracekit_schema::{CameraMeta, EncodedImage, Episode, Pose, Step};
+use tracekit_schema::{CameraMeta, CameraTiming, EncodedImage, Episode, Pose, Step};
 
 use crate::error::{Error, Result};
 use crate::messages::RawPose;
@@ -64,6 +64,9 @@ pub struct RawEpisode {
     pub frames: Vec<RawFrame>,
     /// Third-view frames that alignment dropped (for the summary).
     pub dropped_frames: usize,
+    /// Per camera, its measured rate and largest matched offset; empty for per-step data,
+    /// whose frames are synchronous by construction (then every camera is at `fps`, offset 0).
+    pub camera_timing: Vec<CameraTiming>,
 }
 
 /// Options of [`build_episode`].
@@ -101,6 +104,8 @@ pub struct BuiltEpisode {
     pub joint_names: Option<Vec<String>>,
     /// For each step, the index of the [`RawFrame`] it was built from.
     pub kept: Vec<usize>,
+    /// Per camera, its measured rate and largest matched offset (for `dataset.json`).
+    pub camera_timing: Vec<CameraTiming>,
 }
 
 /// The action from one state to the next: 6 motion components and the gripper command.
@@ -257,6 +262,19 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
             }
         })
         .collect();
+    let camera_timing = if raw.camera_timing.is_empty() {
+        raw.cameras
+            .iter()
+            .map(|c| CameraTiming {
+                camera: c.name.clone(),
+                rate_hz_min: raw.fps,
+                rate_hz_max: raw.fps,
+                max_offset_ms: 0.0,
+            })
+            .collect()
+    } else {
+        raw.camera_timing
+    };
     Ok(BuiltEpisode {
         episode: Episode {
             task: raw.task,
@@ -271,6 +289,7 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
         fps: raw.fps,
         joint_names: raw.joint_names,
         kept,
+        camera_timing,
     })
 }
 
@@ -459,6 +478,7 @@ mod tests {
             joint_names: None,
             frames,
             dropped_frames: 0,
+            camera_timing: Vec::new(),
         }
     }
 

@@ -558,6 +558,7 @@ impl LiberoFile {
             joint_names,
             frames,
             dropped_frames: 0,
+            camera_timing: Vec::new(),
         })
     }
 

@@ -16,4 +16,5 @@ pub mod pipeline;
 pub mod profile;
 pub mod python;
 pub mod rosbag;
+pub mod rosbag2;
 pub mod write;

@@ -1,4 +1,6 @@
-//! Reading MCAP recordings (ros2/cdr and ros1 profiles) into timestamped messages.
+//! Reading MCAP recordings (ros2/cdr and ros1 profiles) into timestamped messages: bare `.mcap`
+//! files, and ROS 2 bag folders with MCAP storage (split over several files, payloads or files
+//! zstd-compressed; see [`crate::rosbag2`]).
 //!
 //! The reader streams: it drives the `mcap` crate's sans-io [`MessageReader`] from a buffered
 //! file, so at most one (decompressed) chunk is in memory at a time, whatever the recording's
@@ -12,7 +14,7 @@ use std::collections::{BTreeMap, HashMap, HashSet};
 use std::fs::File;
 use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use mcap::sans_io::{
     LinearReaderOptions, MessageReadEvent, MessageReader, SummaryReadEvent, SummaryReader,
@@ -20,7 +22,8 @@ use mcap::sans_io::{
 
 use crate::cdr::{self, Wire};
 use crate::error::{Error, Result};
-use crate::messages::{MessageIter, MessageKind, Recording, TimedMessage, TopicInfo};
+use crate::messages::{MessageIter, MessageKind, Recording, TimedMessage, TopicInfo, Truncation};
+use crate::rosbag2::{BagMetadata, Compression};
 
 /// Read buffer size: large enough that chunk reads are a few system calls.
 const READ_BUFFER: usize = 1 << 20;
@@ -29,16 +32,26 @@ const READ_BUFFER: usize = 1 << 20;
 #[derive(Debug, Clone)]
 pub struct RawMessage {
     pub channel: Arc<mcap::Channel<'static>>,
+    /// Which of the recording's files it came from (0 for a bare file; split bags count up).
+    pub file: usize,
     pub log_time_ns: u64,
     pub publish_time_ns: u64,
     pub sequence: u32,
     pub data: Vec<u8>,
 }
 
-/// Streams every message of an MCAP file in file order, undecoded.
+/// Streams every message of an MCAP file, or of the files of a split bag in order, in file
+/// order, undecoded.
 pub struct RawMessages {
-    path: PathBuf,
-    file: BufReader<File>,
+    files: Vec<PathBuf>,
+    compression: Compression,
+    /// Where a truncated file is reported, when salvaging (see [`RawMessages::salvage`]).
+    salvage: Option<Arc<Mutex<Option<Truncation>>>>,
+    /// Log time of the last message yielded.
+    last_log_time_ns: Option<u64>,
+    /// Index of the file being read; `files.len()` when done.
+    current: usize,
+    input: Option<Box<dyn Read + Send>>,
     reader: MessageReader,
     failed: bool,
 }
@@ -46,26 +59,95 @@ pub struct RawMessages {
 impl RawMessages {
     /// Open `path` for streaming.
     pub fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
-        let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
-        // No record can be longer than the file: a larger length is corruption, refused before
-        // anything is allocated for it.
-        let limit = usize::try_from(size).unwrap_or(usize::MAX).max(64);
-        let options = LinearReaderOptions::default().with_record_length_limit(limit);
-        Ok(Self {
-            path: path.to_path_buf(),
-            file: BufReader::with_capacity(READ_BUFFER, file),
-            reader: MessageReader::new_with_options(options),
-            failed: false,
-        })
+        Self::open_files(vec![path.to_path_buf()], Compression::None)
     }
 
-    fn mcap_error(&mut self, source: mcap::McapError) -> Error {
+    fn open_files(files: Vec<PathBuf>, compression: Compression) -> Result<Self> {
+        let mut raw = Self {
+            files,
+            compression,
+            salvage: None,
+            last_log_time_ns: None,
+            current: 0,
+            input: None,
+            reader: MessageReader::new(),
+            failed: false,
+        };
+        raw.open_current()?;
+        Ok(raw)
+    }
+
+    /// Open the file at `current` (nothing when past the last).
+    fn open_current(&mut self) -> Result<()> {
+        let Some(path) = self.files.get(self.current) else {
+            self.input = None;
+            return Ok(());
+        };
+        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let (input, limit): (Box<dyn Read + Send>, usize) = match self.compression {
+            Compression::FileZstd => {
+                let decoder =
+                    zstd::stream::read::Decoder::new(file).map_err(|e| Error::io(path, e))?;
+                // The decompressed size is unknown: bound records by what a message can be.
+                (Box::new(decoder), usize::MAX)
+            }
+            Compression::None | Compression::MessageZstd => (
+                Box::new(BufReader::with_capacity(READ_BUFFER, file)),
+                // No record can be longer than the file: a larger length is corruption,
+                // refused before anything is allocated for it.
+                usize::try_from(size).unwrap_or(usize::MAX).max(64),
+            ),
+        };
+        let options = LinearReaderOptions::default().with_record_length_limit(limit);
+        self.reader = MessageReader::new_with_options(options);
+        self.input = Some(input);
+        Ok(())
+    }
+
+    fn path(&self) -> PathBuf {
+        self.files
+            .get(self.current.min(self.files.len().saturating_sub(1)))
+            .cloned()
+            .unwrap_or_default()
+    }
+
+    /// End at the first sign of truncation (the file ends inside a record or chunk) after
+    /// at least one whole message, reporting it into `report` instead of yielding an error.
+    pub fn salvage(mut self, report: Arc<Mutex<Option<Truncation>>>) -> Self {
+        self.salvage = Some(report);
+        self
+    }
+
+    /// An MCAP error: the end of a salvaged read when it is a truncation, else the error.
+    fn mcap_error(&mut self, source: mcap::McapError) -> Option<Error> {
         self.failed = true;
-        Error::Mcap {
-            path: self.path.clone(),
+        // The file ends inside a record or chunk; a record or chunk longer than what is left
+        // of the file (the limit is the file's size) is the same cut seen from its header.
+        let truncated = matches!(
             source,
+            mcap::McapError::UnexpectedEof
+                | mcap::McapError::RecordTooLarge { .. }
+                | mcap::McapError::ChunkTooLarge(_)
+        );
+        if let (true, Some(report), Some(last)) =
+            (truncated, self.salvage.as_ref(), self.last_log_time_ns)
+        {
+            let truncation = Truncation {
+                file: self.path(),
+                last_message_ns: i64::try_from(last).unwrap_or(i64::MAX),
+                reason: source.to_string(),
+            };
+            tracing::warn!(file = %truncation.file.display(), at_ns = truncation.last_message_ns, "truncated: {source}");
+            if let Ok(mut slot) = report.lock() {
+                *slot = Some(truncation);
+            }
+            return None;
         }
+        Some(Error::Mcap {
+            path: self.path(),
+            source,
+        })
     }
 }
 
@@ -73,25 +155,39 @@ impl Iterator for RawMessages {
     type Item = Result<RawMessage>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.failed {
-            return None;
-        }
         loop {
-            match self.reader.next_event()? {
-                Err(e) => return Some(Err(self.mcap_error(e))),
-                Ok(MessageReadEvent::ReadRequest(n)) => {
+            if self.failed {
+                return None;
+            }
+            let input = self.input.as_mut()?;
+            match self.reader.next_event() {
+                None => {
+                    // This file is done: on to the next of a split bag.
+                    self.current += 1;
+                    if let Err(e) = self.open_current() {
+                        self.failed = true;
+                        return Some(Err(e));
+                    }
+                }
+                Some(Err(e)) => return self.mcap_error(e).map(Err),
+                Some(Ok(MessageReadEvent::ReadRequest(n))) => {
                     let buf = self.reader.insert(n);
-                    match self.file.read(buf) {
+                    match input.read(buf) {
                         Ok(read) => self.reader.notify_read(read),
                         Err(e) => {
                             self.failed = true;
-                            return Some(Err(Error::io(&self.path, e)));
+                            return Some(Err(Error::io(self.path(), e)));
                         }
                     }
                 }
-                Ok(MessageReadEvent::Message(m)) => {
+                Some(Ok(MessageReadEvent::Message(m))) => {
+                    self.last_log_time_ns = Some(
+                        self.last_log_time_ns
+                            .map_or(m.log_time, |l| l.max(m.log_time)),
+                    );
                     return Some(Ok(RawMessage {
                         channel: m.channel,
+                        file: self.current,
                         log_time_ns: m.log_time,
                         publish_time_ns: m.publish_time,
                         sequence: m.sequence,
@@ -128,58 +224,113 @@ fn codec_of(channel: &mcap::Channel<'_>) -> ChannelCodec {
     }
 }
 
-/// An MCAP file as a [`Recording`].
+/// An MCAP file, or a ROS 2 bag folder with MCAP storage, as a [`Recording`].
 pub struct McapRecording {
+    /// What errors name: the file, or the bag folder.
     path: PathBuf,
+    /// The storage files in order (one for a bare file).
+    files: Vec<PathBuf>,
+    compression: Compression,
+    salvage: bool,
+    /// Set by a salvaged read that found the recording truncated.
+    truncation: Arc<Mutex<Option<Truncation>>>,
 }
 
 impl McapRecording {
     /// Open an MCAP file (checks the magic; the content is read lazily).
     pub fn open(path: impl Into<PathBuf>) -> Result<Self> {
         let path = path.into();
-        let mut file = File::open(&path).map_err(|e| Error::io(&path, e))?;
-        let mut magic = [0u8; 8];
-        let n = read_up_to(&mut file, &mut magic).map_err(|e| Error::io(&path, e))?;
-        if n < magic.len() || magic != *mcap::MAGIC {
-            return Err(Error::Mcap {
-                path,
-                source: mcap::McapError::BadMagic,
+        check_magic(&path)?;
+        Ok(Self {
+            files: vec![path.clone()],
+            path,
+            compression: Compression::None,
+            salvage: false,
+            truncation: Arc::default(),
+        })
+    }
+
+    /// Open a ROS 2 bag folder with MCAP storage: its `metadata.yaml` gives the files (split
+    /// bags in order) and the compression (per message or per file, zstd).
+    pub fn open_bag(folder: impl Into<PathBuf>) -> Result<Self> {
+        let folder = folder.into();
+        let meta = BagMetadata::load(&folder)?;
+        if !meta.storage.eq_ignore_ascii_case("mcap") {
+            return Err(Error::UnknownInput {
+                path: folder,
+                reason: format!(
+                    "storage {:?}: the MCAP reader reads bags with MCAP storage",
+                    meta.storage
+                ),
             });
         }
-        Ok(Self { path })
-    }
-
-    /// Every message of the file, undecoded, in file order.
-    pub fn raw_messages(&self) -> Result<RawMessages> {
-        RawMessages::open(&self.path)
-    }
-
-    /// The summary section, when the file has one that reads cleanly.
-    pub fn summary(&self) -> Option<mcap::Summary> {
-        let mut file = File::open(&self.path).ok()?;
-        let mut reader = SummaryReader::new();
-        while let Some(event) = reader.next_event() {
-            match event.ok()? {
-                SummaryReadEvent::SeekRequest(pos) => {
-                    let at = file.seek(pos).ok()?;
-                    reader.notify_seeked(at);
-                }
-                SummaryReadEvent::ReadRequest(n) => {
-                    let read = file.read(reader.insert(n)).ok()?;
-                    reader.notify_read(read);
-                }
+        for file in &meta.files {
+            if !file.is_file() {
+                return Err(Error::Read {
+                    path: folder.clone(),
+                    reason: format!(
+                        "metadata.yaml lists {}, which is not in the folder",
+                        file.display()
+                    ),
+                });
+            }
+            if meta.compression != Compression::FileZstd {
+                check_magic(file)?;
             }
         }
-        reader.finish()
+        Ok(Self {
+            path: folder,
+            files: meta.files,
+            compression: meta.compression,
+            salvage: false,
+            truncation: Arc::default(),
+        })
     }
 
-    /// Topic names with their type names, from the summary when it lists channels, otherwise
-    /// by reading the file.
+    /// The storage files, in order.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    /// Every message of the file (of every file, in order, for a split bag), undecoded. With
+    /// [`Recording::set_salvage`], a truncated file ends the stream after its last whole
+    /// message (and [`Recording::truncation`] says where) instead of with an error.
+    pub fn raw_messages(&self) -> Result<RawMessages> {
+        let raw = RawMessages::open_files(self.files.clone(), self.compression)?;
+        if !self.salvage {
+            return Ok(raw);
+        }
+        if let Ok(mut slot) = self.truncation.lock() {
+            *slot = None;
+        }
+        Ok(raw.salvage(Arc::clone(&self.truncation)))
+    }
+
+    /// The summary section of each file that has one that reads cleanly (none for
+    /// file-compressed bags, which cannot seek).
+    fn summaries(&self) -> Vec<mcap::Summary> {
+        if self.compression == Compression::FileZstd {
+            return Vec::new();
+        }
+        self.files.iter().filter_map(|f| read_summary(f)).collect()
+    }
+
+    /// The summary section, when the recording is one file with a summary that reads cleanly.
+    pub fn summary(&self) -> Option<mcap::Summary> {
+        match self.files.as_slice() {
+            [one] if self.compression != Compression::FileZstd => read_summary(one),
+            _ => None,
+        }
+    }
+
+    /// Topic names with their type names, from the summaries when they list channels,
+    /// otherwise by reading the file.
     pub fn topic_types(&mut self) -> Result<Vec<(String, String)>> {
-        if let Some(summary) = self.summary().filter(|s| !s.channels.is_empty()) {
-            let mut out: Vec<(String, String)> = summary
-                .channels
-                .values()
+        let summaries = self.summaries();
+        if summaries.len() == self.files.len() && summaries.iter().all(|s| !s.channels.is_empty()) {
+            let mut out: Vec<(String, String)> = summaries
+                .iter()
+                .flat_map(|s| s.channels.values())
                 .map(|c| {
                     (
                         c.topic.clone(),
@@ -200,6 +351,37 @@ impl McapRecording {
             .map(|t| (t.topic, t.message_type))
             .collect())
     }
+}
+
+fn check_magic(path: &Path) -> Result<()> {
+    let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut magic = [0u8; 8];
+    let n = read_up_to(&mut file, &mut magic).map_err(|e| Error::io(path, e))?;
+    if n < magic.len() || magic != *mcap::MAGIC {
+        return Err(Error::Mcap {
+            path: path.to_path_buf(),
+            source: mcap::McapError::BadMagic,
+        });
+    }
+    Ok(())
+}
+
+fn read_summary(path: &Path) -> Option<mcap::Summary> {
+    let mut file = File::open(path).ok()?;
+    let mut reader = SummaryReader::new();
+    while let Some(event) = reader.next_event() {
+        match event.ok()? {
+            SummaryReadEvent::SeekRequest(pos) => {
+                let at = file.seek(pos).ok()?;
+                reader.notify_seeked(at);
+            }
+            SummaryReadEvent::ReadRequest(n) => {
+                let read = file.read(reader.insert(n)).ok()?;
+                reader.notify_read(read);
+            }
+        }
+    }
+    reader.finish()
 }
 
 fn read_up_to(file: &mut File, buf: &mut [u8]) -> std::io::Result<usize> {
@@ -241,8 +423,8 @@ impl Recording for McapRecording {
             entry.first_log_time_ns = Some(entry.first_log_time_ns.map_or(t, |f| f.min(t)));
             entry.last_log_time_ns = Some(entry.last_log_time_ns.map_or(t, |l| l.max(t)));
         }
-        // Channels without messages are listed too, when the summary names them.
-        if let Some(summary) = self.summary() {
+        // Channels without messages are listed too, when a summary names them.
+        for summary in self.summaries() {
             for c in summary.channels.values() {
                 topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
                     topic: c.topic.clone(),
@@ -259,12 +441,21 @@ impl Recording for McapRecording {
         Ok(topics.into_values().collect())
     }
 
+    fn set_salvage(&mut self, salvage: bool) {
+        self.salvage = salvage;
+    }
+
+    fn truncation(&self) -> Option<Truncation> {
+        self.truncation.lock().ok().and_then(|t| t.clone())
+    }
+
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>> {
         Ok(Box::new(DecodedMessages {
             path: self.path.clone(),
             raw: self.raw_messages()?,
             wanted: topics.iter().cloned().collect(),
             codecs: HashMap::new(),
+            message_zstd: self.compression == Compression::MessageZstd,
             done: false,
         }))
     }
@@ -275,7 +466,10 @@ struct DecodedMessages {
     path: PathBuf,
     raw: RawMessages,
     wanted: HashSet<String>,
-    codecs: HashMap<u16, ChannelCodec>,
+    /// Per (file, channel id): channel ids are per file in a split bag.
+    codecs: HashMap<(usize, u16), ChannelCodec>,
+    /// Payloads are zstd frames (rosbag2 `compression_mode: message`).
+    message_zstd: bool,
     done: bool,
 }
 
@@ -299,7 +493,7 @@ impl Iterator for DecodedMessages {
             }
             let codec = self
                 .codecs
-                .entry(raw.channel.id)
+                .entry((raw.file, raw.channel.id))
                 .or_insert_with(|| codec_of(&raw.channel))
                 .clone();
             let log_time_ns = i64::try_from(raw.log_time_ns).unwrap_or(i64::MAX);
@@ -314,7 +508,28 @@ impl Iterator for DecodedMessages {
                     }));
                 }
             };
-            return Some(match cdr::decode(kind, wire, &raw.data) {
+            let decompressed;
+            let data = if self.message_zstd {
+                match zstd::stream::decode_all(raw.data.as_slice()) {
+                    Ok(d) => {
+                        decompressed = d;
+                        decompressed.as_slice()
+                    }
+                    Err(e) => {
+                        self.done = true;
+                        return Some(Err(Error::Decode {
+                            path: self.path.clone(),
+                            topic: raw.channel.topic.clone(),
+                            time_ns: log_time_ns,
+                            message_type: kind.ros2_name().to_string(),
+                            reason: format!("the zstd-compressed payload does not decompress: {e}"),
+                        }));
+                    }
+                }
+            } else {
+                raw.data.as_slice()
+            };
+            return Some(match cdr::decode(kind, wire, data) {
                 Ok(message) => Ok(TimedMessage {
                     topic: raw.channel.topic.clone(),
                     log_time_ns,

@@ -286,6 +286,26 @@ pub trait Recording: Send {
     /// The decoded messages of `topics` (other topics are skipped, not decoded). Topics of a
     /// type the decoder does not support give an error naming the topic when they are asked for.
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>>;
+
+    /// Whether a file that ends early (a recorder killed mid-write) yields its whole messages
+    /// and then ends, instead of an error. Readers that cannot tell keep failing.
+    fn set_salvage(&mut self, _salvage: bool) {}
+
+    /// Where the last read found the recording to end early, when it was salvaged.
+    fn truncation(&self) -> Option<Truncation> {
+        None
+    }
+}
+
+/// A recording that ends before its writer finished it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Truncation {
+    /// The file that ends early (a split bag's storage file).
+    pub file: std::path::PathBuf,
+    /// Log time of the last whole message, nanoseconds.
+    pub last_message_ns: i64,
+    /// What the reader found where the file ends.
+    pub reason: String,
 }
 
 #[cfg(test)]

@@ -30,11 +30,13 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde::Serialize;
 use tracekit_schema::{
-    Camera, CameraMeta, DatasetMeta, DatasetReader, DatasetWriter, Distortion, EncodedImage,
-    EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
+    Camera, CameraMeta, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter, Distortion,
+    EncodedImage, EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
 };
 
-use crate::align::{AlignOptions, StreamTimes, align, median_period_ns};
+use crate::align::{
+    AlignOptions, OtherCamera, StreamTimes, align, frame_period_ns, median_period_ns,
+};
 use crate::episode::{
     self, BuiltEpisode, EpisodeOptions, ImageCodec, RawEpisode, RawFrame, checked_pose,
     compressed_encoding, encode_raw_image, encoded_dimensions, raw_layout,
@@ -65,7 +67,7 @@ pub trait Reader: Send + Sync {
     fn open(&self, path: &Path, profile: Option<&Profile>) -> Result<Source>;
 }
 
-/// MCAP files (`.mcap`).
+/// MCAP files (`.mcap`) and ROS 2 bag folders with MCAP storage.
 pub struct McapReader;
 
 impl Reader for McapReader {
@@ -73,13 +75,19 @@ impl Reader for McapReader {
         "mcap"
     }
     fn accepts(&self, path: &Path) -> bool {
-        path.is_file()
+        (path.is_file()
             && path
                 .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap")))
+            || crate::rosbag2::is_mcap_folder(path)
     }
     fn open(&self, path: &Path, _profile: Option<&Profile>) -> Result<Source> {
-        Ok(Source::Recording(Box::new(McapRecording::open(path)?)))
+        let recording = if path.is_dir() {
+            McapRecording::open_bag(path)?
+        } else {
+            McapRecording::open(path)?
+        };
+        Ok(Source::Recording(Box::new(recording)))
     }
 }
 
@@ -112,6 +120,7 @@ pub struct ConvertOptions {
     readers: Vec<Arc<dyn Reader>>,
     progress: Option<ProgressFn>,
     window: usize,
+    salvage: bool,
 }
 
 impl Default for ConvertOptions {
@@ -135,6 +144,7 @@ impl ConvertOptions {
             readers: default_readers(),
             progress: None,
             window: 2 * rayon::current_num_threads().max(1),
+            salvage: true,
         }
     }
     /// Use this profile for every input (default: the synth profile, or a suggested one).
@@ -192,6 +202,12 @@ impl ConvertOptions {
         self.progress = Some(Arc::new(f));
         self
     }
+    /// Convert a truncated recording (a recorder killed mid-write: an MCAP without summary
+    /// or footer) up to its last whole message (the default), or refuse it (`false`).
+    pub fn salvage(mut self, salvage: bool) -> Self {
+        self.salvage = salvage;
+        self
+    }
     /// How many inputs are converted in parallel before their episodes are written.
     pub fn window(mut self, files: usize) -> Self {
         self.window = files.max(1);
@@ -204,6 +220,23 @@ impl ConvertOptions {
 pub struct InputFailure {
     pub path: String,
     pub error: String,
+}
+
+/// A recording converted up to where it ends early.
+#[derive(Debug, Clone, Serialize)]
+pub struct TruncatedInput {
+    /// The input (file or bag folder).
+    pub path: String,
+    /// The file that ends early (a split bag's last storage file, or the input).
+    pub file: String,
+    /// Log time of the last whole message, recording clock.
+    pub last_message_ns: i64,
+    /// The same, in seconds from the episode's first step.
+    pub at_secs: f64,
+    /// What the reader found where the file ends.
+    pub reason: String,
+    /// Steps written from it.
+    pub steps: usize,
 }
 
 /// What [`convert`] did.
@@ -224,6 +257,12 @@ pub struct ConvertSummary {
     /// Third-view frames read.
     pub frames_read: usize,
     pub input_bytes: u64,
+    /// Per camera, over the episodes written by this run: measured frame rate (lowest and
+    /// highest) and the largest offset of a frame stored with a step.
+    pub cameras: Vec<CameraTiming>,
+    /// Recordings that end early (a recorder killed mid-write), converted up to their last
+    /// whole message.
+    pub truncated: Vec<TruncatedInput>,
     pub failures: Vec<InputFailure>,
     /// The dataset as a whole after this run (absent when nothing was written).
     pub dataset: Option<WriteSummary>,
@@ -308,6 +347,8 @@ struct Plan {
     images: Vec<Vec<usize>>,
     /// Camera topics, in camera order.
     topics: Vec<String>,
+    /// Where the recording ends early, when it was salvaged.
+    truncation: Option<TruncatedInput>,
 }
 
 /// Convert `inputs` (files or folders) into the dataset at `out`.
@@ -324,7 +365,11 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
             path: out.to_path_buf(),
             source,
         })?;
-        reader.episodes().iter().map(|e| e.source.clone()).collect()
+        reader
+            .episodes()
+            .iter()
+            .map(|e| source_key(&e.source).to_string())
+            .collect()
     } else {
         HashSet::new()
     };
@@ -441,18 +486,29 @@ fn prepare(
     };
     let prepared = match reader.open(path, options.profile.as_ref())? {
         Source::Recording(mut recording) => {
-            let Assembled { raw, keys, topics } = assemble(recording.as_mut(), source, options)?;
+            recording.set_salvage(options.salvage);
+            let Assembled {
+                raw,
+                keys,
+                topics,
+                truncation,
+            } = assemble(recording.as_mut(), source, options)?;
             stats.frames_read = raw.frames.len() + raw.dropped_frames;
             stats.frames_dropped = raw.dropped_frames;
             match finish_episode(raw, options, &mut stats)? {
                 Some(built) => {
                     let images = built.kept.iter().map(|&i| keys[i].clone()).collect();
+                    let truncation = truncation.map(|mut t| {
+                        t.steps = built.episode.steps.len();
+                        t
+                    });
                     Prepared::Recording {
                         recording,
                         plan: Box::new(Plan {
                             built,
                             images,
                             topics,
+                            truncation,
                         }),
                     }
                 }
@@ -515,8 +571,13 @@ impl Target<'_> {
             } => {
                 let (steps, noops) = (plan.built.episode.steps.len(), plan.built.noops_removed);
                 let (codec, out) = (self.options.image_codec, self.out);
+                let timing = plan.built.camera_timing.clone();
+                let truncation = plan.truncation.clone();
                 let writer = self.writer_for(&plan.built)?;
                 write_streamed(writer, recording.as_mut(), plan, codec, out)?;
+                writer.record_camera_timing(&timing);
+                CameraTiming::merge_all(&mut summary.cameras, &timing);
+                summary.truncated.extend(truncation);
                 summary.episodes_written += 1;
                 summary.steps_written += steps as u64;
                 summary.noops_removed += noops;
@@ -540,12 +601,15 @@ impl Target<'_> {
                         continue;
                     };
                     let out = self.out;
-                    self.writer_for(&built)?
+                    let writer = self.writer_for(&built)?;
+                    writer
                         .write_episode(&built.episode)
                         .map_err(|source| Error::Schema {
                             path: out.to_path_buf(),
                             source,
                         })?;
+                    writer.record_camera_timing(&built.camera_timing);
+                    CameraTiming::merge_all(&mut summary.cameras, &built.camera_timing);
                     summary.episodes_written += 1;
                     summary.steps_written += built.episode.steps.len() as u64;
                     summary.noops_removed += built.noops_removed;
@@ -607,6 +671,7 @@ fn write_streamed(
         built,
         images,
         topics,
+        ..
     } = *plan;
     let episode = built.episode;
     let info = EpisodeInfo {
@@ -1146,7 +1211,49 @@ fn assemble(
             }
         }
     };
-    build_raw(&path, source, &profile, streams, options)
+    let truncation = recording.truncation();
+    let mut assembled = build_raw(
+        &path,
+        source,
+        &profile,
+        streams,
+        options,
+        truncation.as_ref(),
+    )?;
+    if let Some(t) = truncation {
+        let start = assembled
+            .raw
+            .frames
+            .first()
+            .map_or(t.last_message_ns, |f| f.time_ns);
+        assembled.raw.source = truncated_source(source, &t, start);
+        assembled.truncation = Some(TruncatedInput {
+            path: path.display().to_string(),
+            file: t.file.display().to_string(),
+            last_message_ns: t.last_message_ns,
+            at_secs: (t.last_message_ns - start) as f64 * 1e-9,
+            reason: t.reason,
+            steps: 0,
+        });
+    }
+    Ok(assembled)
+}
+
+/// The `source` of an episode salvaged from a truncated recording: the resume key, then a note.
+fn truncated_source(source: &str, t: &crate::messages::Truncation, start_ns: i64) -> String {
+    format!(
+        "{source}{TRUNCATED_NOTE}{:.3} s: the last whole message is at {} ns)",
+        (t.last_message_ns - start_ns) as f64 * 1e-9,
+        t.last_message_ns
+    )
+}
+
+/// What follows the resume key in the `source` of a salvaged episode.
+const TRUNCATED_NOTE: &str = " (truncated at ";
+
+/// The resume key of an episode's `source`: the source without its notes.
+pub fn source_key(source: &str) -> &str {
+    source.find(TRUNCATED_NOTE).map_or(source, |i| &source[..i])
 }
 
 /// A recording's episode after the first pass: aligned frames without images, and where to
@@ -1157,6 +1264,8 @@ struct Assembled {
     keys: Vec<Vec<usize>>,
     /// Camera topics, in camera order.
     topics: Vec<String>,
+    /// Where the recording ends early, when it was salvaged.
+    truncation: Option<TruncatedInput>,
 }
 
 fn build_raw(
@@ -1165,6 +1274,7 @@ fn build_raw(
     profile: &Profile,
     mut s: Streams,
     options: &ConvertOptions,
+    truncation: Option<&crate::messages::Truncation>,
 ) -> Result<Assembled> {
     let reference = profile
         .cameras
@@ -1217,6 +1327,22 @@ fn build_raw(
         }
         s.gripper.dedup_by(|b, a| a.0 == b.0);
     }
+    if let Some(t) = truncation {
+        // A step is kept only when everything it is built from was written before the cut: the
+        // other cameras' frames up to one tolerance after it, the pose and gripper samples
+        // after it, with the recorder's latency. So the salvaged steps are the whole file's.
+        let period = median_period_ns(&s.frames[reference].iter().map(|f| f.0).collect::<Vec<_>>())
+            .unwrap_or(0);
+        let widest = s
+            .frames
+            .iter()
+            .map(|f| frame_period_ns(&f.iter().map(|x| x.0).collect::<Vec<_>>()).unwrap_or(0))
+            .max()
+            .unwrap_or(0);
+        let margin = (widest as f64 * profile.alignment.tolerance_periods) as i64 + 2 * period;
+        let cut = t.last_message_ns.saturating_sub(margin);
+        s.frames[reference].retain(|f| f.0 <= cut);
+    }
     let times: Vec<Vec<i64>> = s
         .frames
         .iter()
@@ -1227,7 +1353,13 @@ fn build_raw(
         .collect();
     let stream_times = StreamTimes {
         reference: &times[reference],
-        others: others.iter().map(|k| times[*k].as_slice()).collect(),
+        others: others
+            .iter()
+            .map(|k| OtherCamera {
+                name: &profile.cameras[*k].name,
+                times: &times[*k],
+            })
+            .collect(),
         poses: &poses,
         gripper: profile.gripper.as_ref().map(|_| s.gripper.as_slice()),
     };
@@ -1367,6 +1499,29 @@ fn build_raw(
     let fps = median_period_ns(&times[reference])
         .map(|p| (1e9 / p as f64 * 1000.0).round() / 1000.0)
         .unwrap_or(0.0);
+    let camera_timing = profile
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(k, cam)| {
+            let m = if k == reference {
+                aligned.cameras[0]
+            } else {
+                let i = others.iter().position(|o| *o == k).unwrap_or(0);
+                aligned.cameras.get(i + 1).copied().unwrap_or_default()
+            };
+            let rate = m
+                .rate_hz()
+                .map(|r| (r * 1000.0).round() / 1000.0)
+                .unwrap_or(0.0);
+            CameraTiming {
+                camera: cam.name.clone(),
+                rate_hz_min: rate,
+                rate_hz_max: rate,
+                max_offset_ms: (m.max_offset_ns as f64 * 1e-3).round() / 1000.0,
+            }
+        })
+        .collect();
     let raw = RawEpisode {
         path: path.to_path_buf(),
         source: source.to_string(),
@@ -1378,11 +1533,13 @@ fn build_raw(
         joint_names: None,
         frames,
         dropped_frames: aligned.dropped,
+        camera_timing,
     };
     Ok(Assembled {
         raw,
         keys,
         topics: profile.cameras.iter().map(|c| c.topic.clone()).collect(),
+        truncation: None,
     })
 }
 

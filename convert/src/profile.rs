@@ -29,7 +29,7 @@
 //! topic = "/episode/outcome"
 //!
 //! [alignment]
-//! tolerance_periods = 0.5                  # other cameras: nearest frame within this many frame periods
+//! tolerance_periods = 1.0                  # other cameras: nearest frame within this many of *their own* frame periods
 //! max_gap_fraction = 0.1                   # more dropped third-view frames than this is an error
 //! ```
 
@@ -145,6 +145,9 @@ fn default_failure_values() -> Vec<String> {
 }
 
 /// Tolerances of time alignment.
+///
+/// `tolerance_periods` is in each non-reference camera's own frame periods (see
+/// [`crate::align::DEFAULT_TOLERANCE_PERIODS`] for the default of 1.0).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AlignmentProfile {
@@ -155,7 +158,7 @@ pub struct AlignmentProfile {
 }
 
 fn default_tolerance() -> f64 {
-    0.5
+    crate::align::DEFAULT_TOLERANCE_PERIODS
 }
 fn default_gap_fraction() -> f64 {
     0.1

@@ -2,7 +2,9 @@
 //!
 //! Reading: [`open_recording`] opens a ROS 1 `.bag` (uncompressed, bz2 or lz4 chunks), a rosbag2
 //! folder (`metadata.yaml` with sqlite3 or MCAP storage, split over several files) or a bare
-//! `.db3` file, and returns it as a [`Recording`] the conversion core consumes like an MCAP file:
+//! `.db3` file, and returns it as a [`Recording`] the conversion core consumes like an MCAP file.
+//! The pipeline's [`RosbagReader`] leaves bag folders with MCAP storage to the native MCAP
+//! reader ([`crate::mcap::McapRecording::open_bag`]), which is several times faster:
 //!
 //! ```no_run
 //! use std::path::Path;
@@ -135,8 +137,11 @@ impl Reader for RosbagReader {
         "rosbag"
     }
 
+    /// Not bag folders with MCAP storage: the native MCAP reader reads those.
     fn accepts(&self, path: &Path) -> bool {
-        is_ros_bag(path) && (path.is_dir() || path.is_file())
+        is_ros_bag(path)
+            && (path.is_dir() || path.is_file())
+            && !crate::rosbag2::is_mcap_folder(path)
     }
 
     fn open(&self, path: &Path, _profile: Option<&Profile>) -> Result<Source> {

@@ -27,6 +27,6 @@ pub use camera::{Camera, Distortion, ImageFlip, Intrinsics, Ray};
 pub use data::{EncodedImage, Episode, EpisodeRecord, Step, TaskRecord};
 pub use error::{Error, Result};
 pub use geometry::{Pose, PoseDelta, StampedPose};
-pub use meta::{CameraMeta, CameraRole, DatasetMeta, Provenance};
+pub use meta::{CameraMeta, CameraRole, CameraTiming, DatasetMeta, Provenance};
 pub use read::{DatasetReader, StepProjection};
 pub use write::{DatasetWriter, EpisodeInfo, WriteSummary, WriterOptions};

@@ -32,6 +32,42 @@ pub struct DatasetMeta {
     pub joint_names: Option<Vec<String>>,
     #[serde(default)]
     pub provenance: Provenance,
+    /// Per camera, how its frames were matched to the steps when the dataset was converted
+    /// (absent in datasets that do not record it).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub camera_timing: Vec<CameraTiming>,
+}
+
+/// How one camera's frames met the steps, over the episodes converted into a dataset: the
+/// camera's measured frame rate and the largest time offset of a frame a step uses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraTiming {
+    pub camera: String,
+    /// Frame rate (1 / median interval between frames), lowest and highest over the episodes.
+    pub rate_hz_min: f64,
+    pub rate_hz_max: f64,
+    /// Largest |frame stamp - step time| of a frame stored with a step, milliseconds (0 for the
+    /// reference camera, whose frames are the steps).
+    pub max_offset_ms: f64,
+}
+
+impl CameraTiming {
+    /// Fold `other` (the same camera, more episodes) into `self`.
+    pub fn merge(&mut self, other: &CameraTiming) {
+        self.rate_hz_min = self.rate_hz_min.min(other.rate_hz_min);
+        self.rate_hz_max = self.rate_hz_max.max(other.rate_hz_max);
+        self.max_offset_ms = self.max_offset_ms.max(other.max_offset_ms);
+    }
+
+    /// Merge `timing` into `into`, camera by camera (new cameras are appended).
+    pub fn merge_all(into: &mut Vec<CameraTiming>, timing: &[CameraTiming]) {
+        for t in timing {
+            match into.iter_mut().find(|c| c.camera == t.camera) {
+                Some(c) => c.merge(t),
+                None => into.push(t.clone()),
+            }
+        }
+    }
 }
 
 /// What a camera is for.
@@ -87,6 +123,7 @@ impl DatasetMeta {
                 command: String::new(),
                 sources: Vec::new(),
             },
+            camera_timing: Vec::new(),
         }
     }
 

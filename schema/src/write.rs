@@ -195,6 +195,9 @@ impl DatasetWriter {
                 }
             }
             meta.provenance.sources = sources;
+            let mut timing = old.camera_timing.clone();
+            crate::meta::CameraTiming::merge_all(&mut timing, &meta.camera_timing);
+            meta.camera_timing = timing;
             writer.meta = meta;
             writer.load_existing()?;
         }
@@ -250,6 +253,11 @@ impl DatasetWriter {
 
     pub fn meta(&self) -> &DatasetMeta {
         &self.meta
+    }
+
+    /// Fold an episode's camera timing into `dataset.json`'s (written with the metadata).
+    pub fn record_camera_timing(&mut self, timing: &[crate::meta::CameraTiming]) {
+        crate::meta::CameraTiming::merge_all(&mut self.meta.camera_timing, timing);
     }
 
     /// Appends an episode; returns its index.

@@ -28,6 +28,10 @@ pub struct Args {
     /// Stop at the first recording that fails instead of skipping it.
     #[arg(long)]
     fail_fast: bool,
+    /// Refuse recordings that end early (a recorder killed mid-write) instead of converting
+    /// them up to their last whole message.
+    #[arg(long)]
+    no_salvage: bool,
     /// Keep episodes that lose more frames in alignment than the profile allows.
     #[arg(long)]
     allow_gaps: bool,
@@ -80,6 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .keep_failed(args.keep_failed)
         .allow_gaps(args.allow_gaps)
         .fail_fast(args.fail_fast)
+        .salvage(!args.no_salvage)
         .image_codec(codec)
         .part_size_bytes(args.part_size_mb.max(1) * 1024 * 1024)
         .command(command)
@@ -125,6 +130,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         for f in &summary.failures {
             super::say(format!("skipped {}: {}", f.path, f.error));
         }
+        for t in &summary.truncated {
+            super::say(format!(
+                "truncated {} at {:.3} s (last whole message at {} ns: {}): {} steps kept",
+                t.path, t.at_secs, t.last_message_ns, t.reason, t.steps
+            ));
+        }
         super::say(format!(
             "{}: {} episodes ({} steps) written from {} recordings in {:.1} s; {} already there, {} failed, {} failed demos left out, {} no-op steps removed, {} of {} frames dropped in alignment",
             summary.out,
@@ -139,8 +150,34 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             summary.frames_dropped,
             summary.frames_read,
         ));
+        if !summary.cameras.is_empty() {
+            super::say(format!("  cameras: {}", camera_line(&summary.cameras)));
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `third_view 30.0 Hz, wrist 15.0 Hz (frames up to 33.4 ms from their step)`.
+fn camera_line(cameras: &[tracekit_schema::CameraTiming]) -> String {
+    cameras
+        .iter()
+        .map(|c| {
+            let rate = if (c.rate_hz_max - c.rate_hz_min).abs() < 0.05 {
+                format!("{:.1} Hz", c.rate_hz_min)
+            } else {
+                format!("{:.1}-{:.1} Hz", c.rate_hz_min, c.rate_hz_max)
+            };
+            if c.max_offset_ms > 0.0 {
+                format!(
+                    "{} {rate} (frames up to {:.1} ms from their step)",
+                    c.camera, c.max_offset_ms
+                )
+            } else {
+                format!("{} {rate}", c.camera)
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn default_and_extra() -> Vec<Arc<dyn Reader>> {

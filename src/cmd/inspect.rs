@@ -20,6 +20,9 @@ pub struct Args {
 }
 
 fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
+    if tracekit_convert::rosbag2::is_mcap_folder(path) {
+        return Ok(Box::new(McapRecording::open_bag(path)?));
+    }
     if tracekit_convert::rosbag::is_ros_bag(path) {
         return Ok(tracekit_convert::rosbag::open_recording(path)?);
     }
