@@ -15,7 +15,7 @@ tests), so any converter's output can be checked against them.
 
 usage: write_rig_recording.py --format mcap|ros2-mcap|ros2-sqlite3|ros1 --out PATH
        --jpeg THIRD.jpg --wrist-jpeg WRIST.jpg [--seconds 6] [--third-hz 30] [--wrist-hz 15]
-       [--wrist-start 0] [--wrist-gap 3,5] [--jitter-ms 2] [--split 1] [--message-zstd]
+       [--wrist-start 0] [--wrist-gap 3,5] [--jitter-ms 2] [--split 1] [--compression message|file]
        [--chunk-kb 1024]
 JPEG files may be given several times (`--jpeg a.jpg --jpeg b.jpg`): frames cycle through them.
 """
@@ -188,15 +188,16 @@ def build(ts, args):
     return out
 
 
-def write_rosbag2(path, messages, ts, storage, message_zstd):
+def write_rosbag2(path, messages, ts, storage, compression):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from rosbags.rosbag2.writer import CompressionFormat, CompressionMode
 
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     writer = Writer(path, version=8, storage_plugin=plugin)
-    if message_zstd:
-        writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    if compression:
+        mode = CompressionMode.MESSAGE if compression == "message" else CompressionMode.FILE
+        writer.set_compression(mode, CompressionFormat.ZSTD)
     writer.open()
     conns = {}
     for topic, ty in TYPES.items():
@@ -206,7 +207,7 @@ def write_rosbag2(path, messages, ts, storage, message_zstd):
     writer.close()
 
 
-def write_split_rosbag2(path, messages, ts, storage, parts, message_zstd):
+def write_split_rosbag2(path, messages, ts, storage, parts, compression):
     """rosbags writes one file per bag: write `parts` bags over consecutive time ranges and
     join them into one folder whose metadata.yaml lists the files in order, as a recorder with
     `--max-bag-duration` leaves them."""
@@ -221,11 +222,11 @@ def write_split_rosbag2(path, messages, ts, storage, parts, message_zstd):
     for p in range(parts):
         chunk = messages[p * n // parts : (p + 1) * n // parts]
         sub = tmp / f"part{p}"
-        write_rosbag2(sub, chunk, ts, storage, message_zstd)
+        write_rosbag2(sub, chunk, ts, storage, compression)
         meta = yaml.load((sub / "metadata.yaml").read_text())
         info = meta["rosbag2_bagfile_information"]
         (name,) = info["relative_file_paths"]
-        new_name = f"{path.name}_{p}{Path(name).suffix}"
+        new_name = f"{path.name}_{p}" + "".join(Path(name).suffixes)
         files.append((sub / name, new_name))
         info["files"][0]["path"] = new_name
         metas.append(info)
@@ -313,7 +314,7 @@ def main():
     ap.add_argument("--gripper-hz", type=float, default=50.0)
     ap.add_argument("--jitter-ms", type=float, default=2.0)
     ap.add_argument("--split", type=int, default=1)
-    ap.add_argument("--message-zstd", action="store_true")
+    ap.add_argument("--compression", choices=["message", "file"], help="rosbag2 zstd compression")
     ap.add_argument("--chunk-kb", type=int, default=1024, help="MCAP chunk size (bare files)")
     args = ap.parse_args()
     ts = ros1_typestore() if args.format == "ros1" else get_typestore(Stores.ROS2_HUMBLE)
@@ -325,9 +326,9 @@ def main():
     else:
         storage = args.format.split("-")[1]
         if args.split > 1:
-            write_split_rosbag2(args.out, messages, ts, storage, args.split, args.message_zstd)
+            write_split_rosbag2(args.out, messages, ts, storage, args.split, args.compression)
         else:
-            write_rosbag2(args.out, messages, ts, storage, args.message_zstd)
+            write_rosbag2(args.out, messages, ts, storage, args.compression)
     print(len(messages))
 
 

@@ -233,7 +233,7 @@ fn a_ros2_bag_folder_with_mcap_storage_reads_natively_like_the_bare_file() {
         tmp.path(),
         "bag_split",
         "ros2-mcap",
-        &["--seconds", "3", "--split", "3", "--message-zstd"],
+        &["--seconds", "3", "--split", "3", "--compression", "message"],
     );
     assert_eq!(
         std::fs::read_dir(&split)
@@ -250,6 +250,18 @@ fn a_ros2_bag_folder_with_mcap_storage_reads_natively_like_the_bare_file() {
     let (ok, _, stderr) = convert(&split, &tmp.path().join("from_split"), &[]);
     assert!(ok, "{stderr}");
     assert_eq!(steps_of(&tmp.path().join("from_split")), reference);
+
+    // split, each file zstd-compressed as a whole (NAME.mcap.zstd)
+    let files = rig(
+        tmp.path(),
+        "bag_files",
+        "ros2-mcap",
+        &["--seconds", "3", "--split", "2", "--compression", "file"],
+    );
+    assert!(files.join("bag_files_1.mcap.zstd").is_file());
+    let (ok, _, stderr) = convert(&files, &tmp.path().join("from_files"), &[]);
+    assert!(ok, "{stderr}");
+    assert_eq!(steps_of(&tmp.path().join("from_files")), reference);
 
     // the same messages through the other containers: the mcap library's bare file, a
     // sqlite3 bag folder and a ROS 1 bag (both read by rosbags)
