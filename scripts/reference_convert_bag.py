@@ -6,7 +6,10 @@ job as `tracekit convert` on a ROS 1 bag in the synthetic layout (one step per t
 frame, the nearest wrist frame, the end-effector pose interpolated at the frame time, the
 gripper held, delta-pose actions) and writes one Parquet file of steps with the JPEG bytes.
 
-    python scripts/reference_convert_bag.py BAG OUT.parquet
+    python scripts/reference_convert_bag.py [--rig] BAG OUT.parquet
+
+`--rig`: the topics of `scripts/write_rig_recording.py` instead of the synthetic layout. BAG is
+a ROS 1 bag or a ROS 2 bag folder.
 
 Prints one JSON line: frames, seconds (from the start of the conversion), seconds_cold (from
 before importing numpy, pyarrow and rosbags), input bytes, peak RSS (MiB).
@@ -58,7 +61,15 @@ def quat_mul(a, b):
 
 
 def main():
-    bag, out = Path(sys.argv[1]), Path(sys.argv[2])
+    global THIRD, WRIST, POSE, GRIPPER
+    args = sys.argv[1:]
+    if args and args[0] == '--rig':
+        args.pop(0)
+        THIRD = '/cam_front/color/image_raw/compressed'
+        WRIST = '/cam_wrist/color/image_raw/compressed'
+        POSE = '/franka/ee_pose'
+        GRIPPER = '/franka/gripper/joint_states'
+    bag, out = Path(args[0]), Path(args[1])
     start = time.perf_counter()
     third, wrist, poses, grip = [], [], [], []
     with AnyReader([bag]) as reader:
@@ -114,7 +125,7 @@ def main():
     seconds_cold = time.perf_counter() - _T_IMPORT
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps({'frames': n, 'seconds': seconds, 'seconds_cold': seconds_cold,
-                      'input_bytes': bag.stat().st_size,
+                      'input_bytes': sum(f.stat().st_size for f in ([bag] if bag.is_file() else bag.iterdir())),
                       'peak_rss_mib': rss_mib}))
 
 

@@ -7,7 +7,10 @@ JointState, task String), with `mcap` for the container, `rosbags` for CDR deser
 numpy for alignment (nearest frame, lerp + slerp), delta-pose actions, the no-op filter, and
 `pyarrow` to write one Parquet file of steps per run. Single process, like most such scripts.
 
-usage: reference_convert_mcap.py OUT_DIR RECORDING.mcap...
+usage: reference_convert_mcap.py [--rig] OUT_DIR RECORDING.mcap|BAG_FOLDER...
+`--rig`: the topics of `scripts/write_rig_recording.py` instead of the synthetic layout. A ROS 2
+bag folder is read through the `.mcap` files in it. Each wrist frame is matched within one of
+its own periods, as tracekit does, so a wrist at half the third view's rate drops no step.
 prints one JSON line: {"files", "frames", "steps", "bytes_in", "seconds", "peak_rss_kb"}
 """
 
@@ -30,6 +33,15 @@ GRIPPER = "/gripper/joint_states"
 TASK = "/task"
 JOINT = "gripper_finger_joint"
 OPEN, CLOSED = 0.04, 0.0
+
+RIG = {
+    "THIRD": "/cam_front/color/image_raw/compressed",
+    "WRIST": "/cam_wrist/color/image_raw/compressed",
+    "POSE": "/franka/ee_pose",
+    "GRIPPER": "/franka/gripper/joint_states",
+    "TASK": "/task",
+    "JOINT": "panda_finger_joint1",
+}
 
 typestore = get_typestore(Stores.ROS2_HUMBLE)
 
@@ -68,11 +80,23 @@ def axis_angle(q):
     return q[:3] / s * 2.0 * np.arctan2(s, q[3])
 
 
+def storage_files(path):
+    if os.path.isdir(path):
+        return sorted(os.path.join(path, n) for n in os.listdir(path) if n.endswith(".mcap"))
+    return [path]
+
+
+def messages(path):
+    for file in storage_files(path):
+        with open(file, "rb") as f:
+            reader = make_reader(f)
+            yield from reader.iter_messages(topics=[THIRD, WRIST, POSE, GRIPPER, TASK])
+
+
 def convert_file(path):
     third, wrist, poses, grip, task = [], [], [], [], ""
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for schema, channel, message in reader.iter_messages(topics=[THIRD, WRIST, POSE, GRIPPER, TASK]):
+    if True:
+        for schema, channel, message in messages(path):
             msg = typestore.deserialize_cdr(message.data, schema.name)
             t = channel.topic
             if t == THIRD:
@@ -92,13 +116,13 @@ def convert_file(path):
     P = np.array(sorted(poses))
     G = np.array(sorted(grip))
     wt = np.array([w[0] for w in wrist])
-    period = np.median(np.diff([f[0] for f in third]))
+    period = np.median(np.diff(wt))
     rows = []
     for t, img in third:
         if t < P[0, 0] or t > P[-1, 0] or t < G[0, 0]:
             continue
         j = int(np.argmin(np.abs(wt - t)))
-        if abs(wt[j] - t) > period / 2:
+        if abs(wt[j] - t) > period:
             continue
         i = int(np.searchsorted(P[:, 0], t))
         if P[i, 0] == t:
@@ -142,7 +166,11 @@ def convert_file(path):
 
 
 def main():
-    out, inputs = sys.argv[1], sys.argv[2:]
+    args = sys.argv[1:]
+    if args and args[0] == "--rig":
+        args.pop(0)
+        globals().update(RIG)
+    out, inputs = args[0], args[1:]
     os.makedirs(out, exist_ok=True)
     start = time.perf_counter()
     frames = steps = 0
@@ -180,7 +208,7 @@ def main():
         "files": len(inputs),
         "frames": frames,
         "steps": steps,
-        "bytes_in": sum(os.path.getsize(p) for p in inputs),
+        "bytes_in": sum(os.path.getsize(f) for p in inputs for f in storage_files(p)),
         "seconds": seconds,
         "peak_rss_kb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
     }))

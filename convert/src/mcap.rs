@@ -49,6 +49,8 @@ pub struct RawMessages {
     salvage: Option<Arc<Mutex<Option<Truncation>>>>,
     /// Log time of the last message yielded.
     last_log_time_ns: Option<u64>,
+    /// Only messages of these topics are copied out of the reader (all when `None`).
+    only: Option<HashSet<String>>,
     /// Index of the file being read; `files.len()` when done.
     current: usize,
     input: Option<Box<dyn Read + Send>>,
@@ -68,6 +70,7 @@ impl RawMessages {
             compression,
             salvage: None,
             last_log_time_ns: None,
+            only: None,
             current: 0,
             input: None,
             reader: MessageReader::new(),
@@ -110,6 +113,13 @@ impl RawMessages {
             .get(self.current.min(self.files.len().saturating_sub(1)))
             .cloned()
             .unwrap_or_default()
+    }
+
+    /// Yield only the messages of `topics`: the others are skipped inside the reader, never
+    /// copied (the second pass wants the cameras only).
+    pub fn only(mut self, topics: HashSet<String>) -> Self {
+        self.only = Some(topics);
+        self
     }
 
     /// End at the first sign of truncation (the file ends inside a record or chunk) after
@@ -185,6 +195,13 @@ impl Iterator for RawMessages {
                         self.last_log_time_ns
                             .map_or(m.log_time, |l| l.max(m.log_time)),
                     );
+                    if self
+                        .only
+                        .as_ref()
+                        .is_some_and(|only| !only.contains(&m.channel.topic))
+                    {
+                        continue;
+                    }
                     return Some(Ok(RawMessage {
                         channel: m.channel,
                         file: self.current,
@@ -450,10 +467,11 @@ impl Recording for McapRecording {
     }
 
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>> {
+        let wanted: HashSet<String> = topics.iter().cloned().collect();
         Ok(Box::new(DecodedMessages {
             path: self.path.clone(),
-            raw: self.raw_messages()?,
-            wanted: topics.iter().cloned().collect(),
+            raw: self.raw_messages()?.only(wanted.clone()),
+            wanted,
             codecs: HashMap::new(),
             message_zstd: self.compression == Compression::MessageZstd,
             done: false,
