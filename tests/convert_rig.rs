@@ -489,3 +489,26 @@ fn a_truncated_recording_converts_to_the_first_steps_of_the_whole_one() {
     }
     assert!(converted >= 7, "{converted}");
 }
+
+#[test]
+fn truncated_ros1_bags_are_refused_cleanly_for_now() {
+    // rosbags needs a ROS 1 bag's index (written last): a bag cut anywhere is an error naming
+    // the file, with nothing written (salvaging them is not implemented)
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = rig(tmp.path(), "rig.bag", "ros1", &["--seconds", "2"]);
+    let data = std::fs::read(&bag).unwrap();
+    for fraction in [0.05, 0.5, 0.95, 0.999] {
+        let p = cut(
+            tmp.path(),
+            "cut.bag",
+            &data,
+            (data.len() as f64 * fraction) as usize,
+        );
+        let out = tmp.path().join("ds");
+        let (ok, _, stderr) = convert(&p, &out, &[]);
+        assert!(!ok, "cut at {fraction}");
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(stderr.contains("cut.bag"), "{stderr}");
+        assert!(!out.exists());
+    }
+}

@@ -181,6 +181,14 @@ impl<'a> Reader<'a> {
         Ok(self.take(len)?.to_vec())
     }
 
+    /// Where a `uint8[]` lies in the buffer, without copying it.
+    fn bytes_range(&mut self) -> DResult<std::ops::Range<usize>> {
+        let len = self.len(1)?;
+        let start = self.pos;
+        self.take(len)?;
+        Ok(start..self.pos)
+    }
+
     fn f64_seq(&mut self) -> DResult<Vec<f64>> {
         let len = self.len(8)?;
         (0..len).map(|_| self.f64()).collect()
@@ -334,6 +342,31 @@ pub fn decode_counted(
     Ok((message, r.pos))
 }
 
+/// [`decode`] of a message whose bytes the caller owns: a CompressedImage keeps them, its
+/// payload moved to the front in place, instead of copying the payload into a new buffer.
+pub fn decode_owned(
+    kind: MessageKind,
+    wire: Wire,
+    mut data: Vec<u8>,
+) -> Result<Message, DecodeError> {
+    if kind != MessageKind::CompressedImage {
+        return decode(kind, wire, &data);
+    }
+    let (header, format, payload) = {
+        let mut r = Reader::new(&data, wire)?;
+        let header = r.header()?;
+        let format = r.string()?;
+        (header, format, r.bytes_range()?)
+    };
+    data.truncate(payload.end);
+    data.drain(..payload.start);
+    Ok(Message::CompressedImage(CompressedImage {
+        header,
+        format,
+        data,
+    }))
+}
+
 /// Decode only the header stamp of a message of `kind` (the cheap part), for kinds with a header.
 pub fn decode_stamp_ns(
     kind: MessageKind,
@@ -457,6 +490,17 @@ mod tests {
             panic!()
         };
         assert_eq!(c.data, vec![7, 8, 9]);
+        // decoded in place from owned bytes: the same message
+        let owned = decode_owned(MessageKind::CompressedImage, Wire::Ros1, w.buf.clone()).unwrap();
+        assert_eq!(owned, Message::CompressedImage(c));
+        assert!(
+            decode_owned(
+                MessageKind::CompressedImage,
+                Wire::Ros1,
+                w.buf[..used - 1].to_vec()
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -526,13 +526,9 @@ impl Iterator for DecodedMessages {
                     }));
                 }
             };
-            let decompressed;
             let data = if self.message_zstd {
                 match zstd::stream::decode_all(raw.data.as_slice()) {
-                    Ok(d) => {
-                        decompressed = d;
-                        decompressed.as_slice()
-                    }
+                    Ok(d) => d,
                     Err(e) => {
                         self.done = true;
                         return Some(Err(Error::Decode {
@@ -545,9 +541,9 @@ impl Iterator for DecodedMessages {
                     }
                 }
             } else {
-                raw.data.as_slice()
+                raw.data
             };
-            return Some(match cdr::decode(kind, wire, data) {
+            return Some(match cdr::decode_owned(kind, wire, data) {
                 Ok(message) => Ok(TimedMessage {
                     topic: raw.channel.topic.clone(),
                     log_time_ns,
