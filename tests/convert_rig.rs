@@ -512,3 +512,17 @@ fn truncated_ros1_bags_are_refused_cleanly_for_now() {
         assert!(!out.exists());
     }
 }
+
+#[test]
+fn a_sqlite3_bag_with_an_unread_write_ahead_log_is_named_in_a_warning() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bag = rig(tmp.path(), "bag", "ros2-sqlite3", &["--seconds", "1"]);
+    std::fs::write(bag.join("bag.db3-wal"), [1u8; 64]).unwrap();
+    let (ok, summary, stderr) = convert(&bag, &tmp.path().join("ds"), &[]);
+    assert!(ok, "{stderr}");
+    assert_eq!(summary["summary"]["steps_written"], 31);
+    assert!(
+        stderr.contains("un-checkpointed write-ahead log") && stderr.contains("bag.db3-wal"),
+        "{stderr}"
+    );
+}

@@ -118,6 +118,25 @@ impl BagKind {
     }
 }
 
+/// Non-empty `NAME.db3-wal` files beside the sqlite3 storage of a bag (a folder or a `.db3`).
+fn unread_wal_files(path: &Path) -> Vec<PathBuf> {
+    let dbs: Vec<PathBuf> = if path.is_dir() {
+        std::fs::read_dir(path)
+            .map(|d| {
+                d.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|e| e == "db3"))
+                    .collect()
+            })
+            .unwrap_or_default()
+    } else {
+        vec![path.to_path_buf()]
+    };
+    dbs.into_iter()
+        .map(|db| PathBuf::from(format!("{}-wal", db.display())))
+        .filter(|wal| std::fs::metadata(wal).is_ok_and(|m| m.len() > 0))
+        .collect()
+}
+
 /// Whether [`open_recording`] reads `path` (a `.bag`, a `.db3`, or a folder with `metadata.yaml`).
 pub fn is_ros_bag(path: &Path) -> bool {
     BagKind::detect(path).is_some()
@@ -209,6 +228,16 @@ impl BagRecording {
                 path,
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
             ));
+        }
+        for wal in unread_wal_files(path) {
+            // rosbags opens sqlite3 storage immutable, so it never reads a write-ahead log: the
+            // messages a killed recorder had not checkpointed yet are not converted.
+            tracing::warn!(
+                file = %path.display(),
+                wal = %wal.display(),
+                "the bag has an un-checkpointed write-ahead log (a recorder killed mid-write?): \
+                 its newest messages are not read"
+            );
         }
         let (bag, raw_topics, message_count) = python::attach(|py| {
             let module =
