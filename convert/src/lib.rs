@@ -16,5 +16,6 @@ pub mod pipeline;
 pub mod profile;
 pub mod python;
 pub mod rosbag;
+pub mod rosbag2;
 pub mod shard;
 pub mod write;

@@ -191,7 +191,8 @@ impl DatasetWriter {
                     message: "the existing dataset has other cameras than this run: choose another output".into(),
                 });
             }
-            // The dataset stays described as it was; this run adds its sources and command.
+            // The dataset stays described as it was; this run adds its sources, its command
+            // and the timing of its cameras.
             writer.meta = old.absorb(&meta);
             writer.load_existing()?;
         }
@@ -247,6 +248,11 @@ impl DatasetWriter {
 
     pub fn meta(&self) -> &DatasetMeta {
         &self.meta
+    }
+
+    /// Fold an episode's camera timing into `dataset.json`'s (written with the metadata).
+    pub fn record_camera_timing(&mut self, timing: &[crate::meta::CameraTiming]) {
+        crate::meta::CameraTiming::merge_all(&mut self.meta.camera_timing, timing);
     }
 
     /// Appends an episode; returns its index.
