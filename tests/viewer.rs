@@ -39,7 +39,7 @@ fn gripper_px(episode: i64, frame: i64) -> Option<[f32; 2]> {
     ])
 }
 
-/// The trace frames of step t of an episode of length T (DESIGN.md).
+/// The trace frames of step t of an episode of length T (docs/format.md).
 fn trace_frames(t: i64, len: i64) -> Vec<i64> {
     (0..K as i64)
         .map(|k| t + k * (len - 1 - t) / (K as i64 - 1))

@@ -6,7 +6,7 @@
 //! step (LIBERO HDF5) build a `RawEpisode` directly and hand it to
 //! [`crate::pipeline::Source::Episodes`].
 //!
-//! State and action follow DESIGN.md: `state = [x, y, z, qx, qy, qz, qw, gripper]`,
+//! State and action follow docs/format.md: `state = [x, y, z, qx, qy, qz, qw, gripper]`,
 //! `a_t = pose_{t+1} (-) pose_t` (position difference in the base frame, rotation difference as
 //! axis-angle) with the gripper command `gripper_{t+1}`; the last step repeats a zero motion
 //! with the final gripper command. The no-op filter drops a step whose `|a[0..6]| < 1e-4` and
@@ -20,7 +20,7 @@ use tracekit_schema::{CameraMeta, CameraTiming, EncodedImage, Episode, Pose, Ste
 use crate::error::{Error, Result};
 use crate::messages::RawPose;
 
-/// Norm below which a step's motion counts as none (DESIGN.md).
+/// Norm below which a step's motion counts as none (docs/format.md).
 pub const NOOP_THRESHOLD: f64 = 1e-4;
 
 /// Gripper commands closer than this (on the 0 open..1 closed scale) count as equal in the no-op
@@ -127,7 +127,7 @@ fn actions(poses: &[Pose], grippers: &[f64]) -> Vec<[f64; 7]> {
         .collect()
 }
 
-/// Indices of the steps the no-op filter keeps (DESIGN.md): a step whose motion norm is below
+/// Indices of the steps the no-op filter keeps (docs/format.md): a step whose motion norm is below
 /// [`NOOP_THRESHOLD`] and whose gripper command equals the previous kept step's (within
 /// [`GRIPPER_EQUAL_TOLERANCE`]) is dropped.
 /// The first step is always kept, and so is the last: its zero motion is the episode's end by

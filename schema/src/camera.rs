@@ -1,7 +1,7 @@
 //! Pinhole cameras with optional plumb-bob distortion, and projection into stored images.
 //!
 //! The camera frame is OpenCV's optical frame: x right, y down, z forward. Pixels follow
-//! DESIGN.md: origin at the top-left of the image *as stored*, integer coordinates at pixel
+//! docs/format.md: origin at the top-left of the image *as stored*, integer coordinates at pixel
 //! centres. A camera whose frames are stored flipped (LIBERO renders upside down) records the
 //! flip, and [`Camera::project`] returns pixels in the stored image.
 //!

@@ -1,5 +1,5 @@
 //! Dataset format version 1: file names, column names and the Arrow schemas of every table,
-//! exactly as DESIGN.md fixes them. Each field carries metadata (`unit`, `frame`,
+//! as docs/format.md specifies them. Each field carries metadata (`unit`, `frame`,
 //! `description`) so that a reader without tracekit knows what the numbers mean.
 
 use std::collections::HashMap;
