@@ -30,6 +30,8 @@ enum Command {
     Convert(cmd::convert::Args),
     /// Find the gripper pixel in every frame and build the visual reasoning traces.
     Annotate(cmd::annotate::Args),
+    /// Write chosen frames as images with an index, for a pointing model to answer.
+    Frames(cmd::frames::Args),
     /// Check a dataset: schema, time sync, NaNs, annotations, traces.
     Validate(cmd::validate::Args),
     /// Group episodes into task subsets and hold out unseen tasks.
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Inspect(args) => cmd::inspect::run(args),
         Command::Convert(args) => cmd::convert::run(args),
         Command::Annotate(args) => cmd::annotate::run(args),
+        Command::Frames(args) => cmd::frames::run(args),
         Command::Validate(args) => cmd::validate::run(args),
         Command::Split(args) => cmd::split::run(args),
         Command::View(args) => cmd::view::run(args),

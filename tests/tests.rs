@@ -9,6 +9,7 @@ mod common;
 mod annotate;
 mod convert_bags;
 mod convert_mcap;
+mod fit;
 mod layers;
 mod pointer;
 mod schema;

@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use image::{Rgb, RgbImage};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use tracekit_annotate::fit::{FitOptions, fit_camera};
+use tracekit_annotate::fit::{FitOptions, fit_camera, fit_extrinsic};
 use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
 use tracekit_schema::{Camera, Pose};
 
@@ -177,12 +177,22 @@ fn main() {
         pts.push(p);
         px.push(q);
     }
-    let t = Instant::now();
-    let fit = fit_camera(&pts, &px, 320, 240, &FitOptions::new()).unwrap();
-    println!(
-        "fit: 1000 correspondences in {:.1} ms (inliers {:.2}, rmse {:.2} px)",
-        t.elapsed().as_secs_f64() * 1e3,
-        fit.inlier_ratio,
-        fit.rmse_px
-    );
+    for n in [30, 100, 1000] {
+        let t = Instant::now();
+        let fit = fit_camera(&pts[..n], &px[..n], 320, 240, &FitOptions::new()).unwrap();
+        println!(
+            "fit (full camera, DLT): {n} correspondences in {:.1} ms (inliers {:.2}, rmse {:.2} px)",
+            t.elapsed().as_secs_f64() * 1e3,
+            fit.inlier_ratio,
+            fit.rmse_px
+        );
+        let t = Instant::now();
+        let fit = fit_extrinsic(&pts[..n], &px[..n], &cam, &FitOptions::new()).unwrap();
+        println!(
+            "fit (pose, intrinsics known, P3P): {n} correspondences in {:.1} ms (inliers {:.2}, rmse {:.2} px)",
+            t.elapsed().as_secs_f64() * 1e3,
+            fit.inlier_ratio,
+            fit.rmse_px
+        );
+    }
 }

@@ -1,21 +1,26 @@
-//! Fitting the third-view camera from end-effector positions and pointed pixels (RANSAC DLT + refinement).
+//! Fitting the third-view camera from end-effector positions and pointed pixels.
 //!
-//! For rigs without a calibration and with a noisy pointer: a pointing method (the ONNX pointer
-//! or imported points) is run on a subset of frames; each pointed pixel and the end effector's
-//! position in the base frame at that frame form a 2-D/3-D correspondence. One 3x4 projection
-//! is fitted to all of them (the camera is fixed for the dataset):
+//! For rigs without a full calibration and with a noisy pointer: a pointing method (the ONNX
+//! pointer or imported points, e.g. Molmo's answers) gives pixels at some frames; each pixel and
+//! the end effector's position in the base frame at that frame form a 2-D/3-D correspondence.
+//! What is fitted depends on what the dataset already knows:
 //!
-//! 1. RANSAC over minimal 6-point samples of the normalised DLT (Hartley's normalisation,
-//!    the null vector from nalgebra's SVD), scored by truncated squared reprojection error
-//!    (MSAC); the best model is re-estimated on its inliers.
-//! 2. RQ decomposition of the projection into intrinsics (fx, fy, cx, cy; skew dropped) and
-//!    `base_from_camera`, then Levenberg-Marquardt on the inliers' reprojection error over
-//!    those 10 parameters; inliers are recomputed and refined once more.
-//! 3. A per-episode check: an episode whose pointed pixels mostly disagree with the fitted
-//!    camera keeps the method's raw points (and is reported), the rest are projected.
+//! - **Intrinsics known** (CameraInfo, LIBERO's MJCF camera, `--intrinsics FILE`): only the
+//!   extrinsic `base_from_camera` (6 parameters). RANSAC over minimal three-point sets
+//!   ([`crate::pnp::p3p`] on bearings with the distortion removed), scored by truncated squared
+//!   reprojection error (MSAC), then Levenberg-Marquardt on the inliers' reprojection error
+//!   through the full camera model (distortion and stored-image flip included). When the
+//!   given focal length disagrees with the points (the refined focal length explains them
+//!   clearly better), it is refined too ([`FitModel::ExtrinsicFocal`]).
+//! - **Nothing known**: one 3x4 projection by RANSAC over minimal 6-point samples of the
+//!   normalised DLT, RQ decomposition into fx, fy, cx, cy and the pose, then
+//!   Levenberg-Marquardt over those 10 parameters ([`FitModel::Full`]).
 //!
-//! A fit whose inlier ratio is below [`FitOptions::min_inlier_ratio`] is poor: every episode
-//! then keeps the raw points and no camera is reported.
+//! Both widen the inlier band to three times the measured pointing noise after the first
+//! refinement (at most three times [`FitOptions::inlier_px`]).
+//!
+//! A camera that moved between recording days is handled by [`FitMethod`]: consecutive episodes
+//! are split into groups, one camera per group, where splitting explains clearly more points.
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -29,6 +34,7 @@ use tracekit_schema::{
 
 use crate::error::{Error, Result};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
+use crate::pnp::{CameraFromBase, p3p};
 
 /// Options of the camera fit.
 #[derive(Clone, Debug, Serialize)]
@@ -38,7 +44,8 @@ pub struct FitOptions {
     /// images (imported points) are always asked for every frame.
     pub frames: usize,
     pub min_frames_per_episode: usize,
-    /// A correspondence is an inlier when it reprojects within this many pixels.
+    /// A correspondence is an inlier when it reprojects within this many pixels (widened to
+    /// three times the measured noise, at most three times this value).
     pub inlier_px: f64,
     pub iterations: usize,
     pub seed: u64,
@@ -47,6 +54,15 @@ pub struct FitOptions {
     /// An episode (with at least 5 pointed frames) whose inlier ratio is below this keeps its
     /// raw points.
     pub min_episode_inlier_ratio: f64,
+    /// Use the dataset's intrinsics (fit the extrinsic only) when the camera has them.
+    pub use_intrinsics: bool,
+    /// With known intrinsics, refine the focal length when the given one disagrees.
+    pub refine_focal: bool,
+    /// Most cameras (groups of consecutive episodes) one dataset is split into; 1 = never split.
+    pub max_cameras: usize,
+    /// Intrinsics to use instead of the dataset's (a calibration file).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub intrinsics: Option<Camera>,
 }
 
 impl Default for FitOptions {
@@ -65,6 +81,10 @@ impl FitOptions {
             seed: 0,
             min_inlier_ratio: 0.5,
             min_episode_inlier_ratio: 0.5,
+            use_intrinsics: true,
+            refine_focal: true,
+            max_cameras: 8,
+            intrinsics: None,
         }
     }
     pub fn frames(mut self, frames: usize) -> Self {
@@ -87,15 +107,49 @@ impl FitOptions {
         self.min_inlier_ratio = r;
         self
     }
+    /// Whether the dataset's intrinsics are used (false: always the full DLT fit).
+    pub fn use_intrinsics(mut self, yes: bool) -> Self {
+        self.use_intrinsics = yes;
+        self
+    }
+    pub fn refine_focal(mut self, yes: bool) -> Self {
+        self.refine_focal = yes;
+        self
+    }
+    /// Most cameras per dataset (1: one camera for every episode).
+    pub fn max_cameras(mut self, n: usize) -> Self {
+        self.max_cameras = n.max(1);
+        self
+    }
+    /// Intrinsics (and distortion, flip) to use instead of the dataset's; the pose is ignored.
+    pub fn intrinsics(mut self, camera: Option<Camera>) -> Self {
+        self.intrinsics = camera;
+        self
+    }
 }
 
 // ---------------------------------------------------------------------------------------------
 // The geometric fit
 
+/// What a fit estimated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitModel {
+    /// Known intrinsics and distortion; only `base_from_camera` was fitted.
+    Extrinsic,
+    /// Known intrinsics whose focal length disagreed with the points: pose and focal length.
+    ExtrinsicFocal,
+    /// No intrinsics: focal lengths, principal point and pose.
+    Full,
+}
+
 /// A camera fitted to correspondences, with its residuals.
 #[derive(Clone, Debug)]
 pub struct CameraFit {
     pub camera: Camera,
+    pub model: FitModel,
+    /// Fitted focal length over the given one (1 unless [`FitModel::ExtrinsicFocal`]).
+    pub focal_scale: f64,
     /// Per correspondence: reprojection error in pixels (infinite when behind the camera).
     pub residuals_px: Vec<f64>,
     pub inliers: Vec<bool>,
@@ -104,6 +158,13 @@ pub struct CameraFit {
     pub rmse_px: f64,
     /// Median reprojection error of all correspondences.
     pub median_px: f64,
+}
+
+impl CameraFit {
+    /// Number of inliers.
+    pub fn inlier_count(&self) -> usize {
+        self.inliers.iter().filter(|b| **b).count()
+    }
 }
 
 /// Deterministic splitmix64.
@@ -119,6 +180,19 @@ impl Rng {
     }
     fn below(&mut self, n: usize) -> usize {
         (self.next() % n as u64) as usize
+    }
+    /// `K` distinct indices below `n` (n >= K).
+    fn sample<const K: usize>(&mut self, n: usize) -> [usize; K] {
+        let mut idx = [0usize; K];
+        let mut k = 0;
+        while k < K {
+            let c = self.below(n);
+            if !idx[..k].contains(&c) {
+                idx[k] = c;
+                k += 1;
+            }
+        }
+        idx
     }
 }
 
@@ -230,10 +304,8 @@ fn decompose(
     (2 * front > pts.len()).then_some((k, rot, t))
 }
 
-/// Camera parameters refined by Levenberg-Marquardt: fx, fy, cx, cy, rotation vector, t.
-type Params = [f64; 10];
-
-fn params_project(prm: &Params, x: &Vector3<f64>) -> Option<[f64; 2]> {
+/// Full-model parameters: fx, fy, cx, cy, rotation vector, t (camera_from_base).
+fn full_project(prm: &[f64], x: &Vector3<f64>) -> Option<[f64; 2]> {
     let rot = Rotation3::from_scaled_axis(Vector3::new(prm[4], prm[5], prm[6]));
     let c = rot * x + Vector3::new(prm[7], prm[8], prm[9]);
     if c.z <= 1e-9 {
@@ -242,83 +314,9 @@ fn params_project(prm: &Params, x: &Vector3<f64>) -> Option<[f64; 2]> {
     Some([prm[0] * c.x / c.z + prm[2], prm[1] * c.y / c.z + prm[3]])
 }
 
-fn residuals(prm: &Params, pts: &[Vector3<f64>], px: &[[f64; 2]], out: &mut [f64]) {
-    for (i, (x, q)) in pts.iter().zip(px).enumerate() {
-        let (ex, ey) = match params_project(prm, x) {
-            Some(p) => (p[0] - q[0], p[1] - q[1]),
-            None => (1e6, 1e6),
-        };
-        out[2 * i] = ex;
-        out[2 * i + 1] = ey;
-    }
-}
-
-fn levenberg_marquardt(mut prm: Params, pts: &[Vector3<f64>], px: &[[f64; 2]]) -> Params {
-    let n = 2 * pts.len();
-    let mut r = vec![0.0; n];
-    let mut r2 = vec![0.0; n];
-    residuals(&prm, pts, px, &mut r);
-    let mut cost: f64 = r.iter().map(|v| v * v).sum();
-    let mut lambda = 1e-3;
-    let mut jac = DMatrix::<f64>::zeros(n, 10);
-    for _ in 0..100 {
-        for j in 0..10 {
-            let h = 1e-6 * prm[j].abs().max(1e-3);
-            let mut a = prm;
-            let mut b = prm;
-            a[j] += h;
-            b[j] -= h;
-            residuals(&a, pts, px, &mut r2);
-            let ra = r2.clone();
-            residuals(&b, pts, px, &mut r2);
-            for i in 0..n {
-                jac[(i, j)] = (ra[i] - r2[i]) / (2.0 * h);
-            }
-        }
-        let jt = jac.transpose();
-        let jtj = &jt * &jac;
-        let rv = nalgebra::DVector::from_column_slice(&r);
-        let g = &jt * rv;
-        let mut improved = false;
-        for _ in 0..10 {
-            let mut a = jtj.clone();
-            for d in 0..10 {
-                a[(d, d)] += lambda * jtj[(d, d)].max(1e-12);
-            }
-            let Some(step) = a.lu().solve(&(-&g)) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let mut cand = prm;
-            for d in 0..10 {
-                cand[d] += step[d];
-            }
-            residuals(&cand, pts, px, &mut r2);
-            let c2: f64 = r2.iter().map(|v| v * v).sum();
-            if c2 < cost {
-                let rel = (cost - c2) / cost.max(1e-300);
-                prm = cand;
-                std::mem::swap(&mut r, &mut r2);
-                cost = c2;
-                lambda = (lambda / 10.0).max(1e-12);
-                improved = true;
-                if rel < 1e-12 {
-                    return prm;
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            break;
-        }
-    }
-    prm
-}
-
-fn params_from(k: &Matrix3<f64>, rot: &Matrix3<f64>, t: &Vector3<f64>) -> Params {
+fn full_params(k: &Matrix3<f64>, rot: &Matrix3<f64>, t: &Vector3<f64>) -> Vec<f64> {
     let rv = Rotation3::from_matrix(rot).scaled_axis();
-    [
+    vec![
         k[(0, 0)],
         k[(1, 1)],
         k[(0, 2)],
@@ -332,11 +330,17 @@ fn params_from(k: &Matrix3<f64>, rot: &Matrix3<f64>, t: &Vector3<f64>) -> Params
     ]
 }
 
-fn camera_from(prm: &Params, width: u32, height: u32, flip: ImageFlip) -> Camera {
-    let rot = UnitQuaternion::from_scaled_axis(Vector3::new(prm[4], prm[5], prm[6]));
-    let camera_from_base = Pose::new(Vector3::new(prm[7], prm[8], prm[9]), rot);
+fn pose_of(rv: &[f64], t: &[f64]) -> Pose {
+    let camera_from_base = Pose::new(
+        Vector3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_scaled_axis(Vector3::new(rv[0], rv[1], rv[2])),
+    );
+    camera_from_base.inverse()
+}
+
+fn full_camera(prm: &[f64], width: u32, height: u32, flip: ImageFlip) -> Camera {
     Camera::pinhole(width, height, prm[0], prm[1], prm[2], prm[3])
-        .with_base_from_camera(camera_from_base.inverse())
+        .with_base_from_camera(pose_of(&prm[4..7], &prm[7..10]))
         .with_flip(flip)
 }
 
@@ -363,8 +367,299 @@ fn flip_px(q: &[f64; 2], flip: ImageFlip, w: u32, h: u32) -> [f64; 2] {
     }
 }
 
-/// Fit a camera of the given image size to base-frame points and their stored-image pixels.
-/// A mirrored image (no proper rotation explains the points) is fitted as a flipped camera.
+fn dist(a: [f64; 2], b: &[f64; 2]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// Eigenvalues of the positions' covariance, ascending.
+fn spread(pts: &[Vector3<f64>]) -> [f64; 3] {
+    let n = pts.len() as f64;
+    let mean = pts.iter().fold(Vector3::zeros(), |a, p| a + p) / n;
+    let cov = pts.iter().fold(Matrix3::zeros(), |a, p| {
+        a + (p - mean) * (p - mean).transpose()
+    }) / n;
+    let mut e: Vec<f64> = cov.symmetric_eigenvalues().iter().copied().collect();
+    e.sort_by(f64::total_cmp);
+    [e[0], e[1], e[2]]
+}
+
+/// Levenberg-Marquardt on the inliers of `project`'s model, three rounds; after the first the
+/// band is widened to three times the measured noise. Returns the parameters and the band.
+fn refine<P>(
+    mut prm: Vec<f64>,
+    project: P,
+    pts: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    opts: &FitOptions,
+    min_inliers: usize,
+) -> Option<(Vec<f64>, f64)>
+where
+    P: Fn(&[f64], &Vector3<f64>) -> Option<[f64; 2]>,
+{
+    let n = pts.len();
+    let mut thr = opts.inlier_px;
+    for round in 0..3 {
+        let res: Vec<f64> = (0..n)
+            .map(|i| project(&prm, &pts[i]).map_or(f64::INFINITY, |q| dist(q, &px[i])))
+            .collect();
+        if round == 1 {
+            // Three sigma of the pointer's noise as measured: the median of a 2-D Gaussian's
+            // residual norm is 1.1774 sigma (residuals within a wide window, where the rare
+            // gross outlier hardly moves the median).
+            let mut near: Vec<f64> = res
+                .iter()
+                .copied()
+                .filter(|r| *r < 3.0 * opts.inlier_px)
+                .collect();
+            let sigma = median(&mut near) / 1.1774;
+            if sigma.is_finite() {
+                thr = (3.0 * sigma).clamp(opts.inlier_px, 3.0 * opts.inlier_px);
+            }
+        }
+        let inl: Vec<usize> = (0..n).filter(|&i| res[i] < thr).collect();
+        if inl.len() < min_inliers {
+            return None;
+        }
+        let ip: Vec<Vector3<f64>> = inl.iter().map(|&i| pts[i]).collect();
+        let iq: Vec<[f64; 2]> = inl.iter().map(|&i| px[i]).collect();
+        prm = crate::lm::minimise(prm, 2 * ip.len(), |p, out| {
+            for (i, (x, q)) in ip.iter().zip(&iq).enumerate() {
+                let (ex, ey) = match project(p, x) {
+                    Some(r) => (r[0] - q[0], r[1] - q[1]),
+                    None => (1e6, 1e6),
+                };
+                out[2 * i] = ex;
+                out[2 * i + 1] = ey;
+            }
+        });
+    }
+    Some((prm, thr))
+}
+
+/// Residuals, inliers and statistics of a final camera against the pixels as given.
+fn summarise(
+    camera: Camera,
+    model: FitModel,
+    focal_scale: f64,
+    pts: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    thr: f64,
+) -> CameraFit {
+    let residuals_px: Vec<f64> = pts
+        .iter()
+        .zip(px)
+        .map(|(x, q)| {
+            camera
+                .project(x)
+                .map_or(f64::INFINITY, |p| dist([p.x, p.y], q))
+        })
+        .collect();
+    let inliers: Vec<bool> = residuals_px.iter().map(|r| *r < thr).collect();
+    let count = inliers.iter().filter(|b| **b).count();
+    let rmse_px = (residuals_px
+        .iter()
+        .zip(&inliers)
+        .filter(|(_, b)| **b)
+        .map(|(r, _)| r * r)
+        .sum::<f64>()
+        / count.max(1) as f64)
+        .sqrt();
+    let mut all = residuals_px.clone();
+    CameraFit {
+        camera,
+        model,
+        focal_scale,
+        median_px: median(&mut all),
+        inlier_ratio: count as f64 / pts.len().max(1) as f64,
+        residuals_px,
+        inliers,
+        rmse_px,
+    }
+}
+
+/// MSAC: the sum of squared residuals truncated at the band `thr`, and the inlier count.
+fn msac(residuals: impl Iterator<Item = f64>, thr: f64) -> (f64, usize) {
+    residuals.fold((0.0, 0), |(score, inl), e| {
+        if e < thr {
+            (score + e * e, inl + 1)
+        } else {
+            (score + thr * thr, inl)
+        }
+    })
+}
+
+/// RANSAC iterations for 99.9 % confidence of one all-inlier sample of `k` points, given
+/// `inliers` of `n` (at least 50).
+fn needed_iterations(inliers: usize, n: usize, k: i32) -> usize {
+    let w = inliers as f64 / n.max(1) as f64;
+    let denom = (1.0 - w.powi(k)).max(1e-12).ln();
+    let need = ((1.0f64 - 0.999).ln() / denom).ceil();
+    if denom < 0.0 && need.is_finite() {
+        (need as usize).max(50)
+    } else {
+        usize::MAX
+    }
+}
+
+/// Fewest correspondences of a fit with known intrinsics.
+pub const MIN_POINTS_EXTRINSIC: usize = 6;
+/// Fewest correspondences of a full (DLT) fit.
+pub const MIN_POINTS_FULL: usize = 12;
+
+/// Fit a camera to base-frame points and their stored-image pixels: the extrinsic only when
+/// `intrinsics` is given (its pose, if any, is ignored), else the full camera.
+pub fn fit_points(
+    pts: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    width: u32,
+    height: u32,
+    intrinsics: Option<&Camera>,
+    opts: &FitOptions,
+) -> Result<CameraFit, String> {
+    match intrinsics {
+        Some(known) => fit_extrinsic(pts, px, known, opts),
+        None => fit_camera(pts, px, width, height, opts),
+    }
+}
+
+/// Fit `base_from_camera` of a camera whose intrinsics, distortion and flip are known
+/// (`known`; its own pose is ignored) to base-frame points and their stored-image pixels.
+pub fn fit_extrinsic(
+    pts: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    known: &Camera,
+    opts: &FitOptions,
+) -> Result<CameraFit, String> {
+    if pts.len() != px.len() {
+        return Err("points and pixels differ in number".into());
+    }
+    let n = pts.len();
+    if n < MIN_POINTS_EXTRINSIC {
+        return Err(format!(
+            "{n} correspondences; at least {MIN_POINTS_EXTRINSIC} pointed frames are needed with known intrinsics"
+        ));
+    }
+    known.check().map_err(|e| e.to_string())?;
+    let e = spread(pts);
+    if e[2] <= 0.0 || (e[1] / e[2]).sqrt() < 1e-3 {
+        return Err(
+            "the end-effector positions are (nearly) collinear; a camera cannot be fitted".into(),
+        );
+    }
+    let local = Camera {
+        base_from_camera: None,
+        ..*known
+    };
+    let bearings: Vec<Vector3<f64>> = px
+        .iter()
+        .map(|q| {
+            local
+                .unproject(&nalgebra::Point2::new(q[0], q[1]))
+                .direction
+        })
+        .collect();
+    let project_pose = |pose: &CameraFromBase, x: &Vector3<f64>| {
+        local
+            .project_camera(&(pose.rotation * x + pose.translation))
+            .map(|p| [p.x, p.y])
+    };
+    let thr = opts.inlier_px;
+    let mut rng = Rng(opts.seed ^ 0x5EED_CAFE);
+    let mut best: Option<(f64, CameraFromBase)> = None;
+    let mut iterations = opts.iterations;
+    let mut it = 0;
+    while it < iterations {
+        it += 1;
+        let idx = rng.sample::<3>(n);
+        let base = idx.map(|i| pts[i]);
+        let rays = idx.map(|i| bearings[i]);
+        for pose in p3p(&base, &rays) {
+            let (score, inl) = msac(
+                pts.iter()
+                    .zip(px)
+                    .map(|(x, q)| project_pose(&pose, x).map_or(f64::INFINITY, |p| dist(p, q))),
+                thr,
+            );
+            if best.as_ref().is_none_or(|(s, _)| score < *s) {
+                best = Some((score, pose));
+                iterations = iterations.min(needed_iterations(inl, n, 3));
+            }
+        }
+    }
+    let (_, pose) =
+        best.ok_or_else(|| "no pose explains the points (RANSAC found none)".to_string())?;
+    let rv = pose.rotation.scaled_axis();
+    let t = pose.translation;
+    let start = vec![rv.x, rv.y, rv.z, t.x, t.y, t.z];
+    let six = |p: &[f64], x: &Vector3<f64>| {
+        let rot = Rotation3::from_scaled_axis(Vector3::new(p[0], p[1], p[2]));
+        local
+            .project_camera(&(rot * x + Vector3::new(p[3], p[4], p[5])))
+            .map(|q| [q.x, q.y])
+    };
+    let (prm, thr) = refine(start, six, pts, px, opts, 4)
+        .ok_or_else(|| "too few points agree with any pose".to_string())?;
+    let with_pose = |p: &[f64], scale: f64| {
+        let mut cam = local.with_base_from_camera(pose_of(&p[0..3], &p[3..6]));
+        cam.intrinsics.fx *= scale;
+        cam.intrinsics.fy *= scale;
+        cam
+    };
+    let fixed = summarise(with_pose(&prm, 1.0), FitModel::Extrinsic, 1.0, pts, px, thr);
+    if !opts.refine_focal || n < 2 * MIN_POINTS_EXTRINSIC {
+        return Ok(fixed);
+    }
+    // The focal length as a log-scale of the given one, so it stays positive.
+    let seven = |p: &[f64], x: &Vector3<f64>| {
+        let rot = Rotation3::from_scaled_axis(Vector3::new(p[0], p[1], p[2]));
+        let c = rot * x + Vector3::new(p[3], p[4], p[5]);
+        let mut cam = local;
+        cam.intrinsics.fx *= p[6].exp();
+        cam.intrinsics.fy *= p[6].exp();
+        cam.project_camera(&c).map(|q| [q.x, q.y])
+    };
+    let mut start = prm.clone();
+    start.push(0.0);
+    let Some((prm7, thr7)) = refine(start, seven, pts, px, opts, 4) else {
+        return Ok(fixed);
+    };
+    let scale = prm7[6].exp();
+    // Both compared within the same band.
+    let band = thr7.max(thr);
+    let focal = summarise(
+        with_pose(&prm7, scale),
+        FitModel::ExtrinsicFocal,
+        scale,
+        pts,
+        px,
+        band,
+    );
+    let same = summarise(
+        with_pose(&prm, 1.0),
+        FitModel::Extrinsic,
+        1.0,
+        pts,
+        px,
+        band,
+    );
+    // Only when the given focal length clearly disagrees: more inliers, or the same ones
+    // explained much better. Otherwise the extra parameter fits noise.
+    tracing::debug!(
+        focal_inliers = focal.inlier_count(),
+        focal_rmse_px = focal.rmse_px,
+        inliers = same.inlier_count(),
+        rmse_px = same.rmse_px,
+        scale,
+        "focal length refinement"
+    );
+    let more = focal.inlier_count() as f64 >= 1.1 * same.inlier_count() as f64 + 2.0;
+    let better = focal.inlier_count() >= same.inlier_count() && focal.rmse_px < 0.8 * same.rmse_px;
+    Ok(if more || better { focal } else { fixed })
+}
+
+/// Fit a full camera (intrinsics and pose) of the given image size to base-frame points and
+/// their stored-image pixels. A mirrored image (no proper rotation explains the points) is
+/// fitted as a flipped camera.
 pub fn fit_camera(
     pts: &[Vector3<f64>],
     px: &[[f64; 2]],
@@ -375,57 +670,44 @@ pub fn fit_camera(
     if pts.len() != px.len() {
         return Err("points and pixels differ in number".into());
     }
-    if pts.len() < 12 {
+    if pts.len() < MIN_POINTS_FULL {
         return Err(format!(
-            "{} correspondences; at least 12 pointed frames are needed",
+            "{} correspondences; at least {MIN_POINTS_FULL} pointed frames are needed without intrinsics",
             pts.len()
         ));
     }
     // Degenerate geometry: the end effector must move in all three directions.
-    let n = pts.len() as f64;
-    let mean = pts.iter().fold(Vector3::zeros(), |a, p| a + p) / n;
-    let cov = pts.iter().fold(Matrix3::zeros(), |a, p| {
-        a + (p - mean) * (p - mean).transpose()
-    }) / n;
-    let eig = cov.symmetric_eigenvalues();
-    let (lo, hi) = (eig.min(), eig.max());
-    if hi <= 0.0 || (lo / hi).sqrt() < 1e-3 {
+    let e = spread(pts);
+    if e[2] <= 0.0 || (e[0] / e[2]).sqrt() < 1e-3 {
         return Err(
-            "the end-effector positions are (nearly) collinear or coplanar; a camera cannot be fitted"
+            "the end-effector positions are (nearly) collinear or coplanar; a camera cannot be fitted without intrinsics"
                 .into(),
         );
     }
     let mut best: Option<CameraFit> = None;
     for flip in [ImageFlip::None, ImageFlip::Vertical] {
         let q: Vec<[f64; 2]> = px.iter().map(|p| flip_px(p, flip, width, height)).collect();
-        if let Some(fit) = fit_oriented(pts, &q, width, height, flip, opts) {
+        if let Some(fit) = fit_oriented(pts, &q, px, width, height, flip, opts) {
             let better = best
                 .as_ref()
                 .is_none_or(|b| fit.inlier_ratio > b.inlier_ratio + 1e-9);
-            best = Some(match best {
-                Some(b) if !better => b,
-                _ => fit,
-            });
+            if better {
+                best = Some(fit);
+            }
             if best.as_ref().is_some_and(|b| b.inlier_ratio > 0.5) {
                 break;
             }
         }
     }
-    let mut fit =
-        best.ok_or_else(|| "no camera explains the points (RANSAC found no model)".to_string())?;
-    // Residuals against the pixels as given (stored image).
-    for (i, (x, q)) in pts.iter().zip(px).enumerate() {
-        fit.residuals_px[i] = match fit.camera.project(x) {
-            Some(p) => ((p.x - q[0]).powi(2) + (p.y - q[1]).powi(2)).sqrt(),
-            None => f64::INFINITY,
-        };
-    }
-    Ok(fit)
+    best.ok_or_else(|| "no camera explains the points (RANSAC found no model)".to_string())
 }
 
+/// The full fit with pixels `px` already mapped into the pinhole image of `flip`; `stored`
+/// are the pixels as given, for the final residuals.
 fn fit_oriented(
     pts: &[Vector3<f64>],
     px: &[[f64; 2]],
+    stored: &[[f64; 2]],
     width: u32,
     height: u32,
     flip: ImageFlip,
@@ -441,15 +723,7 @@ fn fit_oriented(
     let mut sample_q = Vec::with_capacity(6);
     while it < iterations {
         it += 1;
-        let mut idx = [0usize; 6];
-        let mut k = 0;
-        while k < 6 {
-            let c = rng.below(n);
-            if !idx[..k].contains(&c) {
-                idx[k] = c;
-                k += 1;
-            }
-        }
+        let idx = rng.sample::<6>(n);
         sample_p.clear();
         sample_q.clear();
         for &i in &idx {
@@ -459,28 +733,10 @@ fn fit_oriented(
         let Some(p) = dlt(&sample_p, &sample_q) else {
             continue;
         };
-        let mut score = 0.0;
-        let mut inl = 0usize;
-        for (x, q) in pts.iter().zip(px) {
-            let e = reproj(&p, x, q);
-            if e < thr {
-                inl += 1;
-                score += e * e;
-            } else {
-                score += thr * thr;
-            }
-        }
+        let (score, inl) = msac(pts.iter().zip(px).map(|(x, q)| reproj(&p, x, q)), thr);
         if best.as_ref().is_none_or(|(s, _)| score < *s) {
             best = Some((score, p));
-            // Adaptive stopping at 99.9 % confidence of an all-inlier sample.
-            let w = inl as f64 / n as f64;
-            let denom = (1.0 - w.powi(6)).max(1e-12).ln();
-            if denom < 0.0 {
-                let need = ((1.0f64 - 0.999).ln() / denom).ceil();
-                if need.is_finite() {
-                    iterations = iterations.min((need as usize).max(50));
-                }
-            }
+            iterations = iterations.min(needed_iterations(inl, n, 6));
         }
     }
     let (_, mut p) = best?;
@@ -500,74 +756,15 @@ fn fit_oriented(
         .collect();
     let ip: Vec<Vector3<f64>> = inl.iter().map(|&i| pts[i]).collect();
     let (k, rot, t) = decompose(&p, &ip)?;
-    let mut prm = params_from(&k, &rot, &t);
-    let mut inliers = vec![false; n];
-    let mut thr = thr;
-    for round in 0..3 {
-        if round == 1 {
-            // Widen the inlier band to 3 sigma of the pointer's noise as measured: the median
-            // of a 2-D Gaussian's residual norm is 1.1774 sigma (residuals within a wide
-            // window, where the rare gross outlier hardly moves the median).
-            let mut near: Vec<f64> = (0..n)
-                .filter_map(|i| {
-                    params_project(&prm, &pts[i])
-                        .map(|q| ((q[0] - px[i][0]).powi(2) + (q[1] - px[i][1]).powi(2)).sqrt())
-                })
-                .filter(|r| *r < 3.0 * opts.inlier_px)
-                .collect();
-            let sigma = median(&mut near) / 1.1774;
-            if sigma.is_finite() {
-                thr = (3.0 * sigma).clamp(opts.inlier_px, 3.0 * opts.inlier_px);
-            }
-        }
-        let inl: Vec<usize> = (0..n)
-            .filter(|&i| {
-                params_project(&prm, &pts[i]).is_some_and(|q| {
-                    ((q[0] - px[i][0]).powi(2) + (q[1] - px[i][1]).powi(2)).sqrt() < thr
-                })
-            })
-            .collect();
-        if inl.len() < 6 {
-            return None;
-        }
-        let ip: Vec<Vector3<f64>> = inl.iter().map(|&i| pts[i]).collect();
-        let iq: Vec<[f64; 2]> = inl.iter().map(|&i| px[i]).collect();
-        prm = levenberg_marquardt(prm, &ip, &iq);
-        inliers = vec![false; n];
-        for i in inl {
-            inliers[i] = true;
-        }
-    }
-    let camera = camera_from(&prm, width, height, flip);
-    let residuals_px: Vec<f64> = pts
-        .iter()
-        .zip(px)
-        .map(|(x, q)| match params_project(&prm, x) {
-            Some(p) => ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt(),
-            None => f64::INFINITY,
-        })
-        .collect();
-    for (i, r) in residuals_px.iter().enumerate() {
-        inliers[i] = *r < thr;
-    }
-    let count = inliers.iter().filter(|b| **b).count();
-    let rmse_px = (residuals_px
-        .iter()
-        .zip(&inliers)
-        .filter(|(_, b)| **b)
-        .map(|(r, _)| r * r)
-        .sum::<f64>()
-        / count.max(1) as f64)
-        .sqrt();
-    let mut all = residuals_px.clone();
-    Some(CameraFit {
-        camera,
-        median_px: median(&mut all),
-        residuals_px,
-        inliers,
-        inlier_ratio: count as f64 / n as f64,
-        rmse_px,
-    })
+    let (prm, thr) = refine(full_params(&k, &rot, &t), full_project, pts, px, opts, 6)?;
+    Some(summarise(
+        full_camera(&prm, width, height, flip),
+        FitModel::Full,
+        1.0,
+        pts,
+        stored,
+        thr,
+    ))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -580,33 +777,78 @@ pub struct EpisodeCheck {
     /// Frames pointed at during the fit, and how many had a point.
     pub frames: usize,
     pub pointed: usize,
+    /// The camera (index into [`FitReport::cameras`]) whose group the episode is in.
+    pub camera: Option<usize>,
     pub inlier_ratio: f64,
     pub median_px: f64,
     /// The episode keeps the inner method's raw points.
     pub fallback: bool,
+    /// Why it falls back.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+}
+
+/// One fitted camera and the group of consecutive episodes it explains.
+#[derive(Clone, Debug, Serialize)]
+pub struct CameraGroup {
+    pub camera: Camera,
+    pub model: FitModel,
+    pub focal_scale: f64,
+    /// The episodes projected with this camera (fallback episodes of the group excluded).
+    pub episodes: Vec<i64>,
+    /// First and last episode of the group.
+    pub first_episode: i64,
+    pub last_episode: i64,
+    pub correspondences: usize,
+    pub inliers: usize,
+    pub inlier_ratio: f64,
+    pub rmse_px: f64,
+    pub median_px: f64,
+    /// Good enough to project its episodes.
+    pub good: bool,
+    /// `[episode, frame]` of the inlier correspondences: the frames the camera rests on.
+    pub frames_used: Vec<[i64; 2]>,
 }
 
 /// What the fit found, for the summary and `annotation.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct FitReport {
     pub camera_name: String,
+    /// Whether known intrinsics were used (only the extrinsic fitted).
+    pub intrinsics_known: bool,
     pub correspondences: usize,
     pub inliers: usize,
     pub inlier_ratio: f64,
     pub rmse_px: f64,
     pub median_px: f64,
-    /// The fit was good enough to project every (checked) episode.
+    /// At least one camera was good enough to project its episodes.
     pub good: bool,
+    /// One camera per group of consecutive episodes (one for a camera that never moved).
+    pub cameras: Vec<CameraGroup>,
     pub episodes: Vec<EpisodeCheck>,
     pub fit_secs: f64,
     /// How long the inner method took on the fit frames.
     pub pointing_secs: f64,
 }
 
-/// Gripper pixels from a camera fitted to another method's points.
+impl FitReport {
+    /// Episodes that keep the inner method's raw points.
+    pub fn fallback_episodes(&self) -> Vec<i64> {
+        self.episodes
+            .iter()
+            .filter(|e| e.fallback)
+            .map(|e| e.episode)
+            .collect()
+    }
+}
+
+/// Gripper pixels from cameras fitted to another method's points.
 pub struct FitMethod {
     inner_name: String,
-    camera: Option<Camera>,
+    /// Per group: the camera, None when its fit was poor.
+    cameras: Vec<Option<Camera>>,
+    /// Episode -> group, for projected episodes.
+    assign: BTreeMap<i64, usize>,
     report: FitReport,
     options: FitOptions,
     /// Raw points of episodes that fall back: episode -> (frame_index -> point).
@@ -616,8 +858,8 @@ pub struct FitMethod {
 struct Sampled {
     episode: i64,
     frames: usize,
-    /// (position in base, pointed pixel) for frames with a point.
-    pairs: Vec<(Vector3<f64>, [f64; 2])>,
+    /// (frame index, position in base, pointed pixel) for frames with a point.
+    pairs: Vec<(i64, Vector3<f64>, [f64; 2])>,
 }
 
 fn frame_indices(reader: &DatasetReader, episode: i64, len: usize) -> Result<Vec<i64>> {
@@ -666,9 +908,168 @@ fn third_view(reader: &DatasetReader) -> Result<(CameraMeta, usize)> {
     Ok((cam.clone(), index))
 }
 
+/// Intrinsics for the fit, scaled to the stored image size when a calibration was made at
+/// another resolution.
+fn known_intrinsics(camera: &CameraMeta, opts: &FitOptions) -> Option<Camera> {
+    if !opts.use_intrinsics {
+        return None;
+    }
+    let mut k = opts.intrinsics.or(camera.calibration)?;
+    if k.width != camera.width || k.height != camera.height {
+        let (sx, sy) = (
+            f64::from(camera.width) / f64::from(k.width.max(1)),
+            f64::from(camera.height) / f64::from(k.height.max(1)),
+        );
+        k.intrinsics.fx *= sx;
+        k.intrinsics.cx = (k.intrinsics.cx + 0.5) * sx - 0.5;
+        k.intrinsics.fy *= sy;
+        k.intrinsics.cy = (k.intrinsics.cy + 0.5) * sy - 0.5;
+        k.width = camera.width;
+        k.height = camera.height;
+    }
+    k.base_from_camera = None;
+    Some(k)
+}
+
+/// A fitted group: sampled[start..end] and its camera.
+struct Segment {
+    start: usize,
+    end: usize,
+    fit: CameraFit,
+}
+
+struct Fitter<'a> {
+    sampled: &'a [Sampled],
+    known: Option<Camera>,
+    width: u32,
+    height: u32,
+    opts: &'a FitOptions,
+}
+
+impl Fitter<'_> {
+    fn pairs(&self, start: usize, end: usize) -> (Vec<Vector3<f64>>, Vec<[f64; 2]>) {
+        self.sampled[start..end]
+            .iter()
+            .flat_map(|s| s.pairs.iter().map(|p| (p.1, p.2)))
+            .unzip()
+    }
+
+    fn fit(&self, start: usize, end: usize) -> Result<CameraFit, String> {
+        let (pts, px) = self.pairs(start, end);
+        fit_points(
+            &pts,
+            &px,
+            self.width,
+            self.height,
+            self.known.as_ref(),
+            self.opts,
+        )
+    }
+
+    /// Split a segment in two where that explains clearly more points, recursively.
+    fn split(&self, seg: Segment, depth: usize) -> Vec<Segment> {
+        if depth == 0 {
+            return vec![seg];
+        }
+        let (start, end) = (seg.start, seg.end);
+        let n: usize = self.sampled[start..end].iter().map(|s| s.pairs.len()).sum();
+        // A boundary right after an episode with points and before another one.
+        let mut candidates: Vec<usize> = (start + 1..end)
+            .filter(|&s| {
+                !self.sampled[s - 1].pairs.is_empty()
+                    && self.sampled[s..end].iter().any(|e| !e.pairs.is_empty())
+            })
+            .collect();
+        const MAX_CANDIDATES: usize = 24;
+        if candidates.len() > MAX_CANDIDATES {
+            let m = candidates.len();
+            candidates = (0..MAX_CANDIDATES)
+                .map(|k| candidates[k * (m - 1) / (MAX_CANDIDATES - 1)])
+                .collect();
+            candidates.dedup();
+        }
+        // Truncated squared residuals (MSAC with the widest band), summed over all points.
+        let band = 3.0 * self.opts.inlier_px;
+        let cost = |r: &[f64]| r.iter().map(|e| e.min(band).powi(2)).sum::<f64>();
+        let best = candidates
+            .par_iter()
+            .filter_map(|&s| {
+                let left = self.fit(start, s).ok()?;
+                let right = self.fit(s, end).ok()?;
+                let ok = left.inlier_ratio >= self.opts.min_inlier_ratio
+                    && right.inlier_ratio >= self.opts.min_inlier_ratio;
+                let c = cost(&left.residuals_px) + cost(&right.residuals_px);
+                ok.then_some((c, s, left, right))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let Some((_, s, left, right)) = best else {
+            return vec![seg];
+        };
+        // Two cameras where one camera's inliers are clearly fewer, or clearly worse explained
+        // than the extra parameters alone would explain them (an F-test-like margin: splitting
+        // one camera's points only fits noise, a reduction of about p / (2n - p)).
+        let split_res: Vec<f64> = left
+            .residuals_px
+            .iter()
+            .chain(&right.residuals_px)
+            .copied()
+            .collect();
+        let whole_inliers = seg.fit.inlier_count();
+        let gain = (left.inlier_count() + right.inlier_count()) as f64 - whole_inliers as f64;
+        let (ssq_whole, ssq_split) = seg
+            .fit
+            .inliers
+            .iter()
+            .zip(&seg.fit.residuals_px)
+            .zip(&split_res)
+            .filter(|((inl, _), _)| **inl)
+            .fold((0.0, 0.0), |(a, b), ((_, w), s)| {
+                (a + w * w, b + s.min(band).powi(2))
+            });
+        let p = if self.known.is_some() { 6.0 } else { 10.0 };
+        let obs = 2.0 * whole_inliers as f64;
+        let margin = 0.6 * (1.0 - p / (obs - p).max(p));
+        let more = gain >= (0.1 * n as f64).max(4.0);
+        let better = obs > 2.0 * p && ssq_split < margin * ssq_whole;
+        tracing::debug!(
+            start,
+            end,
+            split = s,
+            gain,
+            ssq_whole,
+            ssq_split,
+            margin,
+            "camera split candidate"
+        );
+        if !(more || better) {
+            return vec![seg];
+        }
+        let mut out = self.split(
+            Segment {
+                start,
+                end: s,
+                fit: left,
+            },
+            depth - 1,
+        );
+        out.extend(self.split(
+            Segment {
+                start: s,
+                end,
+                fit: right,
+            },
+            depth - 1,
+        ));
+        out
+    }
+}
+
 impl FitMethod {
-    /// Point with `inner` at a subset of frames, fit the third-view camera, check every
-    /// episode, and compute the raw points of episodes that fall back.
+    /// Point with `inner` at a subset of frames, fit the third-view camera (one per group of
+    /// consecutive episodes when it moved), check every episode, and compute the raw points of
+    /// episodes that fall back.
     pub fn prepare(
         reader: &DatasetReader,
         inner: &dyn PointMethod,
@@ -692,7 +1093,7 @@ impl FitMethod {
             message,
         };
         let t_point = Instant::now();
-        let sampled: Vec<Sampled> = records
+        let mut sampled: Vec<Sampled> = records
             .par_iter()
             .map(|record| -> Result<Sampled> {
                 let steps = reader.read_steps(record.episode_index, &projection)?;
@@ -734,7 +1135,7 @@ impl FitMethod {
                     if let Some(q) = fp.point_px
                         && q.iter().all(|v| v.is_finite())
                     {
-                        pairs.push((position(step, record.episode_index, *frame)?, q));
+                        pairs.push((*frame, position(step, record.episode_index, *frame)?, q));
                     }
                 }
                 Ok(Sampled {
@@ -744,59 +1145,131 @@ impl FitMethod {
                 })
             })
             .collect::<Result<_>>()?;
+        sampled.sort_by_key(|s| s.episode);
         let pointing_secs = t_point.elapsed().as_secs_f64();
 
         let t_fit = Instant::now();
-        let pts: Vec<Vector3<f64>> = sampled
-            .iter()
-            .flat_map(|s| s.pairs.iter().map(|p| p.0))
-            .collect();
-        let px: Vec<[f64; 2]> = sampled
-            .iter()
-            .flat_map(|s| s.pairs.iter().map(|p| p.1))
-            .collect();
-        let fit = fit_camera(&pts, &px, camera.width, camera.height, opts).map_err(fit_err)?;
+        let known = known_intrinsics(&camera, opts);
+        let fitter = Fitter {
+            sampled: &sampled,
+            known,
+            width: camera.width,
+            height: camera.height,
+            opts,
+        };
+        let whole = fitter.fit(0, sampled.len()).map_err(fit_err)?;
+        let depth = (usize::BITS - 1 - opts.max_cameras.max(1).leading_zeros()) as usize;
+        let segments = fitter.split(
+            Segment {
+                start: 0,
+                end: sampled.len(),
+                fit: whole,
+            },
+            depth,
+        );
         let fit_secs = t_fit.elapsed().as_secs_f64();
-        let good = fit.inlier_ratio >= opts.min_inlier_ratio;
-        let mut offset = 0;
+
+        let mut groups = Vec::with_capacity(segments.len());
         let mut episodes = Vec::with_capacity(sampled.len());
-        for s in &sampled {
-            let n = s.pairs.len();
-            let res = &fit.residuals_px[offset..offset + n];
-            let inl = fit.inliers[offset..offset + n]
-                .iter()
-                .filter(|b| **b)
-                .count();
-            offset += n;
-            let ratio = if n > 0 {
-                inl as f64 / n as f64
-            } else {
-                f64::NAN
-            };
-            let mut r = res.to_vec();
-            let fallback = !good || (n >= 5 && ratio < opts.min_episode_inlier_ratio);
-            episodes.push(EpisodeCheck {
-                episode: s.episode,
-                frames: s.frames,
-                pointed: n,
-                inlier_ratio: ratio,
-                median_px: median(&mut r),
-                fallback,
+        let mut assign = BTreeMap::new();
+        for (g, seg) in segments.iter().enumerate() {
+            let fit = &seg.fit;
+            let good = fit.inlier_ratio >= opts.min_inlier_ratio;
+            // Episodes before the group's first pointed one lie between two groups: which
+            // camera saw them is unknown.
+            let first_pointed = (seg.start..seg.end)
+                .find(|&i| !sampled[i].pairs.is_empty())
+                .unwrap_or(seg.end);
+            let mut offset = 0;
+            let mut members = Vec::new();
+            let mut frames_used = Vec::new();
+            for (i, s) in sampled.iter().enumerate().take(seg.end).skip(seg.start) {
+                let n = s.pairs.len();
+                let res = &fit.residuals_px[offset..offset + n];
+                let inl = &fit.inliers[offset..offset + n];
+                offset += n;
+                frames_used.extend(
+                    s.pairs
+                        .iter()
+                        .zip(inl)
+                        .filter(|(_, b)| **b)
+                        .map(|(p, _)| [s.episode, p.0]),
+                );
+                let count = inl.iter().filter(|b| **b).count();
+                let ratio = if n > 0 {
+                    count as f64 / n as f64
+                } else {
+                    f64::NAN
+                };
+                let reason = if !good {
+                    Some(format!(
+                        "the camera fit of its group is poor (inlier ratio {:.2})",
+                        fit.inlier_ratio
+                    ))
+                } else if g > 0 && i < first_pointed {
+                    Some(format!(
+                        "no pointed frame between episode {} and episode {}: which camera saw it is unknown",
+                        sampled[seg.start - 1].episode,
+                        sampled[first_pointed.min(seg.end - 1)].episode
+                    ))
+                } else if n >= 5 && ratio < opts.min_episode_inlier_ratio {
+                    Some(format!(
+                        "its pointed frames disagree with the fitted camera (inlier ratio {ratio:.2})"
+                    ))
+                } else {
+                    None
+                };
+                let mut r = res.to_vec();
+                if reason.is_none() {
+                    members.push(s.episode);
+                    assign.insert(s.episode, g);
+                }
+                episodes.push(EpisodeCheck {
+                    episode: s.episode,
+                    frames: s.frames,
+                    pointed: n,
+                    camera: Some(g),
+                    inlier_ratio: ratio,
+                    median_px: median(&mut r),
+                    fallback: reason.is_some(),
+                    reason,
+                });
+            }
+            groups.push(CameraGroup {
+                camera: fit.camera,
+                model: fit.model,
+                focal_scale: fit.focal_scale,
+                episodes: members,
+                first_episode: sampled[seg.start].episode,
+                last_episode: sampled[seg.end - 1].episode,
+                correspondences: fit.residuals_px.len(),
+                inliers: fit.inlier_count(),
+                inlier_ratio: fit.inlier_ratio,
+                rmse_px: fit.rmse_px,
+                median_px: fit.median_px,
+                good,
+                frames_used,
             });
         }
-        if good {
-            tracing::info!(
-                camera = %camera.name,
-                inlier_ratio = fit.inlier_ratio,
-                rmse_px = fit.rmse_px,
-                "camera fitted"
-            );
-        } else {
-            tracing::warn!(
-                camera = %camera.name,
-                inlier_ratio = fit.inlier_ratio,
-                "the camera fit is poor; every episode keeps the raw points"
-            );
+        let good = groups.iter().any(|g| g.good);
+        for g in &groups {
+            if g.good {
+                tracing::info!(
+                    camera = %camera.name,
+                    episodes = %format!("{}..={}", g.first_episode, g.last_episode),
+                    model = ?g.model,
+                    inlier_ratio = g.inlier_ratio,
+                    rmse_px = g.rmse_px,
+                    "camera fitted"
+                );
+            } else {
+                tracing::warn!(
+                    camera = %camera.name,
+                    episodes = %format!("{}..={}", g.first_episode, g.last_episode),
+                    inlier_ratio = g.inlier_ratio,
+                    "the camera fit is poor; these episodes keep the raw points"
+                );
+            }
         }
         // Raw points of the episodes that fall back (the full episode this time).
         let fallback_eps: Vec<i64> = episodes
@@ -822,37 +1295,69 @@ impl FitMethod {
             })
             .collect::<Result<_>>()?;
         if !fallback.is_empty() && good {
-            tracing::warn!(episodes = ?fallback_eps, "episodes disagree with the fitted camera and keep the raw points");
+            tracing::warn!(episodes = ?fallback_eps, "episodes keep the raw points: see annotation.json method_info.episodes");
         }
+        let correspondences: usize = groups.iter().map(|g| g.correspondences).sum();
+        let inliers: usize = groups.iter().map(|g| g.inliers).sum();
+        let rmse_px = (groups
+            .iter()
+            .map(|g| g.rmse_px * g.rmse_px * g.inliers as f64)
+            .sum::<f64>()
+            / inliers.max(1) as f64)
+            .sqrt();
+        let mut all: Vec<f64> = segments
+            .iter()
+            .flat_map(|s| s.fit.residuals_px.iter().copied())
+            .collect();
         let report = FitReport {
             camera_name: camera.name.clone(),
-            correspondences: pts.len(),
-            inliers: fit.inliers.iter().filter(|b| **b).count(),
-            inlier_ratio: fit.inlier_ratio,
-            rmse_px: fit.rmse_px,
-            median_px: fit.median_px,
+            intrinsics_known: known.is_some(),
+            correspondences,
+            inliers,
+            inlier_ratio: inliers as f64 / correspondences.max(1) as f64,
+            rmse_px,
+            median_px: median(&mut all),
             good,
+            cameras: groups,
             episodes,
             fit_secs,
             pointing_secs,
         };
         Ok(FitMethod {
             inner_name: inner.name().to_string(),
-            camera: good.then_some(fit.camera),
+            cameras: report
+                .cameras
+                .iter()
+                .map(|g| g.good.then_some(g.camera))
+                .collect(),
+            assign,
             report,
             options: opts.clone(),
             fallback,
         })
     }
 
-    /// The fit's numbers and the per-episode check.
+    /// The fit's numbers, the cameras and the per-episode check.
     pub fn report(&self) -> &FitReport {
         &self.report
     }
 
-    /// The fitted camera (None when the fit was poor).
+    /// The camera of the largest good group (None when every fit was poor).
     pub fn camera(&self) -> Option<&Camera> {
-        self.camera.as_ref()
+        self.report
+            .cameras
+            .iter()
+            .zip(&self.cameras)
+            .filter_map(|(g, c)| c.as_ref().map(|c| (g.episodes.len(), c)))
+            .max_by_key(|(n, _)| *n)
+            .map(|(_, c)| c)
+    }
+
+    /// The camera an episode is projected with (None: it keeps raw points).
+    pub fn camera_of(&self, episode: i64) -> Option<&Camera> {
+        self.assign
+            .get(&episode)
+            .and_then(|&g| self.cameras[g].as_ref())
     }
 }
 
@@ -874,7 +1379,7 @@ impl PointMethod for FitMethod {
                 .map(|f| raw.get(f).copied().unwrap_or(FramePoint::missing()))
                 .collect());
         }
-        let Some(camera) = &self.camera else {
+        let Some(camera) = self.camera_of(ep) else {
             return Err(Error::Fit {
                 camera: self.report.camera_name.clone(),
                 message: format!("episode {ep} was not part of the fit"),
@@ -894,22 +1399,52 @@ impl PointMethod for FitMethod {
             .collect()
     }
 
+    fn keeps_raw_points(&self, episode: i64) -> bool {
+        self.fallback.contains_key(&episode)
+    }
+
     fn fitted_camera(&self) -> Option<Camera> {
-        self.camera
+        self.camera().copied()
     }
 
     fn info(&self) -> serde_json::Value {
         let r = &self.report;
-        let round = |v: f64| (v * 1e6).round() / 1e6;
+        let round = |v: f64| {
+            if v.is_finite() {
+                serde_json::json!((v * 1e6).round() / 1e6)
+            } else {
+                serde_json::Value::Null
+            }
+        };
         serde_json::json!({
             "inner": self.inner_name,
             "options": self.options,
+            "intrinsics_known": r.intrinsics_known,
             "correspondences": r.correspondences,
             "inliers": r.inliers,
             "inlier_ratio": round(r.inlier_ratio),
             "rmse_px": round(r.rmse_px),
             "good": r.good,
-            "fallback_episodes": r.episodes.iter().filter(|e| e.fallback).map(|e| e.episode).collect::<Vec<_>>(),
+            "cameras": r.cameras.iter().map(|g| serde_json::json!({
+                "camera": g.camera,
+                "model": g.model,
+                "focal_scale": round(g.focal_scale),
+                "first_episode": g.first_episode,
+                "last_episode": g.last_episode,
+                "episodes": g.episodes,
+                "correspondences": g.correspondences,
+                "inliers": g.inliers,
+                "inlier_ratio": round(g.inlier_ratio),
+                "rmse_px": round(g.rmse_px),
+                "good": g.good,
+                "frames_used": g.frames_used,
+            })).collect::<Vec<_>>(),
+            "fallback_episodes": r.fallback_episodes(),
+            "episodes": r.episodes.iter().filter(|e| e.fallback).map(|e| serde_json::json!({
+                "episode": e.episode,
+                "pointed": e.pointed,
+                "reason": e.reason,
+            })).collect::<Vec<_>>(),
         })
     }
 }
@@ -917,6 +1452,7 @@ impl PointMethod for FitMethod {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tracekit_schema::Distortion;
 
     fn true_camera() -> Camera {
         // Looking down at the table at an angle, as the synthetic third view does.
@@ -1058,5 +1594,92 @@ mod tests {
                 .unwrap_err()
                 .contains("coplanar")
         );
+    }
+
+    fn errors_against(cam: &Camera, fit: &Camera, seed: u64) -> (f64, f64) {
+        let (fresh, _, _) = scene(500, 0.0, 0.0, seed);
+        let mut e: Vec<f64> = fresh
+            .iter()
+            .map(|p| (cam.project(p).unwrap() - fit.project(p).unwrap()).norm())
+            .collect();
+        let med = median(&mut e);
+        (med, e[e.len() * 95 / 100])
+    }
+
+    #[test]
+    fn known_intrinsics_fit_the_pose_from_few_noisy_points() {
+        // 60 correspondences, 3 px noise (per axis), 20 % outliers: what 1 % of 6000 frames gives.
+        for seed in [5, 17, 29, 31, 77, 91] {
+            let (pts, px, cam) = scene(60, 3.0, 0.2, seed);
+            let fit = fit_extrinsic(&pts, &px, &cam, &FitOptions::new()).unwrap();
+            assert_eq!(fit.model, FitModel::Extrinsic, "seed {seed}");
+            let (med, p95) = errors_against(&cam, &fit.camera, seed + 500);
+            assert!(
+                med < 1.5 && p95 < 3.0,
+                "seed {seed}: median {med:.2}, p95 {p95:.2}"
+            );
+            assert!(fit.inlier_ratio > 0.6, "seed {seed}: {}", fit.inlier_ratio);
+        }
+        let (pts, px, cam) = scene(40, 0.0, 0.0, 3);
+        let fit = fit_extrinsic(&pts, &px, &cam, &FitOptions::new()).unwrap();
+        let b = fit.camera.base_from_camera.unwrap();
+        let t = cam.base_from_camera.unwrap();
+        assert!((b.position - t.position).norm() < 1e-6 && b.rotation.angle_to(&t.rotation) < 1e-6);
+    }
+
+    #[test]
+    fn distortion_and_flip_of_known_intrinsics_are_respected() {
+        let d = Distortion {
+            k1: -0.25,
+            k2: 0.08,
+            p1: 0.002,
+            p2: -0.001,
+            k3: 0.0,
+        };
+        let cam = true_camera()
+            .with_distortion(d)
+            .with_flip(ImageFlip::Vertical);
+        let (pts, _, _) = scene(30, 0.0, 0.0, 8);
+        let px: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|p| {
+                let q = cam.project(p).unwrap();
+                [q.x, q.y]
+            })
+            .collect();
+        let fit = fit_extrinsic(&pts, &px, &cam, &FitOptions::new()).unwrap();
+        assert_eq!(fit.camera.distortion, Some(d));
+        assert_eq!(fit.camera.flip, ImageFlip::Vertical);
+        assert!(fit.rmse_px < 1e-6, "{}", fit.rmse_px);
+    }
+
+    #[test]
+    fn a_focal_length_30_percent_off_is_refined() {
+        let (pts, px, cam) = scene(60, 0.5, 0.1, 12);
+        let mut wrong = cam;
+        wrong.intrinsics.fx *= 0.7;
+        wrong.intrinsics.fy *= 0.7;
+        let fit = fit_extrinsic(&pts, &px, &wrong, &FitOptions::new()).unwrap();
+        assert_eq!(fit.model, FitModel::ExtrinsicFocal);
+        assert!(
+            (fit.focal_scale - 1.0 / 0.7).abs() < 0.03,
+            "{}",
+            fit.focal_scale
+        );
+        // Without the refinement the pose absorbs part of the error (the camera moves along
+        // its axis), and the residuals stay well above the noise.
+        let fixed =
+            fit_extrinsic(&pts, &px, &wrong, &FitOptions::new().refine_focal(false)).unwrap();
+        assert!(
+            fixed.rmse_px > 2.0 * fit.rmse_px,
+            "{} vs {}",
+            fixed.rmse_px,
+            fit.rmse_px
+        );
+        let (med, _) = errors_against(&cam, &fit.camera, 99);
+        assert!(med < 1.0, "{med}");
+        // The right focal length is kept.
+        let fit = fit_extrinsic(&pts, &px, &cam, &FitOptions::new()).unwrap();
+        assert_eq!(fit.model, FitModel::Extrinsic);
     }
 }

@@ -130,12 +130,79 @@ pub struct ImportReport {
     pub unknown_frames: Vec<(usize, i64, i64)>,
     /// Lines of rows for a frame an earlier row already gave (the first one is used).
     pub duplicates: Vec<usize>,
+    /// Matched rows that hold a point (the others say "no gripper in this frame").
+    pub with_point: usize,
 }
 
 impl ImportReport {
     /// Rows that refer to nothing.
     pub fn unmatched(&self) -> usize {
         self.unknown_episodes.len() + self.unknown_frames.len()
+    }
+
+    /// The counts in words, with the first rows of each kind.
+    pub fn describe(&self) -> String {
+        let mut parts = vec![format!(
+            "{} of {} rows match a frame ({} with a point)",
+            self.matched, self.rows, self.with_point
+        )];
+        if !self.unknown_episodes.is_empty() {
+            let first: Vec<String> = self
+                .unknown_episodes
+                .iter()
+                .take(3)
+                .map(|(l, e)| format!("line {l}: {e}"))
+                .collect();
+            parts.push(format!(
+                "{} name no episode of the dataset ({})",
+                self.unknown_episodes.len(),
+                first.join(", ")
+            ));
+        }
+        if !self.unknown_frames.is_empty() {
+            let first: Vec<String> = self
+                .unknown_frames
+                .iter()
+                .take(3)
+                .map(|(l, e, f)| format!("line {l}: episode {e} frame {f}"))
+                .collect();
+            parts.push(format!(
+                "{} name a frame the episode does not have ({})",
+                self.unknown_frames.len(),
+                first.join(", ")
+            ));
+        }
+        if !self.duplicates.is_empty() {
+            parts.push(format!(
+                "{} repeat a frame (the first row is used)",
+                self.duplicates.len()
+            ));
+        }
+        parts.join("; ")
+    }
+
+    /// An error when the file gives the dataset nothing: no row matches a frame (a file for
+    /// another dataset) or no matched row holds a point.
+    pub fn check(&self, file: &Path, dataset: &Path) -> Result<()> {
+        let message = if self.matched == 0 {
+            format!(
+                "no row names a frame of dataset {} (is the file for another dataset?): {}",
+                dataset.display(),
+                self.describe()
+            )
+        } else if self.with_point == 0 {
+            format!(
+                "no matched row holds a point (every answer says there is no gripper): {}",
+                self.describe()
+            )
+        } else {
+            return Ok(());
+        };
+        Err(Error::Import {
+            file: file.to_path_buf(),
+            line: None,
+            message,
+        })
     }
 }
 
@@ -174,15 +241,40 @@ impl ImportedPoints {
                 }
             },
         };
-        let rows = match format {
-            ImportFormat::Csv => parse_csv(&text, opts.units),
-            ImportFormat::Jsonl => parse_jsonl(&text, opts.units),
+        let (rows, bad) = match format {
+            ImportFormat::Csv => parse_csv_rows(&text, opts.units),
+            ImportFormat::Jsonl => parse_jsonl_rows(&text, opts.units),
         }
         .map_err(|(line, message)| Error::Import {
             file: path.to_path_buf(),
             line,
             message,
         })?;
+        if let Some((line, first)) = bad.first() {
+            let shown: Vec<String> = bad
+                .iter()
+                .skip(1)
+                .take(4)
+                .map(|(l, m)| format!("line {l}: {m}"))
+                .collect();
+            let more = bad.len().saturating_sub(5);
+            return Err(Error::Import {
+                file: path.to_path_buf(),
+                line: Some(*line),
+                message: format!(
+                    "{first}; {} of {} rows are malformed{}{}{}",
+                    bad.len(),
+                    bad.len() + rows.len(),
+                    if shown.is_empty() { "" } else { ", also " },
+                    shown.join("; "),
+                    if more > 0 {
+                        format!(" and {more} more")
+                    } else {
+                        String::new()
+                    }
+                ),
+            });
+        }
         ImportedPoints::from_rows(path, opts.units, rows)
     }
 
@@ -253,17 +345,12 @@ impl ImportedPoints {
             }
             if frames.get(&idx).is_some_and(|f| f.contains(&row.frame)) {
                 report.matched += 1;
+                if row.point.is_some() {
+                    report.with_point += 1;
+                }
             } else {
                 report.unknown_frames.push((row.line, idx, row.frame));
             }
-        }
-        if report.unmatched() > 0 {
-            tracing::warn!(
-                file = %self.file.display(),
-                unknown_episodes = report.unknown_episodes.len(),
-                unknown_frames = report.unknown_frames.len(),
-                "imported rows refer to nothing in the dataset"
-            );
         }
         Ok(report)
     }
@@ -547,18 +634,48 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
     })
 }
 
+/// Rows that parsed, and (line, message) of those that did not.
+type Parsed = (Vec<ImportedRow>, Vec<(usize, String)>);
+
+#[cfg(test)]
+/// The first malformed row as the error.
+fn strict(parsed: ParseResult<Parsed>) -> ParseResult<Vec<ImportedRow>> {
+    let (rows, bad) = parsed?;
+    match bad.into_iter().next() {
+        Some((line, message)) => Err((Some(line), message)),
+        None => Ok(rows),
+    }
+}
+
+#[cfg(test)]
 fn parse_jsonl(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
+    strict(parse_jsonl_rows(text, units))
+}
+
+#[cfg(test)]
+fn parse_csv(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
+    strict(parse_csv_rows(text, units))
+}
+
+fn parse_jsonl_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
     let mut rows = Vec::new();
+    let mut bad = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let line = i + 1;
         if raw.trim().is_empty() {
             continue;
         }
-        let value: serde_json::Value =
-            serde_json::from_str(raw).map_err(|e| (Some(line), format!("not JSON: {e}")))?;
-        let obj = value
-            .as_object()
-            .ok_or_else(|| (Some(line), "not a JSON object".to_string()))?;
+        let value: serde_json::Value = match serde_json::from_str(raw) {
+            Ok(v) => v,
+            Err(e) => {
+                bad.push((line, format!("not JSON: {e}")));
+                continue;
+            }
+        };
+        let Some(obj) = value.as_object() else {
+            bad.push((line, "not a JSON object".to_string()));
+            continue;
+        };
         let get = |k: &str| -> Option<Field> {
             obj.get(k).map(|v| match v {
                 serde_json::Value::Number(n) => match n.as_i64() {
@@ -570,12 +687,15 @@ fn parse_jsonl(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
                 other => Field::Text(other.to_string()),
             })
         };
-        rows.push(row_from(&Fields { get: &get }, line, units)?);
+        match row_from(&Fields { get: &get }, line, units) {
+            Ok(row) => rows.push(row),
+            Err((_, message)) => bad.push((line, message)),
+        }
     }
-    Ok(rows)
+    Ok((rows, bad))
 }
 
-fn parse_csv(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
+fn parse_csv_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
     let records = csv_records(text)?;
     let Some((_, header)) = records.first() else {
         return Err((None, "empty file".into()));
@@ -599,15 +719,17 @@ fn parse_csv(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
         }
     }
     let mut rows = Vec::new();
+    let mut bad = Vec::new();
     for (line, rec) in records.iter().skip(1) {
         if rec.iter().all(|f| f.trim().is_empty()) {
             continue;
         }
         if rec.len() != header.len() {
-            return Err((
-                Some(*line),
+            bad.push((
+                *line,
                 format!("{} fields, the header has {}", rec.len(), header.len()),
             ));
+            continue;
         }
         let get = |k: &str| -> Option<Field> {
             header
@@ -615,9 +737,12 @@ fn parse_csv(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
                 .position(|h| h == k)
                 .map(|i| Field::Text(rec[i].clone()))
         };
-        rows.push(row_from(&Fields { get: &get }, *line, units)?);
+        match row_from(&Fields { get: &get }, *line, units) {
+            Ok(row) => rows.push(row),
+            Err((_, message)) => bad.push((*line, message)),
+        }
     }
-    Ok(rows)
+    Ok((rows, bad))
 }
 
 /// RFC 4180 records (quoted fields may hold commas, doubled quotes and newlines), each with

@@ -5,8 +5,11 @@
 pub mod card;
 pub mod error;
 pub mod fit;
+pub mod frames;
 pub mod import;
+mod lm;
 pub mod method;
+pub mod pnp;
 pub mod pointer;
 pub mod projection;
 pub mod quality;

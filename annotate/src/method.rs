@@ -62,6 +62,12 @@ pub trait PointMethod: Send + Sync {
     /// One [`FramePoint`] per element of `episode.steps`, in order, in stored-image pixels.
     fn points(&self, episode: &EpisodeInput<'_>) -> Result<Vec<FramePoint>>;
 
+    /// Whether the method gave up on an episode and passes its inner method's raw points
+    /// through (a camera fit the episode disagrees with): the episode is flagged `raw_points`.
+    fn keeps_raw_points(&self, _episode: i64) -> bool {
+        false
+    }
+
     /// A camera the method estimated (the camera fit), saved in `annotation.json` so viewers
     /// can draw it. `None` for methods that use or need no camera.
     fn fitted_camera(&self) -> Option<Camera> {

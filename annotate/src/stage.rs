@@ -292,7 +292,7 @@ struct ShardInfo {
 }
 
 /// The camera to annotate and its index in `dataset.json`.
-fn pick_camera<'a>(
+pub(crate) fn pick_camera<'a>(
     reader: &'a DatasetReader,
     name: Option<&str>,
 ) -> Result<(usize, &'a CameraMeta)> {
@@ -643,7 +643,7 @@ fn annotate_episode(
             ]
         })
         .collect();
-    let checked = check_episode(
+    let mut checked = check_episode(
         episode,
         method.name(),
         &raw,
@@ -652,6 +652,7 @@ fn annotate_episode(
         camera.height,
         &settings.quality,
     )?;
+    checked.quality.raw_points = method.keeps_raw_points(episode);
     let points = EpisodePoints {
         episode_index: episode,
         point_px: checked.points.iter().map(|p| p.point_px).collect(),

@@ -82,6 +82,10 @@ pub struct EpisodeQuality {
     pub outside: bool,
     /// Flag: at least one gap left invalid (too long to fill, or at the episode's ends).
     pub gap: bool,
+    /// Flag: a camera fit could not place this episode (its camera moved, or too few of its
+    /// frames were pointed at), so it keeps the pointing method's raw points.
+    #[serde(default)]
+    pub raw_points: bool,
     /// Frames whose point has a confidence below the threshold.
     pub low_confidence_frames: Vec<i64>,
     /// Frames reached by an implausible jump from the previous known point.
@@ -97,7 +101,7 @@ pub struct EpisodeQuality {
 }
 
 impl EpisodeQuality {
-    /// Sets the four flags from the frame lists.
+    /// Sets the four frame-list flags from the frame lists (`raw_points` is the method's).
     pub fn set_flags(&mut self, low_confidence_fraction: f64) {
         let valid = self.valid.max(1) as f64;
         self.low_confidence =
@@ -109,7 +113,7 @@ impl EpisodeQuality {
 
     /// Whether any flag is set.
     pub fn flagged(&self) -> bool {
-        self.low_confidence || self.jump || self.outside || self.gap
+        self.low_confidence || self.jump || self.outside || self.gap || self.raw_points
     }
 
     /// The names of the set flags.
@@ -119,6 +123,7 @@ impl EpisodeQuality {
             (self.jump, "jump"),
             (self.outside, "outside"),
             (self.gap, "gap"),
+            (self.raw_points, "raw_points"),
         ]
         .into_iter()
         .filter_map(|(set, name)| set.then_some(name))

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use indicatif::ProgressBar;
-use tracekit_annotate::fit::{FitMethod, FitOptions};
+use tracekit_annotate::fit::{FitMethod, FitOptions, FitReport};
 use tracekit_annotate::import::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
 use tracekit_annotate::method::PointMethod;
 use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
@@ -64,6 +64,17 @@ pub struct Args {
     /// Frames used to fit the camera (`--method fit`).
     #[arg(long, value_name = "N")]
     pub fit_frames: Option<usize>,
+    /// Intrinsics for `--method fit` (JSON: a camera as in dataset.json `cameras[].calibration`),
+    /// instead of the dataset's; only the camera pose is then fitted.
+    #[arg(long, value_name = "FILE")]
+    pub intrinsics: Option<PathBuf>,
+    /// `--method fit`: ignore known intrinsics and fit the full camera (DLT).
+    #[arg(long, conflicts_with = "intrinsics")]
+    pub no_intrinsics: bool,
+    /// `--method fit`: most cameras (groups of consecutive episodes) for a camera that moved
+    /// between recording days; 1 = one camera for the whole dataset.
+    #[arg(long, value_name = "N", default_value_t = 8)]
+    pub max_cameras: usize,
     /// Tool point in the end-effector frame, metres (projection): `x,y,z`.
     #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
     pub tool_offset: Option<String>,
@@ -112,7 +123,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         let summary = stage::merge(&reader, &bar)
             .with_context(|| format!("merging the shards of {}", args.dataset.display()))?;
         bar.0.finish_and_clear();
-        report(&summary, None, started, args.json)?;
+        report(&summary, None, None, started, args.json)?;
         return Ok(ExitCode::SUCCESS);
     }
 
@@ -132,18 +143,36 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         options = options.threads(threads);
     }
 
-    let (method, import_report) = build_method(&args, &reader)?;
+    let (method, import_report, fit) = build_method(&args, &reader)?;
     let summary = stage::annotate(&reader, method.as_ref(), &options, &bar)
         .with_context(|| format!("annotating {}", args.dataset.display()))?;
     bar.0.finish_and_clear();
-    report(&summary, import_report.as_ref(), started, args.json)?;
+    if let Some(fit) = &fit
+        && !args.json
+    {
+        report_fit(fit);
+    }
+    report(
+        &summary,
+        import_report.as_ref(),
+        fit.as_ref(),
+        started,
+        args.json,
+    )?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn build_method(
-    args: &Args,
-    reader: &DatasetReader,
-) -> anyhow::Result<(Box<dyn PointMethod>, Option<ImportReport>)> {
+/// The method, the import's matching report and the camera fit's report.
+type Built = (
+    Box<dyn PointMethod>,
+    Option<ImportReport>,
+    Option<FitReport>,
+);
+
+fn build_method(args: &Args, reader: &DatasetReader) -> anyhow::Result<Built> {
+    if args.method != MethodArg::Fit && (args.intrinsics.is_some() || args.no_intrinsics) {
+        bail!("--intrinsics and --no-intrinsics apply to --method fit only");
+    }
     if args.tool_offset.is_some() && args.method != MethodArg::Projection {
         bail!("--tool-offset applies to --method projection only");
     }
@@ -158,12 +187,14 @@ fn build_method(
             let report = points
                 .report(reader)
                 .with_context(|| format!("matching {} to the dataset", file.display()))?;
+            report
+                .check(file, reader.dir())
+                .context("importing points")?;
             if report.unmatched() > 0 {
                 tracing::warn!(
                     file = %file.display(),
-                    unknown_episodes = report.unknown_episodes.len(),
-                    unknown_frames = report.unknown_frames.len(),
-                    "imported rows refer to no frame of the dataset"
+                    "{}",
+                    report.describe()
                 );
             }
             Some((points, report))
@@ -193,7 +224,7 @@ fn build_method(
     };
     Ok(match args.method {
         MethodArg::Projection => match imported {
-            Some((points, report)) => (Box::new(points), Some(report)),
+            Some((points, report)) => (Box::new(points), Some(report), None),
             None => {
                 let camera = stage::camera_of(reader, args.camera.as_deref())?;
                 let mut opts = ProjectionOptions::new();
@@ -203,6 +234,7 @@ fn build_method(
                 (
                     Box::new(Projection::new(reader.dir(), camera, &opts)?),
                     None,
+                    None,
                 )
             }
         },
@@ -210,38 +242,92 @@ fn build_method(
             if imported.is_some() {
                 bail!("--import-points and --method model are two sources of points: choose one");
             }
-            (Box::new(pointer()?), None)
+            (Box::new(pointer()?), None, None)
         }
         MethodArg::Fit => {
-            let mut opts = FitOptions::new();
+            let mut opts = FitOptions::new()
+                .use_intrinsics(!args.no_intrinsics)
+                .max_cameras(args.max_cameras);
             if let Some(frames) = args.fit_frames {
                 opts = opts.frames(frames);
             }
-            match imported {
+            if let Some(file) = &args.intrinsics {
+                opts = opts.intrinsics(Some(read_intrinsics(file)?));
+            }
+            let (fit, report) = match imported {
                 Some((points, report)) => (
-                    Box::new(
-                        FitMethod::prepare(reader, &points, &opts).context("fitting the camera")?,
-                    ),
+                    FitMethod::prepare(reader, &points, &opts).context("fitting the camera")?,
                     Some(report),
                 ),
                 None => {
                     let inner = pointer()?;
                     (
-                        Box::new(
-                            FitMethod::prepare(reader, &inner, &opts)
-                                .context("fitting the camera")?,
-                        ),
+                        FitMethod::prepare(reader, &inner, &opts).context("fitting the camera")?,
                         None,
                     )
                 }
-            }
+            };
+            let fit_report = fit.report().clone();
+            (Box::new(fit), report, Some(fit_report))
         }
     })
+}
+
+/// A camera (intrinsics, optional distortion and flip) from a JSON file.
+fn read_intrinsics(file: &std::path::Path) -> anyhow::Result<tracekit_schema::Camera> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("reading intrinsics {}", file.display()))?;
+    let camera: tracekit_schema::Camera = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "intrinsics {}: expected a camera as in dataset.json cameras[].calibration \
+             ({{\"width\", \"height\", \"intrinsics\": {{\"fx\", \"fy\", \"cx\", \"cy\"}}, \
+             optional \"distortion\" and \"flip\"}})",
+            file.display()
+        )
+    })?;
+    camera
+        .check()
+        .with_context(|| format!("intrinsics {}", file.display()))?;
+    Ok(camera)
+}
+
+/// One line per fitted camera, on stderr beside the log.
+fn report_fit(fit: &FitReport) {
+    for (i, g) in fit.cameras.iter().enumerate() {
+        tracing::info!(
+            "camera {i} ({:?}{}) for episodes {}..={} ({} projected): {} of {} points inliers, RMS {:.2} px{}",
+            g.model,
+            if g.focal_scale != 1.0 {
+                format!(", focal x{:.3}", g.focal_scale)
+            } else {
+                String::new()
+            },
+            g.first_episode,
+            g.last_episode,
+            g.episodes.len(),
+            g.inliers,
+            g.correspondences,
+            g.rmse_px,
+            if g.good {
+                ""
+            } else {
+                ": poor, raw points kept"
+            }
+        );
+    }
+    for e in fit.episodes.iter().filter(|e| e.fallback) {
+        tracing::warn!(
+            "episode {} keeps the raw points: {}",
+            e.episode,
+            e.reason.as_deref().unwrap_or("")
+        );
+    }
 }
 
 fn report(
     summary: &Summary,
     import: Option<&ImportReport>,
+    fit: Option<&FitReport>,
     started: Instant,
     json: bool,
 ) -> anyhow::Result<()> {
@@ -252,6 +338,24 @@ fn report(
         value["frames_per_sec"] = serde_json::json!(summary.frames as f64 / secs.max(1e-9));
         if let Some(import) = import {
             value["import"] = serde_json::to_value(import)?;
+        }
+        if let Some(fit) = fit {
+            value["fit"] = serde_json::json!({
+                "intrinsics_known": fit.intrinsics_known,
+                "cameras": fit.cameras.iter().map(|g| serde_json::json!({
+                    "model": g.model,
+                    "first_episode": g.first_episode,
+                    "last_episode": g.last_episode,
+                    "episodes": g.episodes,
+                    "correspondences": g.correspondences,
+                    "inliers": g.inliers,
+                    "rmse_px": g.rmse_px,
+                    "focal_scale": g.focal_scale,
+                    "good": g.good,
+                })).collect::<Vec<_>>(),
+                "fallback_episodes": fit.fallback_episodes(),
+                "fit_secs": fit.fit_secs,
+            });
         }
         super::say(serde_json::to_string_pretty(&value)?);
         return Ok(());
@@ -291,8 +395,25 @@ fn report(
         }
         _ => String::new(),
     };
+    let fitted = match fit {
+        Some(f) => format!(
+            ", {} camera{} fitted ({}) to {} of {} points, RMS {:.2} px in {:.2} s",
+            f.cameras.iter().filter(|g| g.good).count(),
+            if f.cameras.len() == 1 { "" } else { "s" },
+            if f.intrinsics_known {
+                "pose, intrinsics known"
+            } else {
+                "full camera"
+            },
+            f.inliers,
+            f.correspondences,
+            f.rmse_px,
+            f.fit_secs
+        ),
+        None => String::new(),
+    };
     super::say(format!(
-        "{what}annotated {} episodes{resumed}, {} frames with {} (K = {}) in {:.1} s: {:.1}% valid, {} filled, {}{unmatched} -> {}",
+        "{what}annotated {} episodes{resumed}, {} frames with {} (K = {}) in {:.1} s: {:.1}% valid, {} filled, {}{unmatched}{fitted} -> {}",
         summary.episodes,
         summary.frames,
         summary.method,

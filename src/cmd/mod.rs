@@ -4,6 +4,7 @@ pub mod annotate;
 pub mod convert;
 pub mod demo;
 pub mod export;
+pub mod frames;
 pub mod inspect;
 pub mod split;
 pub mod synth;

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_synth::{Format, SynthOptions, Task};
+use tracekit_synth::{CameraMove, Format, SynthOptions, Task};
 
 /// Arguments of `tracekit synth`.
 #[derive(clap::Args)]
@@ -40,9 +40,35 @@ pub struct Args {
     /// Most pauses per episode (each of zero motion, removed by the no-op filter).
     #[arg(long, default_value_t = 3)]
     pub max_pauses: usize,
+    /// Move the third-view camera from episode N on by DX,DY,DZ metres (still looking at the
+    /// table), as between two recording days: `N:DX,DY,DZ`.
+    #[arg(long, value_name = "N:DX,DY,DZ", value_parser = parse_camera_move, allow_hyphen_values = true)]
+    pub camera_move: Option<CameraMove>,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_camera_move(s: &str) -> Result<CameraMove, String> {
+    let (n, xyz) = s
+        .split_once(':')
+        .ok_or_else(|| format!("expected N:DX,DY,DZ, got {s:?}"))?;
+    let from_episode = n
+        .trim()
+        .parse()
+        .map_err(|_| format!("bad episode in {s:?}"))?;
+    let v: Vec<f64> = xyz
+        .split(',')
+        .map(|t| t.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("bad offset in {s:?}"))?;
+    let [x, y, z] = v[..] else {
+        return Err(format!("expected three offsets in {s:?}"));
+    };
+    Ok(CameraMove {
+        from_episode,
+        offset_m: [x, y, z],
+    })
 }
 
 /// `--format`.
@@ -91,7 +117,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .n_tasks(args.tasks)
         .tasks(tasks)
         .format(format)
-        .max_pauses(args.max_pauses);
+        .max_pauses(args.max_pauses)
+        .camera_move(args.camera_move);
     let bar = super::progress(args.episodes as u64, "synth", args.json);
     let started = std::time::Instant::now();
     let summary = tracekit_synth::generate(&args.out, &options, &|n| bar.set_position(n as u64))

@@ -53,6 +53,15 @@ pub struct SynthOptions {
     jpeg_quality: u8,
     noise_sigma: f32,
     flip: ImageFlip,
+    camera_move: Option<CameraMove>,
+}
+
+/// The third-view camera moved between recording days: from episode `from_episode` on, its eye
+/// is `offset_m` (base frame, metres) away, still looking at the same point of the table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraMove {
+    pub from_episode: usize,
+    pub offset_m: [f64; 3],
 }
 
 impl Default for SynthOptions {
@@ -71,6 +80,7 @@ impl Default for SynthOptions {
             jpeg_quality: 85,
             noise_sigma: 2.0,
             flip: ImageFlip::None,
+            camera_move: None,
         }
     }
 }
@@ -135,6 +145,11 @@ impl SynthOptions {
         self.flip = flip;
         self
     }
+    /// Move the third-view camera from an episode on (a second recording day).
+    pub fn camera_move(mut self, camera_move: Option<CameraMove>) -> Self {
+        self.camera_move = camera_move;
+        self
+    }
 
     fn check(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidOption(m));
@@ -164,6 +179,15 @@ impl SynthOptions {
         }
         if !(self.noise_sigma.is_finite() && self.noise_sigma >= 0.0) {
             return bad(format!("noise {} must be >= 0", self.noise_sigma));
+        }
+        if let Some(m) = self.camera_move {
+            let norm = m.offset_m.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if !(norm.is_finite() && norm <= 0.5) {
+                return bad(format!(
+                    "--camera-move offset {:?} must be finite and at most 0.5 m",
+                    m.offset_m
+                ));
+            }
         }
         Ok(())
     }
@@ -220,6 +244,16 @@ pub struct CamerasRecord {
     /// Intrinsics; the pose follows the end effector.
     pub wrist: Camera,
     pub tool_from_wrist: Pose,
+    /// The third view from `--camera-move`'s episode on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub moved_third_view: Option<MovedCamera>,
+}
+
+/// A third-view camera that moved, and the first episode it recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MovedCamera {
+    pub from_episode: usize,
+    pub camera: Camera,
 }
 
 /// `scenes.json`.
@@ -308,6 +342,9 @@ pub fn generate(
         });
     }
     let rig = options.rig();
+    let moved = options
+        .camera_move
+        .map(|m| (m.from_episode, rig.with_third_view_moved(m.offset_m)));
     // LIBERO: demo number of each episode within its task's file.
     let mut per_task: BTreeMap<String, usize> = BTreeMap::new();
     let demos: Vec<usize> = specs
@@ -336,7 +373,11 @@ pub fn generate(
             };
             let episode = Episode::plan(spec)?;
             let mut sink = create_sink(options.format, out, spec, demo)?;
-            let (truth, record) = episode.record(&rig, &table, sink.as_mut())?;
+            let rig = match &moved {
+                Some((from, moved)) if spec.index >= *from => moved,
+                _ => &rig,
+            };
+            let (truth, record) = episode.record(rig, &table, sink.as_mut())?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
             progress(n);
             tracing::debug!(episode = %stem, frames = truth.len(), "recorded");
@@ -366,6 +407,10 @@ pub fn generate(
             third_view: rig.third_view,
             wrist: rig.wrist,
             tool_from_wrist: rig.tool_from_wrist,
+            moved_third_view: moved.as_ref().map(|(from, r)| MovedCamera {
+                from_episode: *from,
+                camera: r.third_view,
+            }),
         },
         tasks: tasks.clone(),
         episodes,

@@ -35,5 +35,5 @@ pub mod scene;
 pub mod truth;
 
 pub use error::{Error, Result};
-pub use generate::{Format, ScenesFile, Summary, SynthOptions, generate};
+pub use generate::{CameraMove, Format, ScenesFile, Summary, SynthOptions, generate};
 pub use scene::Task;

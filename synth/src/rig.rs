@@ -56,6 +56,29 @@ impl Rig {
         }
     }
 
+    /// The same rig with the third-view camera's eye moved by `offset_m` (base frame), still
+    /// looking at the same point of the table.
+    pub fn with_third_view_moved(&self, offset_m: [f64; 3]) -> Rig {
+        let pose = self
+            .third_view
+            .base_from_camera
+            .unwrap_or_else(Pose::identity);
+        let target = pose.transform_point(&Vector3::new(0.0, 0.0, 1.0));
+        let forward = (target - pose.position).normalize();
+        // The point of the table (z = 0.10) the camera looks at.
+        let s = if forward.z.abs() > 1e-9 {
+            (0.10 - pose.position.z) / forward.z
+        } else {
+            1.0
+        };
+        let look = pose.position + forward * s;
+        let eye = pose.position + Vector3::new(offset_m[0], offset_m[1], offset_m[2]);
+        Rig {
+            third_view: self.third_view.with_base_from_camera(look_at(eye, look)),
+            ..self.clone()
+        }
+    }
+
     /// The wrist camera placed at end-effector pose `ee`.
     pub fn wrist_at(&self, ee: &Pose) -> Camera {
         self.wrist
