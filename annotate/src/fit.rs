@@ -685,7 +685,21 @@ pub fn fit_camera(
         );
     }
     let mut best: Option<CameraFit> = None;
-    for flip in [ImageFlip::None, ImageFlip::Vertical] {
+    // A noisy pointer leaves too few 6-point samples within the first band: then once more
+    // with a band twice as wide.
+    let wide = FitOptions {
+        inlier_px: 2.0 * opts.inlier_px,
+        ..opts.clone()
+    };
+    for (flip, opts) in [
+        (ImageFlip::None, opts),
+        (ImageFlip::Vertical, opts),
+        (ImageFlip::None, &wide),
+        (ImageFlip::Vertical, &wide),
+    ] {
+        if best.is_some() && opts.inlier_px > wide.inlier_px * 0.75 {
+            break;
+        }
         let q: Vec<[f64; 2]> = px.iter().map(|p| flip_px(p, flip, width, height)).collect();
         if let Some(fit) = fit_oriented(pts, &q, px, width, height, flip, opts) {
             let better = best
@@ -1681,5 +1695,17 @@ mod tests {
         // The right focal length is kept.
         let fit = fit_extrinsic(&pts, &px, &cam, &FitOptions::new()).unwrap();
         assert_eq!(fit.model, FitModel::Extrinsic);
+    }
+
+    #[test]
+    fn high_noise_full_fit_finds_a_model() {
+        // 5 px noise per axis and 30 % outliers leave few 6-point samples within the 4 px band.
+        for (n, seed) in [(870, 1), (90, 2), (300, 3)] {
+            let (pts, px, cam) = scene(n, 5.0, 0.3, seed);
+            let fit = fit_camera(&pts, &px, 320, 240, &FitOptions::new())
+                .unwrap_or_else(|e| panic!("{n} points: {e}"));
+            let (med, _) = errors_against(&cam, &fit.camera, seed + 50);
+            assert!(med < 3.0, "{n} points: median {med}");
+        }
     }
 }

@@ -315,11 +315,23 @@ fn report_fit(fit: &FitReport) {
             }
         );
     }
-    for e in fit.episodes.iter().filter(|e| e.fallback) {
+    // Episodes of a poor group are said by the group's line; the others one by one.
+    let placed: Vec<_> = fit
+        .episodes
+        .iter()
+        .filter(|e| e.fallback && e.camera.is_some_and(|g| fit.cameras[g].good))
+        .collect();
+    for e in placed.iter().take(10) {
         tracing::warn!(
             "episode {} keeps the raw points: {}",
             e.episode,
             e.reason.as_deref().unwrap_or("")
+        );
+    }
+    if placed.len() > 10 {
+        tracing::warn!(
+            "{} more episodes keep the raw points (annotation.json method_info.episodes)",
+            placed.len() - 10
         );
     }
 }
@@ -397,8 +409,9 @@ fn report(
     };
     let fitted = match fit {
         Some(f) => format!(
-            ", {} camera{} fitted ({}) to {} of {} points, RMS {:.2} px in {:.2} s",
+            ", {} of {} camera{} fitted ({}) to {} of {} points, RMS {:.2} px in {:.2} s",
             f.cameras.iter().filter(|g| g.good).count(),
+            f.cameras.len(),
             if f.cameras.len() == 1 { "" } else { "s" },
             if f.intrinsics_known {
                 "pose, intrinsics known"
