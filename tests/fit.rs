@@ -318,6 +318,46 @@ fn with_intrinsics_one_percent_of_frames_place_every_frame() {
 }
 
 #[test]
+fn a_calibration_file_gives_the_intrinsics() {
+    let rig = rig();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cal = DatasetMeta::load(&rig.dataset)
+        .unwrap()
+        .third_view()
+        .unwrap()
+        .calibration
+        .unwrap();
+    cal.base_from_camera = None;
+    let ds = variant(rig, Known::Nothing, dir.path());
+    let file = dir.path().join("intrinsics.json");
+    std::fs::write(&file, serde_json::to_string(&cal).unwrap()).unwrap();
+    let answers = random_answers(rig, 0.01, 3.0, 0.2, 7);
+    let o = fit_and_measure(
+        rig,
+        &ds,
+        &answers,
+        &["--intrinsics", file.to_str().unwrap()],
+    );
+    assert_eq!(o.method_info["intrinsics_known"], true);
+    assert!(
+        o.median < 1.5 && o.p95 < 3.0,
+        "{:.2} {:.2}",
+        o.median,
+        o.p95
+    );
+    // A file that is not a camera is an error naming it.
+    std::fs::write(&file, "{\"fx\": 1}").unwrap();
+    let out = annotate_fit(
+        &ds,
+        "a.jsonl",
+        &answers,
+        &["--intrinsics", file.to_str().unwrap()],
+    );
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("intrinsics.json"));
+}
+
+#[test]
 fn without_intrinsics_ten_percent_of_frames_fit_the_full_camera() {
     let rig = rig();
     let dir = tempfile::tempdir().unwrap();
