@@ -10,6 +10,7 @@ mod annotate;
 mod convert_bags;
 mod convert_mcap;
 mod convert_rig;
+mod fit;
 mod layers;
 mod pointer;
 mod scale;
