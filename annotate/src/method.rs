@@ -12,7 +12,7 @@
 //!   being annotated, and a slice of steps with their frame indices (all steps of the episode
 //!   when the stage calls it; a method that wraps another, like the camera fit, may pass a
 //!   subset). It returns exactly one [`FramePoint`] per element of `steps`, in the same order.
-//! - Pixels are in the image *as stored* (DESIGN.md conventions: origin top-left, x right,
+//! - Pixels are in the image *as stored* (docs/format.md conventions: origin top-left, x right,
 //!   y down, integer coordinates at pixel centres). A method may return a point outside the
 //!   image; the stage marks it invalid and counts it as `outside` (never clamps it).
 //!   `point_px: None` means "no gripper pixel found in this frame".

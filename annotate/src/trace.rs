@@ -1,7 +1,7 @@
 //! Trace sampling: K future gripper pixels per step, with frames and validity masks.
 //!
 //! For step `t` of an episode of `T` steps, point `k` (`k = 0..K-1`) is the gripper pixel at
-//! frame `t + floor(k (T-1-t) / (K-1))`, computed in integers (DESIGN.md; the same frames as
+//! frame `t + floor(k (T-1-t) / (K-1))`, computed in integers (docs/format.md; the same frames as
 //! MolmoAct's `np.linspace(0, m-1, K, dtype=int)` over the remaining `m = T-t` frames). Point 0
 //! is the current frame and point K-1 the last; near the end the frames repeat, so every step
 //! has exactly K points. A point whose frame has no gripper pixel is invalid: its mask entry is
