@@ -29,6 +29,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 use serde::Serialize;
+use tracekit_schema::format::{TRUNCATED_NOTE, source_key};
 use tracekit_schema::{
     Camera, CameraMeta, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter, Distortion,
     EncodedImage, EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
@@ -1282,14 +1283,6 @@ fn truncated_source(source: &str, t: &crate::messages::Truncation, start_ns: i64
         (t.last_message_ns - start_ns) as f64 * 1e-9,
         t.last_message_ns
     )
-}
-
-/// What follows the resume key in the `source` of a salvaged episode.
-const TRUNCATED_NOTE: &str = " (truncated at ";
-
-/// The resume key of an episode's `source`: the source without its notes.
-pub fn source_key(source: &str) -> &str {
-    source.find(TRUNCATED_NOTE).map_or(source, |i| &source[..i])
 }
 
 /// A recording's episode after the first pass: aligned frames without images, and where to

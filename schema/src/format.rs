@@ -64,6 +64,16 @@ pub const TRACE_NORM: &str = "trace_norm";
 pub const TRACE_FRAMES: &str = "trace_frames";
 pub const TRACE_VALID: &str = "trace_valid";
 
+/// What follows the input's name in the `source` of an episode salvaged from a truncated
+/// recording (docs/format.md).
+pub const TRUNCATED_NOTE: &str = " (truncated at ";
+
+/// An episode's `source` without the converter's notes: the input it came from (with its
+/// `#demo_N` part, if any). Resume and merge both key episodes by it.
+pub fn source_key(source: &str) -> &str {
+    source.find(TRUNCATED_NOTE).map_or(source, |i| &source[..i])
+}
+
 /// The step column holding a camera's encoded images: `observation.images.<camera>`.
 pub fn image_column(camera: &str) -> String {
     format!("{IMAGE_PREFIX}{camera}")

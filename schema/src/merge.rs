@@ -668,8 +668,10 @@ fn merged_order(plan: &ShardPlan, shards: &[ShardData], dataset: &Path) -> Resul
 }
 
 /// The input an episode's `source` names: the input's own name, or the name followed by
-/// `#` and the episode's part of it (a demo of an HDF5 file).
+/// `#` and the episode's part of it (a demo of an HDF5 file), either with the converter's notes
+/// (a salvaged recording's truncation) after it.
 fn input_of(source: &str, position: &HashMap<&str, usize>) -> Option<usize> {
+    let source = crate::format::source_key(source);
     if let Some(&i) = position.get(source) {
         return Some(i);
     }
@@ -925,6 +927,14 @@ mod tests {
         assert_eq!(input_of("/r/c_demo.hdf5#demo_0", &position), Some(2));
         assert_eq!(input_of("/r/d.mcap", &position), None);
         assert_eq!(input_of("/r/a.mcap.old", &position), None);
+        // A salvaged recording's source carries the converter's truncation note.
+        assert_eq!(
+            input_of(
+                "/r/a.mcap (truncated at 4.002 s: the last whole message is at 7 ns)",
+                &position
+            ),
+            Some(0)
+        );
     }
 
     #[test]
