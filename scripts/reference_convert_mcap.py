@@ -81,6 +81,7 @@ def axis_angle(q):
 
 
 def storage_files(path):
+    """A bag folder's uncompressed .mcap files in name order (fewer than ten splits), or the file."""
     if os.path.isdir(path):
         return sorted(os.path.join(path, n) for n in os.listdir(path) if n.endswith(".mcap"))
     return [path]
@@ -95,22 +96,21 @@ def messages(path):
 
 def convert_file(path):
     third, wrist, poses, grip, task = [], [], [], [], ""
-    if True:
-        for schema, channel, message in messages(path):
-            msg = typestore.deserialize_cdr(message.data, schema.name)
-            t = channel.topic
-            if t == THIRD:
-                third.append((stamp(msg), bytes(msg.data)))
-            elif t == WRIST:
-                wrist.append((stamp(msg), bytes(msg.data)))
-            elif t == POSE:
-                p, o = msg.pose.position, msg.pose.orientation
-                poses.append((stamp(msg), p.x, p.y, p.z, o.x, o.y, o.z, o.w))
-            elif t == GRIPPER:
-                i = list(msg.name).index(JOINT)
-                grip.append((stamp(msg), (msg.position[i] - OPEN) / (CLOSED - OPEN)))
-            elif t == TASK:
-                task = msg.data
+    for schema, channel, message in messages(path):
+        msg = typestore.deserialize_cdr(message.data, schema.name)
+        t = channel.topic
+        if t == THIRD:
+            third.append((stamp(msg), bytes(msg.data)))
+        elif t == WRIST:
+            wrist.append((stamp(msg), bytes(msg.data)))
+        elif t == POSE:
+            p, o = msg.pose.position, msg.pose.orientation
+            poses.append((stamp(msg), p.x, p.y, p.z, o.x, o.y, o.z, o.w))
+        elif t == GRIPPER:
+            i = list(msg.name).index(JOINT)
+            grip.append((stamp(msg), (msg.position[i] - OPEN) / (CLOSED - OPEN)))
+        elif t == TASK:
+            task = msg.data
     third.sort(key=lambda x: x[0])
     wrist.sort(key=lambda x: x[0])
     P = np.array(sorted(poses))

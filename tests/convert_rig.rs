@@ -134,7 +134,7 @@ fn cameras_at_other_rates_convert_by_default_and_every_step_is_right() {
         );
         let third = timing(&s["cameras"], "third_view");
         let rate = third["rate_hz_max"].as_f64().unwrap();
-        // the median interval of stamps jittered by 2 ms
+        // the mean interval (without gaps) of stamps jittered by 2 ms
         assert!((rate / third_hz as f64 - 1.0).abs() < 0.02, "{third}");
         assert_eq!(third["max_offset_ms"], 0.0);
 

@@ -113,8 +113,8 @@ pub fn gripper_at(samples: &[(i64, f64)], t: i64, gap_limit: i64) -> Result<f64,
 /// Options of [`align`].
 #[derive(Debug, Clone, Copy)]
 pub struct AlignOptions {
-    /// Tolerance of other cameras, in *each camera's own* frame periods (median interval
-    /// between its frames): a camera at 15 Hz next to a 30 Hz reference gets 67 ms at 1.0.
+    /// Tolerance of other cameras, in *each camera's own* frame periods (`frame_period_ns`:
+    /// the mean interval between its frames without gaps): a camera at 15 Hz next to a 30 Hz reference gets 67 ms at 1.0.
     pub tolerance_periods: f64,
 }
 
@@ -183,7 +183,7 @@ pub struct CameraMatch {
 }
 
 impl CameraMatch {
-    /// The measured frame rate (1 / median interval), if the camera has two frames.
+    /// The measured frame rate (1 / `frame_period_ns`, the mean interval without gaps), if the camera has two frames.
     pub fn rate_hz(&self) -> Option<f64> {
         (self.period_ns > 0).then(|| 1e9 / self.period_ns as f64)
     }

@@ -28,6 +28,10 @@ use crate::rosbag2::{BagMetadata, Compression};
 /// Read buffer size: large enough that chunk reads are a few system calls.
 const READ_BUFFER: usize = 1 << 20;
 
+/// The longest record a per-file compressed bag may hold (4 GiB: far above any image, below
+/// what a corrupt length field would ask for).
+const MAX_RECORD_BYTES: usize = 1 << 32;
+
 /// A raw message: its channel and bytes, before decoding.
 #[derive(Debug, Clone)]
 pub struct RawMessage {
@@ -92,8 +96,9 @@ impl RawMessages {
             Compression::FileZstd => {
                 let decoder =
                     zstd::stream::read::Decoder::new(file).map_err(|e| Error::io(path, e))?;
-                // The decompressed size is unknown: bound records by what a message can be.
-                (Box::new(decoder), usize::MAX)
+                // The decompressed size is unknown: bound records by what a message can be, so
+                // a corrupt length fails instead of asking for an unbounded buffer.
+                (Box::new(decoder), MAX_RECORD_BYTES)
             }
             Compression::None | Compression::MessageZstd => (
                 Box::new(BufReader::with_capacity(READ_BUFFER, file)),
@@ -467,11 +472,9 @@ impl Recording for McapRecording {
     }
 
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>> {
-        let wanted: HashSet<String> = topics.iter().cloned().collect();
         Ok(Box::new(DecodedMessages {
             path: self.path.clone(),
-            raw: self.raw_messages()?.only(wanted.clone()),
-            wanted,
+            raw: self.raw_messages()?.only(topics.iter().cloned().collect()),
             codecs: HashMap::new(),
             message_zstd: self.compression == Compression::MessageZstd,
             done: false,
@@ -479,11 +482,10 @@ impl Recording for McapRecording {
     }
 }
 
-/// Decoded messages of the wanted topics.
+/// Decoded messages of the wanted topics (the raw reader yields only those).
 struct DecodedMessages {
     path: PathBuf,
     raw: RawMessages,
-    wanted: HashSet<String>,
     /// Per (file, channel id): channel ids are per file in a split bag.
     codecs: HashMap<(usize, u16), ChannelCodec>,
     /// Payloads are zstd frames (rosbag2 `compression_mode: message`).
@@ -498,68 +500,63 @@ impl Iterator for DecodedMessages {
         if self.done {
             return None;
         }
-        loop {
-            let raw = match self.raw.next()? {
-                Ok(raw) => raw,
-                Err(e) => {
-                    self.done = true;
-                    return Some(Err(e));
-                }
-            };
-            if !self.wanted.contains(&raw.channel.topic) {
-                continue;
+        let raw = match self.raw.next()? {
+            Ok(raw) => raw,
+            Err(e) => {
+                self.done = true;
+                return Some(Err(e));
             }
-            let codec = self
-                .codecs
-                .entry((raw.file, raw.channel.id))
-                .or_insert_with(|| codec_of(&raw.channel))
-                .clone();
-            let log_time_ns = i64::try_from(raw.log_time_ns).unwrap_or(i64::MAX);
-            let (kind, wire) = match codec {
-                ChannelCodec::Decode(kind, wire) => (kind, wire),
-                ChannelCodec::Unsupported(what) => {
-                    self.done = true;
-                    return Some(Err(Error::Unsupported {
-                        path: self.path.clone(),
-                        topic: raw.channel.topic.clone(),
-                        what,
-                    }));
-                }
-            };
-            let data = if self.message_zstd {
-                match zstd::stream::decode_all(raw.data.as_slice()) {
-                    Ok(d) => d,
-                    Err(e) => {
-                        self.done = true;
-                        return Some(Err(Error::Decode {
-                            path: self.path.clone(),
-                            topic: raw.channel.topic.clone(),
-                            time_ns: log_time_ns,
-                            message_type: kind.ros2_name().to_string(),
-                            reason: format!("the zstd-compressed payload does not decompress: {e}"),
-                        }));
-                    }
-                }
-            } else {
-                raw.data
-            };
-            return Some(match cdr::decode_owned(kind, wire, data) {
-                Ok(message) => Ok(TimedMessage {
+        };
+        let codec = self
+            .codecs
+            .entry((raw.file, raw.channel.id))
+            .or_insert_with(|| codec_of(&raw.channel))
+            .clone();
+        let log_time_ns = i64::try_from(raw.log_time_ns).unwrap_or(i64::MAX);
+        let (kind, wire) = match codec {
+            ChannelCodec::Decode(kind, wire) => (kind, wire),
+            ChannelCodec::Unsupported(what) => {
+                self.done = true;
+                return Some(Err(Error::Unsupported {
+                    path: self.path.clone(),
                     topic: raw.channel.topic.clone(),
-                    log_time_ns,
-                    message,
-                }),
+                    what,
+                }));
+            }
+        };
+        let data = if self.message_zstd {
+            match zstd::stream::decode_all(raw.data.as_slice()) {
+                Ok(d) => d,
                 Err(e) => {
                     self.done = true;
-                    Err(Error::Decode {
+                    return Some(Err(Error::Decode {
                         path: self.path.clone(),
                         topic: raw.channel.topic.clone(),
                         time_ns: log_time_ns,
                         message_type: kind.ros2_name().to_string(),
-                        reason: e.to_string(),
-                    })
+                        reason: format!("the zstd-compressed payload does not decompress: {e}"),
+                    }));
                 }
-            });
-        }
+            }
+        } else {
+            raw.data
+        };
+        Some(match cdr::decode_owned(kind, wire, data) {
+            Ok(message) => Ok(TimedMessage {
+                topic: raw.channel.topic.clone(),
+                log_time_ns,
+                message,
+            }),
+            Err(e) => {
+                self.done = true;
+                Err(Error::Decode {
+                    path: self.path.clone(),
+                    topic: raw.channel.topic.clone(),
+                    time_ns: log_time_ns,
+                    message_type: kind.ros2_name().to_string(),
+                    reason: e.to_string(),
+                })
+            }
+        })
     }
 }

@@ -43,7 +43,7 @@ pub struct DatasetMeta {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraTiming {
     pub camera: String,
-    /// Frame rate (1 / median interval between frames), lowest and highest over the episodes.
+    /// Frame rate (1 / mean interval between frames without gaps), lowest and highest over the episodes.
     pub rate_hz_min: f64,
     pub rate_hz_max: f64,
     /// Largest |frame stamp - step time| of a frame stored with a step, milliseconds (0 for the
