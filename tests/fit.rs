@@ -508,7 +508,7 @@ fn frames_then_import_round_trips_exactly() {
         assert_eq!(row["source"], rig.stems[e as usize].as_str());
         assert_eq!(
             (row["width"].as_u64(), row["height"].as_u64()),
-            (Some(320), Some(240))
+            (Some(u64::from(rig.width)), Some(u64::from(rig.height)))
         );
         // Answers at the true pixels, in the row as written.
         let t = rig.truth[e as usize][f as usize].expect("visible");

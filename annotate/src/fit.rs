@@ -1266,9 +1266,10 @@ impl FitMethod {
             });
         }
         let good = groups.iter().any(|g| g.good);
+        // The CLI reports the fit from the returned report; these are for -v.
         for g in &groups {
             if g.good {
-                tracing::info!(
+                tracing::debug!(
                     camera = %camera.name,
                     episodes = %format!("{}..={}", g.first_episode, g.last_episode),
                     model = ?g.model,
@@ -1277,7 +1278,7 @@ impl FitMethod {
                     "camera fitted"
                 );
             } else {
-                tracing::warn!(
+                tracing::debug!(
                     camera = %camera.name,
                     episodes = %format!("{}..={}", g.first_episode, g.last_episode),
                     inlier_ratio = g.inlier_ratio,
@@ -1309,7 +1310,7 @@ impl FitMethod {
             })
             .collect::<Result<_>>()?;
         if !fallback.is_empty() && good {
-            tracing::warn!(episodes = ?fallback_eps, "episodes keep the raw points: see annotation.json method_info.episodes");
+            tracing::debug!(episodes = ?fallback_eps, "episodes keep the raw points: see annotation.json method_info.episodes");
         }
         let correspondences: usize = groups.iter().map(|g| g.correspondences).sum();
         let inliers: usize = groups.iter().map(|g| g.inliers).sum();

@@ -179,18 +179,8 @@ pub fn write_frames(
         }
         _ => {}
     }
-    let episodes: Vec<i64> = match &opts.episodes {
-        Some(list) => {
-            for &e in list {
-                reader.episode(e).map_err(|_| Error::NoEpisode {
-                    dataset: reader.dir().to_path_buf(),
-                    episode: e,
-                })?;
-            }
-            list.clone()
-        }
-        None => reader.episodes().iter().map(|r| r.episode_index).collect(),
-    };
+    // The stage's selection: every episode once, sorted, each checked to exist.
+    let episodes = crate::stage::select(reader, opts.episodes.as_deref())?;
     if out.exists() {
         let empty = std::fs::read_dir(out)
             .map_err(|e| Error::io(out, e))?

@@ -438,7 +438,7 @@ fn meta_of(settings: &Settings) -> AnnotationMeta {
     meta
 }
 
-fn select(reader: &DatasetReader, episodes: Option<&[i64]>) -> Result<Vec<i64>> {
+pub(crate) fn select(reader: &DatasetReader, episodes: Option<&[i64]>) -> Result<Vec<i64>> {
     let all: BTreeSet<i64> = reader.episodes().iter().map(|e| e.episode_index).collect();
     match episodes {
         None => Ok(all.into_iter().collect()),
