@@ -700,7 +700,13 @@ fn real_viewer_opens_on_the_first_episode_with_its_trace() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     if out.status.code() == Some(2) {
         // Xvfb, Mesa's software Vulkan driver or the viewer is not installed
-        // (scripts/setup.sh installs them): say so, the way cargo shows a test's output.
+        // (scripts/setup.sh installs them): say so, the way cargo shows a test's output. CI
+        // installs them, so there a missing one is a failure, not a skip.
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "the viewer check cannot run under CI: {}",
+            stdout.trim()
+        );
         #[allow(clippy::print_stderr)]
         {
             eprintln!("{}", stdout.trim());
