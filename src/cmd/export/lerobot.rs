@@ -265,7 +265,7 @@ impl LerobotWriter {
             w.schema.as_ref().clone().with_metadata(
                 [("huggingface".to_string(), hf.to_string())]
                     .into_iter()
-                    .collect::<BTreeMap<_, _>>(),
+                    .collect::<std::collections::HashMap<_, _>>(),
             ),
         );
         Ok(w)
@@ -660,7 +660,7 @@ impl LerobotWriter {
             .with_metadata(
                 [("pandas".to_string(), pandas.to_string())]
                     .into_iter()
-                    .collect::<BTreeMap<_, _>>(),
+                    .collect::<std::collections::HashMap<_, _>>(),
             ),
         );
         let batch = RecordBatch::try_new(
