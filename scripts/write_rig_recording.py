@@ -16,7 +16,11 @@ tests), so any converter's output can be checked against them.
 usage: write_rig_recording.py --format mcap|ros2-mcap|ros2-sqlite3|ros1 --out PATH
        --jpeg THIRD.jpg --wrist-jpeg WRIST.jpg [--seconds 6] [--third-hz 30] [--wrist-hz 15]
        [--wrist-start 0] [--wrist-gap 3,5] [--jitter-ms 2] [--split 1] [--compression message|file]
-       [--chunk-kb 1024]
+       [--chunk-kb 1024] [--bag-compression bz2|lz4] [--killed-at F]
+--chunk-kb is the chunk size of bare MCAP files and of ROS 1 bags, --bag-compression the chunk
+compression of ROS 1 bags. --killed-at F (sqlite3 storage) leaves the bag as a recorder killed
+mid-write does: the messages after the first fraction F are only in an un-checkpointed
+`NAME.db3-wal` beside the database.
 JPEG files may be given several times (`--jpeg a.jpg --jpeg b.jpg`): frames cycle through them.
 """
 
@@ -262,10 +266,13 @@ def ros1_typestore():
     return ts
 
 
-def write_ros1(path, messages, ts):
+def write_ros1(path, messages, ts, chunk_kb, compression):
     from rosbags.rosbag1 import Writer
 
     writer = Writer(path)
+    writer.chunk_threshold = chunk_kb * 1024
+    if compression:
+        writer.set_compression(Writer.CompressionFormat[compression.upper()])
     writer.open()
     conns = {}
     for topic, ty in TYPES.items():
@@ -273,6 +280,29 @@ def write_ros1(path, messages, ts):
     for log_time, topic, msg in messages:
         writer.write(conns[topic], log_time, ts.serialize_ros1(msg, TYPES[topic]))
     writer.close()
+
+
+def kill_sqlite3(path, fraction):
+    """Rewrite the sqlite3 bag at `path` as a killed recorder leaves it: the messages after the
+    first `fraction` are committed to the write-ahead log and never checkpointed."""
+    import subprocess
+
+    db = next(Path(path).glob("*.db3"))
+    code = f"""
+import os, sqlite3
+con = sqlite3.connect({str(db)!r})
+rows = con.execute('SELECT id, topic_id, timestamp, data FROM messages ORDER BY id').fetchall()
+keep = max(int(len(rows) * {fraction!r}), 1)
+con.execute('DELETE FROM messages WHERE id > ?', (rows[keep - 1][0],))
+con.commit()
+con.execute('VACUUM')
+con.execute('PRAGMA journal_mode=WAL')
+con.execute('PRAGMA wal_autocheckpoint=0')
+con.executemany('INSERT INTO messages (id, topic_id, timestamp, data) VALUES (?, ?, ?, ?)', rows[keep:])
+con.commit()
+os._exit(0)  # no close, so no checkpoint: the log stays
+"""
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def write_mcap(path, messages, ts, chunk_kb):
@@ -315,20 +345,24 @@ def main():
     ap.add_argument("--jitter-ms", type=float, default=2.0)
     ap.add_argument("--split", type=int, default=1)
     ap.add_argument("--compression", choices=["message", "file"], help="rosbag2 zstd compression")
-    ap.add_argument("--chunk-kb", type=int, default=1024, help="MCAP chunk size (bare files)")
+    ap.add_argument("--chunk-kb", type=int, default=1024, help="chunk size (bare MCAP, ROS 1)")
+    ap.add_argument("--bag-compression", choices=["bz2", "lz4"], help="ROS 1 chunk compression")
+    ap.add_argument("--killed-at", type=float, help="sqlite3: messages after this fraction only in the WAL")
     args = ap.parse_args()
     ts = ros1_typestore() if args.format == "ros1" else get_typestore(Stores.ROS2_HUMBLE)
     messages = build(ts, args)
     if args.format == "mcap":
         write_mcap(args.out, messages, ts, args.chunk_kb)
     elif args.format == "ros1":
-        write_ros1(args.out, messages, ts)
+        write_ros1(args.out, messages, ts, args.chunk_kb, args.bag_compression)
     else:
         storage = args.format.split("-")[1]
         if args.split > 1:
             write_split_rosbag2(args.out, messages, ts, storage, args.split, args.compression)
         else:
             write_rosbag2(args.out, messages, ts, storage, args.compression)
+        if args.killed_at is not None:
+            kill_sqlite3(args.out, args.killed_at)
     print(len(messages))
 
 

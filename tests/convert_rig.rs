@@ -417,51 +417,51 @@ fn mcap_files_cut_anywhere_yield_the_whole_messages_before_the_cut() {
     }
 }
 
-#[test]
-fn a_truncated_recording_converts_to_the_first_steps_of_the_whole_one() {
+/// Convert `rec` cut at each of `fractions` of its bytes (as `cut_N.EXT`): every cut either
+/// converts to the first steps of the whole recording, with the truncation in the summary and
+/// the episode's source, or (too little left) fails naming the file with nothing written; a
+/// re-run resumes, and `--no-salvage` refuses the cut file with `refusal` in its error.
+/// Returns how many cuts converted.
+fn check_salvaged_conversions(rec: &Path, fractions: &[f64], refusal: &str) -> usize {
     let tmp = tempfile::tempdir().unwrap();
-    let rec = rig(
-        tmp.path(),
-        "whole.mcap",
-        "mcap",
-        &["--seconds", "4", "--chunk-kb", "32"],
-    );
-    let (ok, _, stderr) = convert(&rec, &tmp.path().join("whole"), &[]);
+    let ext = rec.extension().unwrap().to_str().unwrap();
+    let (ok, _, stderr) = convert(rec, &tmp.path().join("whole"), &[]);
     assert!(ok, "{stderr}");
     let reference = steps_of(&tmp.path().join("whole"));
     let reference = reference.as_array().unwrap();
-    assert_eq!(reference.len(), 121);
-    let data = std::fs::read(&rec).unwrap();
+    let data = std::fs::read(rec).unwrap();
     let mut converted = 0;
-    for (n, fraction) in [0.02, 0.1, 0.25, 0.4, 0.5, 0.63, 0.77, 0.9, 0.97, 0.999]
-        .into_iter()
-        .enumerate()
-    {
+    for (n, &fraction) in fractions.iter().enumerate() {
         let len = (data.len() as f64 * fraction) as usize;
-        let p = cut(tmp.path(), &format!("cut_{n}.mcap"), &data, len);
+        let name = format!("cut_{n}.{ext}");
+        let p = cut(tmp.path(), &name, &data, len);
         let out = tmp.path().join(format!("ds_{n}"));
         let (ok, summary, stderr) = convert(&p, &out, &[]);
         assert!(!stderr.contains("panicked"), "{stderr}");
         if !ok {
             // too little left for an episode: a clear error and nothing written
             assert!(fraction < 0.3, "cut at {fraction}: {stderr}");
-            assert!(stderr.contains(&format!("cut_{n}.mcap")), "{stderr}");
+            assert!(stderr.contains(&name), "{stderr}");
             assert!(!out.join("dataset.json").exists());
             continue;
         }
         converted += 1;
         let t = &summary["summary"]["truncated"][0];
-        assert!(
-            t["path"]
-                .as_str()
-                .unwrap()
-                .ends_with(&format!("cut_{n}.mcap")),
-            "{summary}"
-        );
+        assert!(t["path"].as_str().unwrap().ends_with(&name), "{summary}");
         let steps = steps_of(&out);
         let steps = steps.as_array().unwrap();
         assert_eq!(t["steps"], steps.len());
         assert!(steps.len() >= 2 && steps.len() < reference.len());
+        // frames left out at the cut are counted as read
+        let s = &summary["summary"];
+        assert_eq!(
+            s["frames_read"].as_u64().unwrap(),
+            steps.len() as u64
+                + s["frames_dropped"].as_u64().unwrap()
+                + s["noops_removed"].as_u64().unwrap()
+                + t["frames_trimmed"].as_u64().unwrap(),
+            "{summary}"
+        );
         for (i, (a, b)) in steps.iter().zip(reference).enumerate() {
             assert_eq!(a["t"], b["t"], "cut at {fraction}, step {i}");
             assert_eq!(a["s"], b["s"], "cut at {fraction}, step {i}");
@@ -484,45 +484,271 @@ fn a_truncated_recording_converts_to_the_first_steps_of_the_whole_one() {
         let refused = tmp.path().join(format!("refused_{n}"));
         let (ok, _, stderr) = convert(&p, &refused, &["--no-salvage"]);
         assert!(!ok);
-        assert!(stderr.contains("corrupt or truncated MCAP"), "{stderr}");
+        assert!(stderr.contains(refusal), "{stderr}");
         assert!(!refused.join("dataset.json").exists());
     }
+    converted
+}
+
+const CUTS: [f64; 10] = [0.02, 0.1, 0.25, 0.4, 0.5, 0.63, 0.77, 0.9, 0.97, 0.999];
+
+#[test]
+fn a_truncated_recording_converts_to_the_first_steps_of_the_whole_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = rig(
+        tmp.path(),
+        "whole.mcap",
+        "mcap",
+        &["--seconds", "4", "--chunk-kb", "32"],
+    );
+    let converted = check_salvaged_conversions(&rec, &CUTS, "corrupt or truncated MCAP");
     assert!(converted >= 7, "{converted}");
 }
 
 #[test]
-fn truncated_ros1_bags_are_refused_cleanly_for_now() {
-    // rosbags needs a ROS 1 bag's index (written last): a bag cut anywhere is an error naming
-    // the file, with nothing written (salvaging them is not implemented)
+fn a_truncated_ros1_bag_converts_to_the_first_steps_of_the_whole_one() {
     let tmp = tempfile::tempdir().unwrap();
-    let bag = rig(tmp.path(), "rig.bag", "ros1", &["--seconds", "2"]);
-    let data = std::fs::read(&bag).unwrap();
-    for fraction in [0.05, 0.5, 0.95, 0.999] {
-        let p = cut(
+    for compression in ["", "lz4", "bz2"] {
+        let mut args = vec!["--seconds", "4", "--chunk-kb", "24"];
+        if !compression.is_empty() {
+            args.extend(["--bag-compression", compression]);
+        }
+        let rec = rig(
             tmp.path(),
-            "cut.bag",
-            &data,
-            (data.len() as f64 * fraction) as usize,
+            &format!("whole{compression}.bag"),
+            "ros1",
+            &args,
         );
-        let out = tmp.path().join("ds");
-        let (ok, _, stderr) = convert(&p, &out, &[]);
-        assert!(!ok, "cut at {fraction}");
-        assert!(!stderr.contains("panicked"), "{stderr}");
-        assert!(stderr.contains("cut.bag"), "{stderr}");
-        assert!(!out.exists());
+        // every cut of the uncompressed bag; fewer of the compressed ones (the same code path
+        // but for the decompression of the cut chunk)
+        let cuts: &[f64] = if compression.is_empty() {
+            &CUTS
+        } else {
+            &[0.02, 0.4, 0.77, 0.999]
+        };
+        let converted = check_salvaged_conversions(&rec, cuts, "truncated ROS 1 bag: ");
+        assert!(converted + 3 >= cuts.len(), "{compression}: {converted}");
+    }
+}
+
+/// Per topic, the messages of a salvaged read of a bag (in the reader's order, every topic it
+/// decodes) and the topics' counts; where the read found the bag to end.
+type BagRead = (
+    Vec<tracekit_convert::messages::TimedMessage>,
+    Vec<(String, u64)>,
+    Option<tracekit_convert::messages::Truncation>,
+);
+
+fn read_bag(path: &Path, salvage: bool) -> tracekit_convert::error::Result<BagRead> {
+    use tracekit_convert::messages::Recording;
+    let mut bag = tracekit_convert::rosbag::BagRecording::open_with(path, salvage)?;
+    let topics = bag.topics()?;
+    let decodable: Vec<String> = topics
+        .iter()
+        .filter(|t| t.kind().is_some())
+        .map(|t| t.topic.clone())
+        .collect();
+    let skipped: Vec<String> = bag.skipped().into_iter().map(|s| s.topic).collect();
+    let wanted: Vec<String> = decodable
+        .into_iter()
+        .filter(|t| !skipped.contains(t))
+        .collect();
+    let messages = bag.messages(&wanted)?.collect::<Result<Vec<_>, _>>()?;
+    let counts = topics
+        .iter()
+        .map(|t| (t.topic.clone(), t.message_count))
+        .collect();
+    Ok((messages, counts, bag.truncation()))
+}
+
+#[test]
+fn ros1_bags_cut_anywhere_yield_the_whole_messages_before_the_cut() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut files = vec![
+        rig(
+            tmp.path(),
+            "plain.bag",
+            "ros1",
+            &["--seconds", "2", "--chunk-kb", "16"],
+        ),
+        rig(
+            tmp.path(),
+            "lz4.bag",
+            "ros1",
+            &[
+                "--seconds",
+                "2",
+                "--chunk-kb",
+                "16",
+                "--bag-compression",
+                "lz4",
+            ],
+        ),
+    ];
+    let shared = common::shared_data().join("ros1");
+    for name in [
+        "rosbagjs_turtlesim_example.bag",
+        "rosbagjs_turtlesim_example-bz2.bag",
+        "rosbagjs_turtlesim_example-lz4.bag",
+        "pr2_joint_states_indexed.bag",
+        "lerobot_realsense_test_rs.bag",
+        "embag_test_2.bag",
+    ] {
+        files.push(shared.join(name));
+    }
+    for file in files {
+        let data = std::fs::read(&file).unwrap();
+        let (whole, whole_counts, none) = read_bag(&file, true).unwrap();
+        assert!(none.is_none(), "{}", file.display());
+        let total: u64 = whole_counts.iter().map(|c| c.1).sum();
+        let mut last = 0;
+        let step = (data.len() / 40).max(1);
+        for len in (13..data.len()).step_by(step).chain([data.len() - 1]) {
+            let p = cut(tmp.path(), "cut.bag", &data, len);
+            // without salvaging, an error naming the file
+            let refused = tracekit_convert::rosbag::BagRecording::open(&p)
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(
+                refused.contains("cut.bag") && refused.contains("truncated"),
+                "{refused}"
+            );
+            match read_bag(&p, true) {
+                Ok((got, counts, truncation)) => {
+                    let t = truncation.expect("a cut bag is reported truncated");
+                    // only whole messages of the file, as it has them
+                    for m in &got {
+                        assert!(
+                            whole.contains(m),
+                            "cut at {len}: {} at {}",
+                            m.topic,
+                            m.log_time_ns
+                        );
+                    }
+                    let n: u64 = counts.iter().map(|c| c.1).sum();
+                    assert!(n > 0 && n <= total, "cut at {len}");
+                    for (topic, c) in &counts {
+                        let w = whole_counts.iter().find(|w| &w.0 == topic).unwrap().1;
+                        assert!(*c <= w, "cut at {len}: {topic}");
+                    }
+                    assert!(n >= last, "cut at {len}: fewer messages than a shorter cut");
+                    last = n;
+                    if let Some(newest) = got.iter().map(|m| m.log_time_ns).max() {
+                        assert!(t.last_message_ns >= newest);
+                    }
+                }
+                // nothing whole before the cut: an error naming the file
+                Err(e) => {
+                    assert_eq!(last, 0, "cut at {len}: {e}");
+                    assert!(e.to_string().contains("cut.bag"), "{e}");
+                }
+            }
+        }
+        assert!(last > total / 2, "{}: {last} of {total}", file.display());
     }
 }
 
 #[test]
-fn a_sqlite3_bag_with_an_unread_write_ahead_log_is_named_in_a_warning() {
+fn a_sqlite3_bag_with_an_unread_write_ahead_log_converts_every_message() {
     let tmp = tempfile::tempdir().unwrap();
-    let bag = rig(tmp.path(), "bag", "ros2-sqlite3", &["--seconds", "1"]);
-    std::fs::write(bag.join("bag.db3-wal"), [1u8; 64]).unwrap();
-    let (ok, summary, stderr) = convert(&bag, &tmp.path().join("ds"), &[]);
+    let args = ["--seconds", "4"];
+    let whole = rig(tmp.path(), "whole", "ros2-sqlite3", &args);
+    let killed = rig(
+        tmp.path(),
+        "killed",
+        "ros2-sqlite3",
+        &["--seconds", "4", "--killed-at", "0.5"],
+    );
+    let wal = killed.join("killed.db3-wal");
+    assert!(std::fs::metadata(&wal).unwrap().len() > 0);
+    let before = std::fs::read(killed.join("killed.db3")).unwrap();
+    // the reader sees every message, the log's too
+    let (all, _, none) = read_bag(&whole, false).unwrap();
+    assert!(none.is_none());
+    let (got, _, t) = read_bag(&killed, true).unwrap();
+    assert_eq!(got.len(), all.len());
+    assert_eq!(got, all);
+    let t = t.expect("a bag with a write-ahead log is reported");
+    assert_eq!(
+        t.last_message_ns,
+        all.iter().map(|m| m.log_time_ns).max().unwrap()
+    );
+    assert!(t.reason.contains("killed.db3-wal"), "{}", t.reason);
+    // converted: the whole bag's first steps, reported as truncated at its last message
+    let (ok, _, stderr) = convert(&whole, &tmp.path().join("ds_whole"), &[]);
     assert!(ok, "{stderr}");
-    assert_eq!(summary["summary"]["steps_written"], 31);
+    let reference = steps_of(&tmp.path().join("ds_whole"));
+    let out = tmp.path().join("ds");
+    let (ok, summary, stderr) = convert(&killed, &out, &[]);
+    assert!(ok, "{stderr}");
+    let truncated = &summary["summary"]["truncated"][0];
     assert!(
-        stderr.contains("un-checkpointed write-ahead log") && stderr.contains("bag.db3-wal"),
+        truncated["reason"]
+            .as_str()
+            .unwrap()
+            .contains("write-ahead log"),
+        "{summary}"
+    );
+    let steps = steps_of(&out);
+    let (steps, reference) = (steps.as_array().unwrap(), reference.as_array().unwrap());
+    assert!(
+        steps.len() + 4 >= reference.len() && steps.len() < reference.len(),
+        "{}",
+        steps.len()
+    );
+    for (i, (a, b)) in steps.iter().zip(reference).enumerate() {
+        assert_eq!(
+            (&a["t"], &a["s"], &a["img"]),
+            (&b["t"], &b["s"], &b["img"]),
+            "step {i}"
+        );
+    }
+    // the user's files are not touched
+    assert_eq!(std::fs::read(killed.join("killed.db3")).unwrap(), before);
+    assert!(std::fs::metadata(&wal).unwrap().len() > 0);
+    // --no-salvage refuses it
+    let (ok, _, stderr) = convert(&killed, &tmp.path().join("refused"), &["--no-salvage"]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("un-checkpointed write-ahead log killed.db3-wal"),
         "{stderr}"
     );
+    assert!(!tmp.path().join("refused").join("dataset.json").exists());
+}
+
+#[test]
+fn inspect_reads_a_truncated_recording_up_to_its_cut() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (name, format) in [("rig.mcap", "mcap"), ("rig.bag", "ros1")] {
+        let rec = rig(
+            tmp.path(),
+            name,
+            format,
+            &["--seconds", "2", "--chunk-kb", "16"],
+        );
+        let data = std::fs::read(&rec).unwrap();
+        let p = cut(
+            tmp.path(),
+            &format!("cut_{name}"),
+            &data,
+            data.len() * 2 / 3,
+        );
+        let o = common::tracekit()
+            .arg("inspect")
+            .arg(&p)
+            .arg("--json")
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let summary: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert!(
+            summary["truncated"]
+                .as_str()
+                .unwrap()
+                .starts_with("truncated at "),
+            "{summary}"
+        );
+        assert!(summary["suggested_profile"].is_string(), "{summary}");
+    }
 }

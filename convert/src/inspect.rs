@@ -32,6 +32,9 @@ pub struct RecordingSummary {
     pub suggested_profile: Option<String>,
     /// Why no profile could be suggested.
     pub suggestion_problem: Option<String>,
+    /// Where a truncated recording ends, when it was read salvaging
+    /// ([`Recording::set_salvage`]): `truncated at S s (last whole message at N ns: REASON)`.
+    pub truncated: Option<String>,
 }
 
 /// One topic in a [`RecordingSummary`].
@@ -230,6 +233,7 @@ pub fn inspect(recording: &mut dyn Recording) -> Result<RecordingSummary> {
     let path = recording.path().to_path_buf();
     let size_bytes = dir_or_file_size(&path);
     let topics = recording.topics()?;
+    let truncation = recording.truncation();
     let suggestion = suggest_profile(&topics, |t| first_joint_names(recording, t));
     let roles = |topic: &str| -> Option<String> {
         let p = suggestion.as_ref().ok()?;
@@ -264,6 +268,14 @@ pub fn inspect(recording: &mut dyn Recording) -> Result<RecordingSummary> {
         },
         suggested_profile: suggestion.as_ref().ok().map(Profile::to_toml),
         suggestion_problem: suggestion.err(),
+        truncated: truncation.map(|t| {
+            format!(
+                "truncated at {:.3} s (last whole message at {} ns: {})",
+                (t.last_message_ns - start.unwrap_or(t.last_message_ns)) as f64 * 1e-9,
+                t.last_message_ns,
+                t.reason
+            )
+        }),
         topics: summary_topics,
     })
 }

@@ -66,6 +66,21 @@ pub trait Reader: Send + Sync {
     /// Open `path`. `profile` is the user's profile, if one was given (per-step readers may use
     /// its task settings).
     fn open(&self, path: &Path, profile: Option<&Profile>) -> Result<Source>;
+    /// [`Reader::open`] for a conversion that salvages truncated recordings (`salvage`) or
+    /// refuses them. By default the recording is told with [`Recording::set_salvage`]; readers
+    /// that must know when opening (a ROS 1 bag without index does not open) override this.
+    fn open_salvaging(
+        &self,
+        path: &Path,
+        profile: Option<&Profile>,
+        salvage: bool,
+    ) -> Result<Source> {
+        let mut source = self.open(path, profile)?;
+        if let Source::Recording(recording) = &mut source {
+            recording.set_salvage(salvage);
+        }
+        Ok(source)
+    }
 }
 
 /// MCAP files (`.mcap`) and ROS 2 bag folders with MCAP storage.
@@ -274,6 +289,9 @@ pub struct TruncatedInput {
     pub reason: String,
     /// Steps written from it.
     pub steps: usize,
+    /// Third-view frames read but left out because they lie too close to the cut for all
+    /// their inputs to have been written (counted in `frames_read`, not in `frames_dropped`).
+    pub frames_trimmed: usize,
 }
 
 /// What [`convert`] did.
@@ -521,16 +539,16 @@ fn prepare(
         input_bytes: crate::inspect::dir_or_file_size(path),
         ..InputStats::default()
     };
-    let prepared = match reader.open(path, options.profile.as_ref())? {
+    let prepared = match reader.open_salvaging(path, options.profile.as_ref(), options.salvage)? {
         Source::Recording(mut recording) => {
-            recording.set_salvage(options.salvage);
             let Assembled {
                 raw,
                 keys,
                 topics,
                 truncation,
+                trimmed,
             } = assemble(recording.as_mut(), source, options)?;
-            stats.frames_read = raw.frames.len() + raw.dropped_frames;
+            stats.frames_read = raw.frames.len() + raw.dropped_frames + trimmed;
             stats.frames_dropped = raw.dropped_frames;
             match finish_episode(raw, options, &mut stats)? {
                 Some(built) => {
@@ -1271,6 +1289,7 @@ fn assemble(
             at_secs: (t.last_message_ns - start) as f64 * 1e-9,
             reason: t.reason,
             steps: 0,
+            frames_trimmed: assembled.trimmed,
         });
     }
     Ok(assembled)
@@ -1295,6 +1314,8 @@ struct Assembled {
     topics: Vec<String>,
     /// Where the recording ends early, when it was salvaged.
     truncation: Option<TruncatedInput>,
+    /// Third-view frames left out at the cut of a truncated recording.
+    trimmed: usize,
 }
 
 fn build_raw(
@@ -1356,6 +1377,7 @@ fn build_raw(
         }
         s.gripper.dedup_by(|b, a| a.0 == b.0);
     }
+    let mut trimmed = 0;
     if let Some(t) = truncation {
         // A step is kept only when everything it is built from was written before the cut: the
         // other cameras' frames up to one tolerance after it, the pose and gripper samples
@@ -1370,7 +1392,9 @@ fn build_raw(
             .unwrap_or(0);
         let margin = (widest as f64 * profile.alignment.tolerance_periods) as i64 + 2 * period;
         let cut = t.last_message_ns.saturating_sub(margin);
+        let read = s.frames[reference].len();
         s.frames[reference].retain(|f| f.0 <= cut);
+        trimmed = read - s.frames[reference].len();
     }
     let times: Vec<Vec<i64>> = s
         .frames
@@ -1569,6 +1593,7 @@ fn build_raw(
         keys,
         topics: profile.cameras.iter().map(|c| c.topic.clone()).collect(),
         truncation: None,
+        trimmed,
     })
 }
 

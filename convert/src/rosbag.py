@@ -1,6 +1,6 @@
 """The Python side of tracekit's ROS bag reader and writer (embedded through pyo3).
 
-Rust calls `open_bag(path)` and then `Bag.topics()` / `Bag.next_batch(n)`. Every decoded message
+Rust calls `open_bag(path, salvage)` and then `Bag.topics()` / `Bag.next_batch(n)`. Every decoded message
 crosses as a flat tuple of Python scalars, lists and `bytes` (image payloads and numeric arrays via
 `.tobytes()`: no per-pixel Python work, no alignment requirements on the Rust side).
 
@@ -26,7 +26,10 @@ own definitions) are deserialised here with the definition that works.
 from __future__ import annotations
 
 import os
+import shutil
+import struct
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -141,28 +144,84 @@ class Decoder:
         return self.ts.deserialize_cdr(raw, self.typename)
 
 
+class TruncatedBag(Exception):
+    """A bag whose recorder was killed mid-write, opened without salvaging."""
+
+
 class Bag:
-    def __init__(self, path: str):
+    def __init__(self, path: str, salvage: bool = False):
         self.path = Path(path)
         p = self.path
         if p.is_file() and p.suffix == '.bag':
-            from rosbags.rosbag1 import Reader
             self.ros1 = True
         elif p.is_dir() or p.suffix in ('.db3', '.mcap'):
-            from rosbags.rosbag2 import Reader
             self.ros1 = False
         else:
             raise ValueError(f'not a ROS bag (expected a .bag file, a rosbag2 folder with metadata.yaml, or a .db3/.mcap file)')
-        self.reader = Reader(p)
-        self.reader.open()
+        # (file, last whole message's log time in ns, what was found) of a salvaged bag
+        self.truncation = None
+        self.tmp = None  # the private folder of a salvaged copy
+        try:
+            self.reader = self._open_ros1(p, salvage) if self.ros1 else self._open_ros2(p, salvage)
+        except BaseException:
+            self._remove_copy()
+            raise
         self.base = _ros1_store() if self.ros1 else get_typestore(Stores.LATEST)
         self.decoders = {}  # connection id -> Decoder | str (reason it cannot decode)
         self.iterator = None
         self.decoded = 0
         self.failed = {}  # topic -> (count, first error)
 
+    def _open_ros1(self, p, salvage):
+        from rosbags.rosbag1 import Reader, ReaderError
+        reader = Reader(p)
+        try:
+            reader.open()
+            return reader
+        except ReaderError:
+            why = ros1_truncation(p)
+            if why is None:
+                raise
+        if not salvage:
+            raise TruncatedBag(f'truncated ROS 1 bag: {why}')
+        self.tmp = tempfile.mkdtemp(prefix='tracekit-salvage-')
+        copy = Path(self.tmp) / p.name
+        messages, last_ns, reason = salvage_ros1(p, copy)
+        if not messages:
+            raise TruncatedBag(f'truncated ROS 1 bag with no whole message: {reason}')
+        reader = Reader(copy)
+        reader.open()
+        self.truncation = (str(p), last_ns, reason)
+        return reader
+
+    def _open_ros2(self, p, salvage):
+        from rosbags.rosbag2 import Reader
+        wals = wal_files(p) if (p.is_dir() or p.suffix == '.db3') else []
+        if wals and not salvage:
+            names = ', '.join(w.name for w in wals)
+            raise TruncatedBag(f'sqlite3 bag with an un-checkpointed write-ahead log {names} '
+                               '(a recorder killed mid-write?)')
+        if wals:
+            self.tmp = tempfile.mkdtemp(prefix='tracekit-salvage-')
+            copy, _, last_ns, reason = salvage_sqlite3(p, self.tmp)
+            db = wals[0].with_name(wals[0].name[:-len('-wal')])
+            if last_ns is not None:
+                self.truncation = (str(db), last_ns, reason)
+            p = Path(copy)
+        reader = Reader(p)
+        reader.open()
+        return reader
+
+    def _remove_copy(self):
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            self.tmp = None
+
     def close(self):
-        self.reader.close()
+        try:
+            self.reader.close()
+        finally:
+            self._remove_copy()
 
     def _store_from_bag(self, conn, typename):
         data = conn.msgdef.data if conn.msgdef else ''
@@ -330,8 +389,327 @@ class Bag:
         return (self.decoded, [(t, c, e) for t, (c, e) in self.failed.items()], list(trailing.items()))
 
 
-def open_bag(path: str) -> Bag:
-    return Bag(path)
+def open_bag(path: str, salvage: bool = False) -> Bag:
+    return Bag(path, salvage)
+
+
+# --- salvaging bags whose recorder was killed mid-write ----------------------------------------
+#
+# A ROS 1 bag is written as: magic, a bag header (index_pos = 0 until the bag is closed), chunks
+# (each followed by its index data records), then at close the connection and chunk info records
+# and the real index_pos. A killed recorder leaves no index (and often half a chunk), which
+# rosbags refuses. `salvage_ros1` copies every whole message into a new, indexed bag: whole
+# chunks byte for byte, the whole records at the start of a cut chunk as an uncompressed chunk
+# (same offsets), and a rebuilt index. A sqlite3 bag keeps its newest transactions in
+# `NAME.db3-wal` until they are checkpointed; rosbags opens the database immutable and would not
+# see them, so `salvage_sqlite3` copies the storage and applies the log to the copy.
+
+_U32 = struct.Struct('<I')
+_U64 = struct.Struct('<Q')
+_MAGIC = b'#ROSBAG V2.0\n'
+# No real record header is this long; a longer one is garbage past the last write.
+_MAX_HEADER = 1 << 24
+
+
+class Cut(Exception):
+    """The file ends (or turns to garbage) inside the record at `pos`."""
+
+    def __init__(self, pos: int, what: str, fields=None, data=None):
+        super().__init__(f'the file ends inside {what} starting at byte {pos}')
+        self.pos, self.fields, self.data = pos, fields, data
+
+
+def _fields(buf) -> dict:
+    out = {}
+    i, n = 0, len(buf)
+    while i < n:
+        if i + 4 > n:
+            raise ValueError('a header field is cut')
+        (flen,) = _U32.unpack_from(buf, i)
+        i += 4
+        if i + flen > n:
+            raise ValueError('a header field runs past its header')
+        field = bytes(buf[i:i + flen])
+        i += flen
+        eq = field.find(b'=')
+        if eq < 0:
+            raise ValueError('a header field has no "="')
+        out[field[:eq].decode('latin-1')] = field[eq + 1:]
+    return out
+
+
+def _read_record(f):
+    """(fields, header bytes, data) of the record at the file's position; None at the end of the
+    file; `Cut` when the record is not whole (with what was read of a chunk's data)."""
+    pos = f.tell()
+    head = f.read(4)
+    if not head:
+        return None
+    if len(head) < 4:
+        raise Cut(pos, 'a record')
+    (hlen,) = _U32.unpack(head)
+    if hlen > _MAX_HEADER:
+        raise Cut(pos, 'a record')
+    header = f.read(hlen)
+    if len(header) < hlen:
+        raise Cut(pos, 'a record')
+    try:
+        fields = _fields(header)
+    except ValueError:
+        raise Cut(pos, 'a record') from None
+    what = 'a chunk' if fields.get('op') == b'\x05' else 'a record'
+    size = f.read(4)
+    if len(size) < 4:
+        raise Cut(pos, what, fields, b'')
+    (dlen,) = _U32.unpack(size)
+    data = f.read(dlen)
+    if len(data) < dlen:
+        raise Cut(pos, what, fields, data)
+    return fields, header, data
+
+
+def _record(fields: list, data: bytes) -> bytes:
+    header = b''.join(_U32.pack(len(k) + 1 + len(v)) + k.encode() + b'=' + v for k, v in fields)
+    return _U32.pack(len(header)) + header + _U32.pack(len(data)) + data
+
+
+def _bag_header(index_pos: int, conn_count: int, chunk_count: int) -> bytes:
+    fields = [('index_pos', _U64.pack(index_pos)), ('conn_count', _U32.pack(conn_count)),
+              ('chunk_count', _U32.pack(chunk_count)), ('op', b'\x03')]
+    head = len(_record(fields, b''))
+    return _record(fields, b' ' * (4096 - head))  # padded to 4096 bytes, as rosbag does
+
+
+def _time(ns: int) -> bytes:
+    return struct.pack('<II', ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def _decompress(compression: str, data: bytes, whole: bool):
+    """(the decompressed bytes, or the start of them for a cut chunk; whether that is all)."""
+    if compression == 'none':
+        return data, whole
+    if compression == 'bz2':
+        import bz2
+        d = bz2.BZ2Decompressor()
+    elif compression == 'lz4':
+        import lz4.frame
+        d = lz4.frame.LZ4FrameDecompressor()
+    else:
+        raise ValueError(f'chunk compression {compression!r} is not supported')
+    try:
+        return d.decompress(data), d.eof
+    except Exception:  # noqa: BLE001 - a broken stream: nothing of it is trusted
+        return b'', False
+
+
+def _chunk_messages(raw, conns):
+    """Whole records of a chunk's (start of) data: messages [(conn, time_ns, offset)], and where
+    the last whole record ends. Connection records are remembered in `conns`."""
+    out = []
+    i, n = 0, len(raw)
+    while i + 4 <= n:
+        (hlen,) = _U32.unpack_from(raw, i)
+        if i + 8 + hlen > n:
+            break
+        try:
+            fields = _fields(raw[i + 4:i + 4 + hlen])
+        except ValueError:
+            break
+        (dlen,) = _U32.unpack_from(raw, i + 4 + hlen)
+        end = i + 8 + hlen + dlen
+        if end > n:
+            break
+        op = fields.get('op')
+        if op == b'\x07' and len(fields.get('conn', b'')) == 4:
+            conns.setdefault(_U32.unpack(fields['conn'])[0], bytes(raw[i:end]))
+        elif op == b'\x02' and len(fields.get('conn', b'')) == 4 and len(fields.get('time', b'')) == 8:
+            conn = _U32.unpack(fields['conn'])[0]
+            if conn not in conns:
+                break  # a message before its connection: not a bag rosbags could read
+            sec, nsec = struct.unpack('<II', fields['time'])
+            out.append((conn, sec * 1_000_000_000 + nsec, i))
+        i = end
+    return out, i
+
+
+def ros1_truncation(path):
+    """Why the ROS 1 bag at `path` looks cut short (no or an incomplete index), or None."""
+    path = Path(path)
+    size = path.stat().st_size
+    with path.open('rb') as f:
+        if f.readline() != _MAGIC:
+            return None
+        try:
+            rec = _read_record(f)
+        except Cut:
+            return 'the file ends inside its bag header'
+        if rec is None or rec[0].get('op') != b'\x03':
+            return None if rec else 'the file ends after its magic'
+        fields = rec[0]
+        try:
+            (index_pos,) = _U64.unpack(fields['index_pos'])
+            (conns,) = _U32.unpack(fields['conn_count'])
+            (chunks,) = _U32.unpack(fields['chunk_count'])
+        except (KeyError, struct.error):
+            return None
+        if index_pos == 0:
+            return 'no index (the recorder did not close the bag)'
+        if index_pos > size:
+            return f'no index (it would start at byte {index_pos}, the file ends at byte {size})'
+        f.seek(index_pos)
+        for _ in range(conns + chunks):
+            try:
+                if _read_record(f) is None:
+                    return f'the index at byte {index_pos} is incomplete (the file ends at byte {size})'
+            except Cut as cut:
+                return f'the index at byte {index_pos} is incomplete ({cut})'
+    return None
+
+
+def salvage_ros1(src, dst):
+    """Write the whole messages of the cut ROS 1 bag `src` as a new indexed bag `dst`.
+
+    Returns (messages, last log time in ns or None, what was found where the bag ends)."""
+    src, dst = Path(src), Path(dst)
+    conns = {}  # id -> connection record, as the bag has it
+    infos = []  # (chunk position, start, end, {conn: count})
+    messages, last_ns = 0, None
+    with src.open('rb') as f, dst.open('wb') as out:
+        if f.readline() != _MAGIC:
+            raise ValueError('not a ROS 1 bag (version 2.0)')
+        out.write(_MAGIC)
+        out.write(_bag_header(0, 0, 0))
+        index_pos = 0
+        try:
+            rec = _read_record(f)
+            if rec is not None and len(rec[0].get('index_pos', b'')) == 8:
+                (index_pos,) = _U64.unpack(rec[0]['index_pos'])
+        except Cut:
+            rec = None
+        reason = 'no index (the recorder did not close the bag)'
+        while rec is not None:
+            if index_pos and f.tell() >= index_pos:
+                reason = f'the index at byte {index_pos} is incomplete'
+                break
+            try:
+                rec, cut = _read_record(f), None
+            except Cut as c:
+                rec, cut = None, c
+            if rec is not None:
+                fields, header, data = rec
+            elif cut is None or cut.fields is None:
+                if cut is not None:
+                    reason = f'no index, and {cut}'
+                break
+            else:
+                reason = f'no index, and {cut}'
+                fields, header, data = cut.fields, None, cut.data
+            op = fields.get('op')
+            if op == b'\x07' and len(fields.get('conn', b'')) == 4 and rec:
+                conns.setdefault(_U32.unpack(fields['conn'])[0],
+                                 _U32.pack(len(header)) + header + _U32.pack(len(data)) + data)
+            if op != b'\x05' or data is None:
+                if cut is not None:
+                    break
+                continue
+            compression = fields.get('compression', b'').decode('latin-1')
+            raw, whole = _decompress(compression, data, rec is not None)
+            found, end = _chunk_messages(raw, conns)
+            if not found:
+                if cut is not None:
+                    break
+                continue
+            pos = out.tell()
+            if rec is not None and whole and end == len(raw):
+                out.write(_U32.pack(len(header)) + header + _U32.pack(len(data)) + data)
+            else:
+                out.write(_record([('compression', b'none'), ('size', _U32.pack(end)),
+                                   ('op', b'\x05')], bytes(raw[:end])))
+            per_conn = {}
+            for conn, t, offset in found:
+                per_conn.setdefault(conn, []).append((t, offset))
+            for conn, items in per_conn.items():
+                out.write(_record(
+                    [('ver', _U32.pack(1)), ('conn', _U32.pack(conn)), ('count', _U32.pack(len(items))),
+                     ('op', b'\x04')],
+                    b''.join(_time(t) + _U32.pack(o) for t, o in items)))
+            times = [t for _, t, _ in found]
+            infos.append((pos, min(times), max(times), {c: len(v) for c, v in per_conn.items()}))
+            messages += len(found)
+            last_ns = max(times) if last_ns is None else max(last_ns, max(times))
+            if cut is not None:
+                break
+        index = out.tell()
+        for record in conns.values():
+            out.write(record)
+        for pos, start, end, counts in infos:
+            out.write(_record(
+                [('ver', _U32.pack(1)), ('chunk_pos', _U64.pack(pos)), ('start_time', _time(start)),
+                 ('end_time', _time(end)), ('count', _U32.pack(len(counts))), ('op', b'\x06')],
+                b''.join(_U32.pack(c) + _U32.pack(n) for c, n in counts.items())))
+        out.seek(len(_MAGIC))
+        out.write(_bag_header(index, len(conns), len(infos)))
+    return messages, last_ns, reason
+
+
+def wal_files(path):
+    """Non-empty `NAME.db3-wal` files beside the sqlite3 storage of a bag (a folder or a .db3)."""
+    path = Path(path)
+    dbs = sorted(path.glob('*.db3')) if path.is_dir() else [path]
+    return [w for w in (db.with_name(db.name + '-wal') for db in dbs)
+            if w.is_file() and w.stat().st_size > 0]
+
+
+def _count_and_last(db: Path, immutable: bool):
+    import sqlite3
+    uri = f'file:{db}?immutable=1' if immutable else f'file:{db}'
+    con = sqlite3.connect(uri, uri=True)
+    try:
+        count, last = con.execute('SELECT count(*), max(timestamp) FROM messages').fetchone()
+    finally:
+        con.close()
+    return int(count), (None if last is None else int(last))
+
+
+def salvage_sqlite3(path, tmp):
+    """Copy the sqlite3 bag at `path` (a folder or a .db3) into the folder `tmp` and apply each
+    write-ahead log to the copy, so that rosbags (which opens the storage immutable) reads every
+    committed message. Returns (the copy's path, messages only in the logs, last log time in ns
+    or None, what was found)."""
+    import shutil
+    import sqlite3
+    path, tmp = Path(path), Path(tmp)
+    wals = wal_files(path)
+    if path.is_dir():
+        copy = tmp / path.name
+        copy.mkdir()
+        files = [p for p in path.iterdir() if p.is_file() and not p.name.endswith('-shm')]
+    else:
+        copy = tmp / path.name
+        files = [path] + wals
+    for p in files:
+        shutil.copyfile(p, (copy if path.is_dir() else tmp) / p.name)
+    recovered, last_ns = 0, None
+    for wal in wals:
+        db = wal.with_name(wal.name[:-len('-wal')])
+        before, _ = _count_and_last(db, immutable=True)
+        target = (copy / db.name) if path.is_dir() else copy
+        con = sqlite3.connect(target)
+        try:
+            con.execute('PRAGMA wal_checkpoint(TRUNCATE)')
+        finally:
+            con.close()
+        after, _ = _count_and_last(target, immutable=True)
+        recovered += max(after - before, 0)
+    dbs = sorted(copy.glob('*.db3')) if path.is_dir() else [copy]
+    for db in dbs:
+        _, last = _count_and_last(db, immutable=True)
+        if last is not None:
+            last_ns = last if last_ns is None else max(last_ns, last)
+    names = ', '.join(w.name for w in wals)
+    reason = (f'un-checkpointed write-ahead log {names} (a recorder killed mid-write?): '
+              f'{recovered} message(s) only in the log, applied to a private copy')
+    return str(copy), recovered, last_ns, reason
 
 
 # --- writing ROS 1 bags -----------------------------------------------------------------------

@@ -51,7 +51,7 @@ use crate::error::{Error, Result};
 use crate::messages::{
     CameraInfo, CompressedImage, Header, Image, JointState, Message, MessageIter, MessageKind,
     PoseStamped, RawPose, Recording, StdString, TfMessage, TimedMessage, TopicInfo,
-    TransformStamped,
+    TransformStamped, Truncation,
 };
 use crate::pipeline::{Reader, Source};
 use crate::profile::Profile;
@@ -118,33 +118,19 @@ impl BagKind {
     }
 }
 
-/// Non-empty `NAME.db3-wal` files beside the sqlite3 storage of a bag (a folder or a `.db3`).
-fn unread_wal_files(path: &Path) -> Vec<PathBuf> {
-    let dbs: Vec<PathBuf> = if path.is_dir() {
-        std::fs::read_dir(path)
-            .map(|d| {
-                d.filter_map(|e| e.ok().map(|e| e.path()))
-                    .filter(|p| p.extension().is_some_and(|e| e == "db3"))
-                    .collect()
-            })
-            .unwrap_or_default()
-    } else {
-        vec![path.to_path_buf()]
-    };
-    dbs.into_iter()
-        .map(|db| PathBuf::from(format!("{}-wal", db.display())))
-        .filter(|wal| std::fs::metadata(wal).is_ok_and(|m| m.len() > 0))
-        .collect()
-}
-
 /// Whether [`open_recording`] reads `path` (a `.bag`, a `.db3`, or a folder with `metadata.yaml`).
 pub fn is_ros_bag(path: &Path) -> bool {
     BagKind::detect(path).is_some()
 }
 
-/// Open a ROS bag as a [`Recording`] (see the module docs).
+/// Open a ROS bag as a [`Recording`] (see the module docs); a truncated bag is an error.
 pub fn open_recording(path: &Path) -> Result<Box<dyn Recording>> {
-    Ok(Box::new(BagRecording::open(path)?))
+    open_recording_with(path, false)
+}
+
+/// [`open_recording`], salvaging a truncated bag when `salvage` (see [`BagRecording::open_with`]).
+pub fn open_recording_with(path: &Path, salvage: bool) -> Result<Box<dyn Recording>> {
+    Ok(Box::new(BagRecording::open_with(path, salvage)?))
 }
 
 /// The pipeline's ROS bag reader: `.bag` files, `.db3` files and rosbag2 folders.
@@ -165,6 +151,15 @@ impl Reader for RosbagReader {
 
     fn open(&self, path: &Path, _profile: Option<&Profile>) -> Result<Source> {
         Ok(Source::Recording(open_recording(path)?))
+    }
+
+    fn open_salvaging(
+        &self,
+        path: &Path,
+        _profile: Option<&Profile>,
+        salvage: bool,
+    ) -> Result<Source> {
+        Ok(Source::Recording(open_recording_with(path, salvage)?))
     }
 }
 
@@ -194,6 +189,8 @@ pub struct BagRecording {
     topics: Vec<BagTopic>,
     message_count: u64,
     native: NativeStats,
+    /// Where a salvaged bag ends early.
+    truncation: Option<Truncation>,
 }
 
 /// Messages decoded on the Rust side (connections with the standard definition).
@@ -215,8 +212,17 @@ impl std::fmt::Debug for BagRecording {
 }
 
 impl BagRecording {
-    /// Open `path`; errors name the file (not a bag, unreadable, no messages).
+    /// Open `path`; errors name the file (not a bag, unreadable, no messages, truncated).
     pub fn open(path: &Path) -> Result<Self> {
+        Self::open_with(path, false)
+    }
+
+    /// Open `path`, and when its recorder was killed mid-write (a ROS 1 bag without a whole
+    /// index, a sqlite3 bag with an un-checkpointed `-wal` file) and `salvage` is set, read a
+    /// private repaired copy instead: a ROS 1 bag reindexed up to its last whole message, the
+    /// sqlite3 storage with its write-ahead log applied. [`Recording::truncation`] then says
+    /// where the bag ends. Without `salvage` such a bag is an error naming the file.
+    pub fn open_with(path: &Path, salvage: bool) -> Result<Self> {
         let kind = BagKind::detect(path).ok_or_else(|| Error::UnknownInput {
             path: path.to_path_buf(),
             reason:
@@ -229,25 +235,39 @@ impl BagRecording {
                 std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
             ));
         }
-        for wal in unread_wal_files(path) {
-            // rosbags opens sqlite3 storage immutable, so it never reads a write-ahead log: the
-            // messages a killed recorder had not checkpointed yet are not converted.
-            tracing::warn!(
-                file = %path.display(),
-                wal = %wal.display(),
-                "the bag has an un-checkpointed write-ahead log (a recorder killed mid-write?): \
-                 its newest messages are not read"
-            );
-        }
-        let (bag, raw_topics, message_count) = python::attach(|py| {
+        let (bag, raw_topics, message_count, truncation) = python::attach(|py| {
             let module =
                 bridge(py).map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
-            let bag = module.call_method1("open_bag", (path.to_string_lossy().as_ref(),))?;
+            let bag =
+                module.call_method1("open_bag", (path.to_string_lossy().as_ref(), salvage))?;
             let topics: Vec<RawTopic> = bag.call_method0("topics")?.extract()?;
             let count: u64 = bag.call_method0("message_count")?.extract()?;
-            Ok((bag.unbind(), topics, count))
+            let truncation: Option<(String, Option<i64>, String)> =
+                bag.getattr("truncation")?.extract()?;
+            Ok((bag.unbind(), topics, count, truncation))
         })
-        .map_err(|e| read_error(path, e))?;
+        .map_err(|e| match e {
+            // a refused truncated bag: the bridge's message says what is wrong
+            PythonError::Exception(m) if m.starts_with("TruncatedBag: ") => Error::Read {
+                path: path.to_path_buf(),
+                reason: m["TruncatedBag: ".len()..].to_string(),
+            },
+            e => read_error(path, e),
+        })?;
+        let truncation = truncation.and_then(|(file, last, reason)| {
+            let truncation = Truncation {
+                file: PathBuf::from(file),
+                last_message_ns: last?,
+                reason,
+            };
+            tracing::warn!(
+                file = %path.display(),
+                at_ns = truncation.last_message_ns,
+                "truncated: {}",
+                truncation.reason
+            );
+            Some(truncation)
+        });
         let topics: Vec<BagTopic> = raw_topics
             .into_iter()
             .map(
@@ -272,6 +292,7 @@ impl BagRecording {
             topics,
             message_count,
             native: NativeStats::default(),
+            truncation,
         };
         if message_count == 0 {
             return Err(Error::Read {
@@ -354,6 +375,11 @@ impl Recording for BagRecording {
 
     fn topics(&mut self) -> Result<Vec<TopicInfo>> {
         Ok(self.topics.iter().map(|t| t.info.clone()).collect())
+    }
+
+    /// Decided when the bag is opened ([`BagRecording::open_with`]).
+    fn truncation(&self) -> Option<Truncation> {
+        self.truncation.clone()
     }
 
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>> {

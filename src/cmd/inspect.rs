@@ -19,14 +19,21 @@ pub struct Args {
     json: bool,
 }
 
+/// The recording at `path`, read as `convert` reads it by default: a truncated one up to its
+/// last whole message.
 fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
-    if tracekit_convert::rosbag2::is_mcap_folder(path) {
-        return Ok(Box::new(McapRecording::open_bag(path)?));
+    if tracekit_convert::rosbag::is_ros_bag(path)
+        && !tracekit_convert::rosbag2::is_mcap_folder(path)
+    {
+        return Ok(tracekit_convert::rosbag::open_recording_with(path, true)?);
     }
-    if tracekit_convert::rosbag::is_ros_bag(path) {
-        return Ok(tracekit_convert::rosbag::open_recording(path)?);
-    }
-    Ok(Box::new(McapRecording::open(path)?))
+    let mut recording: Box<dyn Recording> = if tracekit_convert::rosbag2::is_mcap_folder(path) {
+        Box::new(McapRecording::open_bag(path)?)
+    } else {
+        Box::new(McapRecording::open(path)?)
+    };
+    recording.set_salvage(true);
+    Ok(recording)
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -42,6 +49,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         "{}: {} bytes, {} messages, {:.3} s",
         summary.path, summary.size_bytes, summary.message_count, summary.duration_secs
     ));
+    if let Some(t) = &summary.truncated {
+        super::say(format!("  {t}"));
+    }
     let width = summary
         .topics
         .iter()
