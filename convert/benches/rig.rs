@@ -13,7 +13,9 @@
 //! The bench binary itself only writes files and starts processes, so its own profile does
 //! not matter: `cargo bench --profile dev` avoids a release build.
 //! Environment: `TRACEKIT_BENCH_SECONDS` (length of the 1x recordings, default 10),
-//! `TRACEKIT_BENCH_RUNS` (runs per measurement, the best is kept; default 3).
+//! `TRACEKIT_BENCH_RUNS` (runs per measurement, the best is kept; default 3). Besides wall
+//! time (frames/s, MB/s, the ratio) it prints each side's CPU time (user + system) of that
+//! run and their ratio, which the load of a shared machine moves much less.
 
 #![allow(clippy::print_stdout, clippy::unwrap_used)]
 
@@ -47,15 +49,18 @@ fn jpeg(seed: u32) -> Vec<u8> {
     out
 }
 
-/// Wall seconds and peak RSS (KiB) of the best of `runs` runs of `cmd` (after `prepare`).
-fn measure(cmd: &[String], runs: usize, prepare: impl Fn()) -> (f64, u64) {
+/// Wall seconds, peak RSS (KiB) and CPU seconds (user + system) of the best (by wall time) of
+/// `runs` runs of `cmd` (after `prepare`). CPU time moves much less than wall time with the
+/// load of a shared machine.
+fn measure(cmd: &[String], runs: usize, prepare: impl Fn()) -> (f64, u64, f64) {
     const WRAP: &str = "import resource, subprocess, sys, time\n\
         t = time.perf_counter()\n\
         r = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)\n\
         dt = time.perf_counter() - t\n\
         if r.returncode: sys.exit(r.stderr.decode())\n\
-        print(dt, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)";
-    let mut best = (f64::INFINITY, 0);
+        u = resource.getrusage(resource.RUSAGE_CHILDREN)\n\
+        print(dt, u.ru_maxrss, u.ru_utime + u.ru_stime)";
+    let mut best = (f64::INFINITY, 0, 0.0);
     for _ in 0..runs {
         prepare();
         let out = Command::new(python())
@@ -74,7 +79,7 @@ fn measure(cmd: &[String], runs: usize, prepare: impl Fn()) -> (f64, u64) {
             .map(|w| w.parse().unwrap())
             .collect();
         if v[0] < best.0 {
-            best = (v[0], v[1] as u64);
+            best = (v[0], v[1] as u64, v[2]);
         }
     }
     best
@@ -128,16 +133,19 @@ fn main() {
         bin.display()
     );
     println!(
-        "{:<26} {:>7} {:>9} | {:>9} {:>8} {:>8} | {:>9} {:>8} | {:>6}",
+        "{:<26} {:>7} {:>9} | {:>9} {:>8} {:>8} {:>6} | {:>9} {:>8} {:>6} | {:>6} {:>6}",
         "recording",
         "MB",
         "cat MB/s",
         "frames/s",
         "MB/s",
         "peak MB",
+        "CPU s",
         "ref fr/s",
         "peak MB",
-        "ratio"
+        "CPU s",
+        "ratio",
+        "CPU x"
     );
     for (format, name, length) in [
         ("mcap", "rig.mcap", 1),
@@ -217,16 +225,19 @@ fn main() {
         cmd.extend(reference);
         let theirs = measure(&cmd, runs, || {});
         println!(
-            "{:<26} {:>7.1} {:>9.0} | {:>9.0} {:>8.0} {:>8.0} | {:>9.0} {:>8.0} | {:>5.1}x",
+            "{:<26} {:>7.1} {:>9.0} | {:>9.0} {:>8.0} {:>8.0} {:>6.2} | {:>9.0} {:>8.0} {:>6.2} | {:>5.1}x {:>5.1}x",
             format!("{format} {length}x ({secs} s)"),
             mb,
             mb / cat,
             frames / ours.0,
             mb / ours.0,
             ours.1 as f64 / 1024.0,
+            ours.2,
             frames / theirs.0,
             theirs.1 as f64 / 1024.0,
+            theirs.2,
             theirs.0 / ours.0,
+            theirs.2 / ours.2,
         );
         let _ = std::fs::remove_dir_all(&rec);
         let _ = std::fs::remove_file(&rec);

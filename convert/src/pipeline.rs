@@ -45,7 +45,9 @@ use crate::episode::{
 use crate::error::{Error, Result};
 use crate::inspect::{first_joint_names, suggest_profile};
 use crate::mcap::McapRecording;
-use crate::messages::{CameraInfo, Image, Message, RawPose, Recording, TransformStamped};
+use crate::messages::{
+    CameraInfo, Image, Message, MessageIter, RawPose, Recording, TimedMessage, TransformStamped,
+};
 use crate::profile::{CameraRoleName, Profile};
 
 /// What a reader hands the core.
@@ -759,6 +761,32 @@ fn write_streamed(
     }
 }
 
+/// Messages a reader thread may be ahead of their consumer (a few MB of compressed frames;
+/// raw frames are bounded the same way in count).
+const PREFETCH_MESSAGES: usize = 32;
+
+/// `consume` over `messages`, which are read on a thread of their own up to
+/// [`PREFETCH_MESSAGES`] ahead: reading (decompression, decoding) and what is done with the
+/// messages (collecting, placing images, writing steps) overlap on two cores, in the same
+/// order. When `consume` returns early it drops the receiver, and the reader stops at its next
+/// message.
+fn prefetched<R>(
+    messages: MessageIter<'_>,
+    consume: impl FnOnce(std::sync::mpsc::Receiver<Result<TimedMessage>>) -> R,
+) -> R {
+    std::thread::scope(|scope| {
+        let (tx, rx) = std::sync::mpsc::sync_channel(PREFETCH_MESSAGES);
+        scope.spawn(move || {
+            for m in messages {
+                if tx.send(m).is_err() {
+                    break;
+                }
+            }
+        });
+        consume(rx)
+    })
+}
+
 /// The steps of a planned episode waiting for their images.
 struct StepStream {
     /// Per camera: image position in file order -> the steps that use it.
@@ -803,37 +831,40 @@ impl StepStream {
         unique.dedup();
         let mut ordinals = vec![0usize; self.cameras];
         let mut raw: Vec<(usize, Vec<usize>, i64, Image)> = Vec::new();
-        for m in recording.messages(&unique)? {
-            let m = m?;
-            let Some(k) = topics.iter().position(|t| *t == m.topic) else {
-                continue;
-            };
-            let ordinal = ordinals[k];
-            ordinals[k] += 1;
-            let Some(users) = self.wanted[k].remove(&ordinal) else {
-                continue;
-            };
-            let stamp = m.stamp_ns();
-            match m.message {
-                Message::CompressedImage(c) => self.place(k, users, c.data),
-                Message::Image(i) => {
-                    raw.push((k, users, stamp, i));
-                    if raw.len() >= RAW_BATCH {
-                        self.encode(&mut raw, topics, codec, &path)?;
+        let messages = recording.messages(&unique)?;
+        prefetched(messages, |messages| -> Result<()> {
+            for m in messages {
+                let m = m?;
+                let Some(k) = topics.iter().position(|t| *t == m.topic) else {
+                    continue;
+                };
+                let ordinal = ordinals[k];
+                ordinals[k] += 1;
+                let Some(users) = self.wanted[k].remove(&ordinal) else {
+                    continue;
+                };
+                let stamp = m.stamp_ns();
+                match m.message {
+                    Message::CompressedImage(c) => self.place(k, users, c.data),
+                    Message::Image(i) => {
+                        raw.push((k, users, stamp, i));
+                        if raw.len() >= RAW_BATCH {
+                            self.encode(&mut raw, topics, codec, &path)?;
+                        }
+                    }
+                    other => {
+                        return Err(Error::Unsupported {
+                            path: path.clone(),
+                            topic: m.topic,
+                            what: format!("message type {:?} for a camera", other.kind()),
+                        });
                     }
                 }
-                other => {
-                    return Err(Error::Unsupported {
-                        path,
-                        topic: m.topic,
-                        what: format!("message type {:?} for a camera", other.kind()),
-                    });
-                }
+                self.drain(writer, out)?;
             }
-            self.drain(writer, out)?;
-        }
-        self.encode(&mut raw, topics, codec, &path)?;
-        self.drain(writer, out)?;
+            self.encode(&mut raw, topics, codec, &path)?;
+            self.drain(writer, out)
+        })?;
         if self.next < total {
             return Err(Error::Read {
                 path,
@@ -989,58 +1020,61 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
     let mut logged: Vec<(i64, usize, TimedPayload)> = Vec::new();
     let mut ordinals = vec![0usize; n];
     let mut seq = 0usize;
-    for m in recording.messages(&topics)? {
-        let m = m?;
-        *s.counts.entry(m.topic.clone()).or_default() += 1;
-        seq += 1;
-        let Some(k) = profile.cameras.iter().position(|c| c.topic == m.topic) else {
-            logged.push((m.log_time_ns, seq, TimedPayload::Message(Box::new(m))));
-            continue;
-        };
-        let ordinal = ordinals[k];
-        ordinals[k] += 1;
-        let stamp = m.stamp_ns();
-        let kind = m.message.kind();
-        let (frame_id, image) = match m.message {
-            Message::CompressedImage(c) => (
-                c.header.frame_id,
-                FrameImage::Compressed {
-                    format: c.format,
-                    data: c.data,
+    prefetched(recording.messages(&topics)?, |messages| -> Result<()> {
+        for m in messages {
+            let m = m?;
+            *s.counts.entry(m.topic.clone()).or_default() += 1;
+            seq += 1;
+            let Some(k) = profile.cameras.iter().position(|c| c.topic == m.topic) else {
+                logged.push((m.log_time_ns, seq, TimedPayload::Message(Box::new(m))));
+                continue;
+            };
+            let ordinal = ordinals[k];
+            ordinals[k] += 1;
+            let stamp = m.stamp_ns();
+            let kind = m.message.kind();
+            let (frame_id, image) = match m.message {
+                Message::CompressedImage(c) => (
+                    c.header.frame_id,
+                    FrameImage::Compressed {
+                        format: c.format,
+                        data: c.data,
+                    },
+                ),
+                Message::Image(i) => {
+                    raw_layout(&i).map_err(|reason| Error::Image {
+                        path: path.clone(),
+                        topic: m.topic.clone(),
+                        time_ns: stamp,
+                        reason,
+                    })?;
+                    (i.header.frame_id.clone(), FrameImage::Raw(i))
+                }
+                _ => {
+                    return Err(Error::Unsupported {
+                        path: path.clone(),
+                        topic: m.topic,
+                        what: format!("message type {kind:?} for a camera"),
+                    });
+                }
+            };
+            let key = (m.log_time_ns, seq);
+            if s.first_image[k].as_ref().is_none_or(|f| key < f.key) {
+                s.first_image[k] = Some(FirstImage { key, stamp, image });
+            }
+            logged.push((
+                m.log_time_ns,
+                seq,
+                TimedPayload::Frame {
+                    camera: k,
+                    ordinal,
+                    stamp,
+                    frame_id,
                 },
-            ),
-            Message::Image(i) => {
-                raw_layout(&i).map_err(|reason| Error::Image {
-                    path: path.clone(),
-                    topic: m.topic.clone(),
-                    time_ns: stamp,
-                    reason,
-                })?;
-                (i.header.frame_id.clone(), FrameImage::Raw(i))
-            }
-            _ => {
-                return Err(Error::Unsupported {
-                    path,
-                    topic: m.topic,
-                    what: format!("message type {kind:?} for a camera"),
-                });
-            }
-        };
-        let key = (m.log_time_ns, seq);
-        if s.first_image[k].as_ref().is_none_or(|f| key < f.key) {
-            s.first_image[k] = Some(FirstImage { key, stamp, image });
+            ));
         }
-        logged.push((
-            m.log_time_ns,
-            seq,
-            TimedPayload::Frame {
-                camera: k,
-                ordinal,
-                stamp,
-                frame_id,
-            },
-        ));
-    }
+        Ok(())
+    })?;
     logged.sort_by_key(|(t, seq, _)| (*t, *seq));
     let mut last_frame: Vec<Option<i64>> = vec![None; n];
     let mut last_pose: Option<i64> = None;

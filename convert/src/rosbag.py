@@ -32,7 +32,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
+# numpy is imported only where a payload is deserialised in Python (not on the standard path,
+# which hands raw bytes to Rust); its BLAS threads would only compete with tracekit's own.
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
 from rosbags.typesys import Stores, get_typestore, get_types_from_idl, get_types_from_msg
 
 # ROS 2 names of the message types the converter understands, and the kind each decodes to.
@@ -47,6 +50,47 @@ KINDS = {
     'tf/msg/tfMessage': 'tf',
     'std_msgs/msg/String': 'string',
 }
+
+# The connections whose payloads cross to Rust as they are (`raw` rows): these types in their
+# standard layout. ROS 2: the built-in definitions (every rosbag2 bag of the type uses them);
+# ROS 1: the MD5 sums of the noetic definitions, which a connection's `md5sum` must equal.
+# Kept here so that opening a bag of standard types needs no typestore (loading one takes
+# 0.4-0.6 s); `standard_mismatches` checks them against rosbags' stores.
+STANDARD_ROS2 = frozenset(t for t in KINDS if t != 'tf/msg/tfMessage')
+STANDARD_ROS1_MD5 = {
+    'sensor_msgs/msg/Image': '060021388200f6f0f447d0fcd9c64743',
+    'sensor_msgs/msg/CompressedImage': '8f7a12909da2c9d3332d540a0977563f',
+    'sensor_msgs/msg/CameraInfo': 'c9a58c1b0b154e0e6da7578cb991d214',
+    'sensor_msgs/msg/JointState': '3066dcd76a6cfaef579bd0f34173e9fd',
+    'geometry_msgs/msg/PoseStamped': 'd3812c3cbc69362b77dc0b19b345f8f5',
+    'geometry_msgs/msg/TransformStamped': 'b5764a33bfeb3588febc2682852579b0',
+    'tf2_msgs/msg/TFMessage': '94810edda583a504dfda3829e70d7eec',
+    # ROS 1's tf/tfMessage has tf2_msgs/TFMessage's definition, hence its MD5
+    'tf/msg/tfMessage': '94810edda583a504dfda3829e70d7eec',
+    'std_msgs/msg/String': '992ce8a1687cec8c8bd883ec73ca41d1',
+}
+
+
+def standard_mismatches():
+    """Where the tables above disagree with rosbags' own stores (empty when they agree)."""
+    out = []
+    latest = get_typestore(Stores.LATEST)
+    out += [f'ROS 2: {t} is not built in' for t in sorted(STANDARD_ROS2) if t not in latest.fielddefs]
+    noetic = _ros1_store()
+    for t in KINDS:
+        same = 'tf2_msgs/msg/TFMessage' if t == 'tf/msg/tfMessage' else t
+        md5 = noetic.generate_msgdef(same, ros_version=1)[1] if same in noetic.fielddefs else None
+        if md5 != STANDARD_ROS1_MD5.get(t):
+            out.append(f'ROS 1: {t} has MD5 {md5}, the table {STANDARD_ROS1_MD5.get(t)}')
+    return out
+
+
+class Standard:
+    """A connection in the standard layout: its payloads are decoded on the Rust side."""
+
+    standard = True
+    trailing = 0
+
 
 # tf2_msgs/TFMessage is not in rosbags' ROS 1 (noetic) store; bags carry it, the writer registers it.
 TF2_MSGS_TFMESSAGE = 'geometry_msgs/TransformStamped[] transforms\n'
@@ -67,10 +111,12 @@ def stamp_ns(stamp) -> int:
 def as_bytes(array) -> bytes:
     if isinstance(array, (bytes, bytearray, memoryview)):
         return bytes(array)
+    import numpy as np
     return np.ascontiguousarray(array).tobytes()
 
 
 def f64_bytes(array) -> bytes:
+    import numpy as np
     return np.asarray(array, dtype='<f8').tobytes()
 
 
@@ -166,7 +212,7 @@ class Bag:
         except BaseException:
             self._remove_copy()
             raise
-        self.base = _ros1_store() if self.ros1 else get_typestore(Stores.LATEST)
+        self._base = None  # the built-in typestore, loaded when first needed
         self.decoders = {}  # connection id -> Decoder | str (reason it cannot decode)
         self.iterator = None
         self.decoded = 0
@@ -223,6 +269,12 @@ class Bag:
         finally:
             self._remove_copy()
 
+    @property
+    def base(self):
+        if self._base is None:
+            self._base = _ros1_store() if self.ros1 else get_typestore(Stores.LATEST)
+        return self._base
+
     def _store_from_bag(self, conn, typename):
         data = conn.msgdef.data if conn.msgdef else ''
         if not data:
@@ -241,6 +293,14 @@ class Bag:
         if key in self.decoders:
             return self.decoders[key]
         typename = key[1]
+        if self.ros1:
+            md5 = STANDARD_ROS1_MD5.get(typename)
+            standard = md5 is not None and (not conn.digest or conn.digest == md5)
+        else:
+            standard = typename in STANDARD_ROS2
+        if standard:
+            self.decoders[key] = Standard()
+            return self.decoders[key]
         errors = []
         candidates = []
         if typename in self.base.fielddefs:
@@ -297,9 +357,8 @@ class Bag:
                 if isinstance(dec, str):
                     note = dec
                     kind = ''
-            elif typename in self.base.fielddefs:
-                note = 'not a message type the converter reads'
             else:
+                # (no typestore lookup: the bag's own definition says whether it parses)
                 note = self._parse_note(conn, typename)
             encoding = 'ros1' if self.ros1 else getattr(conn.ext, 'serialization_format', 'cdr')
             entry = out.setdefault(conn.topic, [conn.topic, typename, encoding, 0, kind, note, None, None])
@@ -726,6 +785,7 @@ def write_ros1_bag(path: str, rows, compression: str = '') -> int:
 
     Writes to `path + '.partial'` and renames, so no half-written bag is left behind.
     """
+    import numpy as np
     from rosbags.rosbag1 import Writer
 
     store = _ros1_store()

@@ -782,3 +782,19 @@ fn message_to_row<'py>(py: Python<'py>, m: &TimedMessage) -> PyResult<Bound<'py,
     }
     PyTuple::new(py, items)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bridge_tables_of_standard_definitions_match_rosbags() {
+        let mismatches: Vec<String> = python::attach(|py| {
+            let module =
+                bridge(py).map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
+            module.call_method0("standard_mismatches")?.extract()
+        })
+        .unwrap();
+        assert!(mismatches.is_empty(), "{mismatches:?}");
+    }
+}
