@@ -194,34 +194,51 @@ fn turtlesim_compressions_give_the_same_messages() {
         let (_, msgs) = read_all(&ros1(name));
         assert_eq!(msgs, reference, "{name}");
     }
-    // A value against plain Python.
+    // Every /tf transform (decoded by the Rust ROS 1 decoder: tf/tfMessage has the standard
+    // tf2_msgs/TFMessage layout) against plain Python's deserialisation.
     let py = common::python(
         r#"
 import sys, json
 from rosbags.highlevel import AnyReader
 from pathlib import Path
+out = []
 with AnyReader([Path(sys.argv[1])]) as r:
     conns = [c for c in r.connections if c.topic == '/tf']
     for c, t, raw in r.messages(connections=conns):
         m = r.deserialize(raw, c.msgtype)
-        tr = m.transforms[0]
-        print(json.dumps([t, tr.header.frame_id, tr.child_frame_id, tr.transform.translation.x,
-                          tr.transform.rotation.w]))
-        break
+        for tr in m.transforms:
+            s = tr.header.stamp
+            p, q = tr.transform.translation, tr.transform.rotation
+            out.append([t, s.sec * 10**9 + s.nanosec, tr.header.frame_id, tr.child_frame_id,
+                        [p.x, p.y, p.z, q.x, q.y, q.z, q.w]])
+print(json.dumps(out))
 "#,
         &[&plain],
     );
-    let (t, parent, child, x, w): (i64, String, String, f64, f64) =
-        serde_json::from_str(py.trim()).unwrap();
-    let first_tf = reference.iter().find(|m| m.topic == "/tf").unwrap();
-    assert_eq!(first_tf.log_time_ns, t);
-    let Message::TfMessage(tf) = &first_tf.message else {
-        panic!("not a TFMessage")
-    };
-    assert_eq!(tf.transforms[0].header.frame_id, parent);
-    assert_eq!(tf.transforms[0].child_frame_id, child);
-    assert_eq!(tf.transforms[0].transform.position[0], x);
-    assert_eq!(tf.transforms[0].transform.orientation[3], w);
+    type Row = (i64, i64, String, String, Vec<f64>);
+    let expected: Vec<Row> = serde_json::from_str(py.trim()).unwrap();
+    let mut ours: Vec<Row> = Vec::new();
+    for m in reference.iter().filter(|m| m.topic == "/tf") {
+        let Message::TfMessage(tf) = &m.message else {
+            panic!("not a TFMessage")
+        };
+        for t in &tf.transforms {
+            let (p, q) = (t.transform.position, t.transform.orientation);
+            ours.push((
+                m.log_time_ns,
+                t.header.stamp_ns,
+                t.header.frame_id.clone(),
+                t.child_frame_id.clone(),
+                vec![p[0], p[1], p[2], q[0], q[1], q[2], q[3]],
+            ));
+        }
+    }
+    // rosbags' reader and ours may order equal log times differently
+    ours.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let mut expected = expected;
+    expected.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    assert_eq!(ours.len(), 2688);
+    assert_eq!(ours, expected);
 }
 
 #[test]
