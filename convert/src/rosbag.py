@@ -259,9 +259,13 @@ class Bag:
         return reader
 
     def _remove_copy(self):
-        if self.tmp is not None:
+        if getattr(self, 'tmp', None) is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
             self.tmp = None
+
+    def __del__(self):
+        # a bag dropped without close() (an error right after opening) leaves no copy behind
+        self._remove_copy()
 
     def close(self):
         try:
