@@ -5,7 +5,18 @@
 #   - the Debian packages of apt_packages below;
 #   - the build of the tracekit binary (dev profile, see Cargo.toml).
 # Quick when already done: pip is skipped when the requirements have not changed.
+#
+# `setup.sh --lerobot` also creates .venv-lerobot: the real LeRobot (Python 3.12,
+# scripts/requirements-lerobot.txt; torch with CUDA libraries, about 5.7 GB and 7 minutes)
+# for scripts/check_lerobot.py and tests/lerobot.rs, which skip without it.
 set -euo pipefail
+with_lerobot=0
+for arg in "$@"; do
+    case "$arg" in
+        --lerobot) with_lerobot=1 ;;
+        *) echo "setup: unknown option $arg (known: --lerobot)" >&2; exit 2 ;;
+    esac
+done
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
@@ -35,6 +46,32 @@ if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
     .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
     .venv/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements.txt
     echo "$want" > "$stamp"
+fi
+
+if [ "$with_lerobot" = 1 ]; then
+    lr_python="${LEROBOT_PYTHON:-}"
+    if [ -z "$lr_python" ]; then
+        for c in "$(pyenv root 2>/dev/null || echo "$HOME/.pyenv")"/versions/3.12*/bin/python3.12 \
+                 "$(command -v python3.12 || true)"; do
+            if [ -x "$c" ]; then lr_python="$c"; break; fi
+        done
+    fi
+    if [ -z "$lr_python" ]; then
+        echo "setup: --lerobot needs Python 3.12 (pyenv install 3.12, or set LEROBOT_PYTHON)" >&2
+        exit 1
+    fi
+    if [ ! -x .venv-lerobot/bin/python ]; then
+        echo "setup: creating .venv-lerobot with $("$lr_python" --version)"
+        "$lr_python" -m venv .venv-lerobot
+    fi
+    lr_stamp=.venv-lerobot/.requirements.sha256
+    lr_want="$(sha256sum scripts/requirements-lerobot.txt | cut -d' ' -f1)"
+    if [ "$(cat "$lr_stamp" 2>/dev/null || true)" != "$lr_want" ]; then
+        echo "setup: installing lerobot into .venv-lerobot (several GB)"
+        .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+        .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements-lerobot.txt
+        echo "$lr_want" > "$lr_stamp"
+    fi
 fi
 
 if [ "${TRACEKIT_SKIP_BUILD:-0}" != 1 ]; then

@@ -178,14 +178,20 @@ fn write_annotations(dir: &Path) {
 
 /// A dataset of 25 episodes (6 failed) in 7 tasks; annotated unless `annotate` is false.
 fn dataset(root: &Path, annotate: bool) -> PathBuf {
+    dataset_with(root, annotate, |_, _| {})
+}
+
+/// [`dataset`] with `tweak(seed, episode)` applied to each episode before it is written.
+fn dataset_with(root: &Path, annotate: bool, tweak: impl Fn(u32, &mut Episode)) -> PathBuf {
     let dir = root.join("dataset");
     let mut w =
         DatasetWriter::create(&dir, meta(), WriterOptions::new().part_size_bytes(40_000)).unwrap();
     let mut seed = 0;
     for (task, group, n) in tasks() {
         for j in 0..n {
-            w.write_episode(&episode(seed, task, group, n == 1 || j != 0))
-                .unwrap();
+            let mut e = episode(seed, task, group, n == 1 || j != 0);
+            tweak(seed, &mut e);
+            w.write_episode(&e).unwrap();
             seed += 1;
         }
     }
@@ -719,12 +725,21 @@ fn lerobot_export_matches_the_real_v30_layout() {
     let d = s(&dir);
     ok(&["split", d, "--unseen", "1", "--val-episodes", "1"]);
     let out = tmp.path().join("lerobot");
-    ok(&["export", d, "--out", s(&out), "--format", "lerobot"]);
+    ok(&[
+        "export",
+        d,
+        "--out",
+        s(&out),
+        "--format",
+        "lerobot",
+        "--robot-type",
+        "synthetic_arm",
+    ]);
     let sample = common::shared_data().join("lerobot/so101_v30_example");
     let report = common::python(
         r#"
 import sys, json, pyarrow.parquet as pq
-ours, real = sys.argv[1], sys.argv[2]
+ours, real, dataset = sys.argv[1], sys.argv[2], sys.argv[3]
 problems = []
 def load(p): return json.load(open(p))
 oi, ri = load(ours + "/meta/info.json"), load(real + "/meta/info.json")
@@ -766,9 +781,37 @@ for e in ep:
     if set(idx[e["dataset_from_index"]:e["dataset_to_index"]]) != {e["episode_index"]}: problems.append(f"range of episode {e['episode_index']}")
 tasks = pq.read_table(ours + "/meta/tasks.parquet").to_pandas() if False else pq.read_table(ours + "/meta/tasks.parquet").to_pylist()
 if [t["task_index"] for t in tasks] != list(range(oi["total_tasks"])): problems.append("task indices")
+# LeRobot's timestamps: frame_index / fps exactly; the recording clock in source_time_ns.
+fps = oi["fps"]
+import numpy as np
+ts = od.column("timestamp").to_numpy()
+fi = od.column("frame_index").to_numpy()
+if not np.array_equal(ts, (fi / fps).astype(np.float32)): problems.append("timestamp != frame_index / fps")
+import glob
+steps = [r for f in sorted(glob.glob(dataset + "/steps/*.parquet")) for r in pq.read_table(f, columns=["episode_index", "frame_index", "time_ns"]).to_pylist()]
+clock = {(r["episode_index"], r["frame_index"]): r["time_ns"] for r in steps}
+src = {e["episode_index"]: e["dataset_episode_index"] for e in load(ours + "/meta/tracekit.json")["episodes"]}
+got = od.select(["episode_index", "frame_index", "observation.source_time_ns"]).to_pylist()
+if any(clock[(src[r["episode_index"]], r["frame_index"])] != r["observation.source_time_ns"] for r in got): problems.append("source_time_ns != time_ns")
+if oi["features"]["observation.source_time_ns"] != {"dtype": "int64", "shape": [1], "names": None}: problems.append("source_time_ns feature")
+# Names as the real sample writes them; robot_type from the flag.
+for name in ["observation.state", "action"]:
+    if set(oi["features"][name]["names"]) != set(ri["features"][name]["names"]): problems.append(f"names of {name}")
+if oi["robot_type"] != "synthetic_arm": problems.append("robot_type")
+# Image statistics as LeRobot's compute_stats: count = frames sampled (sample_indices).
+def n_sampled(n):
+    lo = min(100, n)
+    return max(lo, min(int(n ** 0.75), 10000))
+lengths = {e["episode_index"]: e["length"] for e in ep}
+for e in ep:
+    if e["stats/observation.images.third_view/count"] != [n_sampled(e["length"])]: problems.append(f"image count of episode {e['episode_index']}")
+    if e["stats/observation.state/count"] != [e["length"]]: problems.append("state count")
+train = range(*map(int, oi["splits"]["train"].split(":")))
+if os_["observation.images.third_view"]["count"] != [sum(n_sampled(lengths[i]) for i in train)]: problems.append("image count in stats.json")
+if os_["timestamp"]["count"] != [sum(lengths[i] for i in train)]: problems.append("frame count in stats.json")
 print(json.dumps({"problems": problems, "splits": oi["splits"], "episodes": len(ep)}))
 "#,
-        &[&out, &sample],
+        &[&out, &sample, &dir],
     );
     let v: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
     assert_eq!(v["problems"], serde_json::json!([]), "{report}");
@@ -801,4 +844,164 @@ print(json.dumps({"problems": problems, "splits": oi["splits"], "episodes": len(
     for c in 0..2 * K {
         assert!(same_f32(values.value(c), truth.step_px(0)[c]));
     }
+}
+
+/// No file of the export, nor its staging folder, is left in `root`.
+fn nothing_written(root: &Path, out: &Path) {
+    assert!(!out.exists(), "{} was written", out.display());
+    let leftovers: Vec<_> = std::fs::read_dir(root)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().contains(".export-"))
+        .collect();
+    assert!(leftovers.is_empty(), "staging left behind: {leftovers:?}");
+}
+
+#[test]
+fn lerobot_export_refuses_a_camera_that_changes_size_within_an_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Seed 1 is the second episode of the first task: frame 3 of its third view is wider.
+    let dir = dataset_with(tmp.path(), true, |seed, e| {
+        if seed == 1 {
+            e.steps[3].images[0].bytes = common::jpeg(7, W + 8, H);
+        }
+    });
+    let d = s(&dir);
+    ok(&["split", d]);
+    let source = DatasetReader::open(&dir)
+        .unwrap()
+        .episodes()
+        .iter()
+        .find(|e| e.source == "rec_1.mcap")
+        .map(|e| e.episode_index)
+        .unwrap();
+    for video in [false, true] {
+        let out = tmp.path().join("lerobot");
+        let mut args = vec!["export", d, "--out", s(&out), "--format", "lerobot"];
+        if video {
+            args.extend(["--video", "--video-codec", "h264"]);
+        }
+        let res = common::run(&args);
+        let err = String::from_utf8_lossy(&res.stderr).into_owned();
+        assert!(!res.status.success(), "{err}");
+        assert!(
+            err.contains(&format!("episode {source} frame 3: camera third_view"))
+                && err.contains(&format!("{}x{H}", W + 8))
+                && err.contains("changed within the episode"),
+            "{:?}: {err}",
+            res.status
+        );
+        nothing_written(tmp.path(), &out);
+    }
+}
+
+#[test]
+fn lerobot_video_without_pyav_names_what_to_install_and_writes_nothing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = dataset(tmp.path(), true);
+    let d = s(&dir);
+    ok(&["split", d]);
+    // A venv without PyAV.
+    let venv = tmp.path().join("venv");
+    std::fs::create_dir_all(venv.join("lib/python3.11/site-packages")).unwrap();
+    let out = tmp.path().join("lerobot");
+    let res = common::tracekit()
+        .args([
+            "export",
+            d,
+            "--out",
+            s(&out),
+            "--format",
+            "lerobot",
+            "--video",
+        ])
+        .env("TRACEKIT_VENV", &venv)
+        .output()
+        .unwrap();
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(
+        err.contains("PyAV") && err.contains("scripts/requirements.txt"),
+        "{err}"
+    );
+    nothing_written(tmp.path(), &out);
+    // SVT-AV1 cannot encode the 16-pixel-wide wrist camera: refused before anything is written.
+    let err = fails(&[
+        "export",
+        d,
+        "--out",
+        s(&out),
+        "--format",
+        "lerobot",
+        "--video",
+    ]);
+    assert!(
+        err.contains("camera wrist") && err.contains("too narrow"),
+        "{err}"
+    );
+    nothing_written(tmp.path(), &out);
+    // --video belongs to --format lerobot.
+    let err = fails(&["export", d, "--out", s(&out), "--video"]);
+    assert!(err.contains("--format lerobot"), "{err}");
+}
+
+#[test]
+fn lerobot_video_export_writes_the_v30_video_layout() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = dataset(tmp.path(), true);
+    let d = s(&dir);
+    ok(&["split", d, "--unseen", "1", "--val-episodes", "1"]);
+    let images = tmp.path().join("images");
+    let out = tmp.path().join("video");
+    ok(&["export", d, "--out", s(&images), "--format", "lerobot"]);
+    ok(&[
+        "export",
+        d,
+        "--out",
+        s(&out),
+        "--format",
+        "lerobot",
+        "--video",
+        "--video-codec",
+        "h264",
+        "--crf",
+        "20",
+    ]);
+    let report = common::python(
+        r#"
+import sys, json, av, pyarrow.parquet as pq
+out, images = sys.argv[1], sys.argv[2]
+problems = []
+info = json.load(open(out + "/meta/info.json"))
+if info["video_path"] != "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4": problems.append("video_path")
+data = pq.read_table(out + "/data/chunk-000/file-000.parquet")
+if any(n.startswith("observation.images.") for n in data.column_names): problems.append("images in the data files")
+ep = pq.read_table(out + "/meta/episodes/chunk-000/file-000.parquet").to_pylist()
+# Everything but the cameras equals the image export.
+ref = pq.read_table(images + "/data/chunk-000/file-000.parquet")
+for name in data.column_names:
+    if data.column(name).to_pylist() != ref.column(name).to_pylist() and name != "observation.visual_trace": problems.append(f"column {name} differs")
+for key in ["observation.images.third_view", "observation.images.wrist"]:
+    f = info["features"][key]
+    if f["dtype"] != "video": problems.append(f"{key} dtype")
+    i = f["info"]
+    if (i["video.codec"], i["video.pix_fmt"], i["video.g"], i["video.crf"]) != ("h264", "yuv420p", 2, 20): problems.append(f"{key} info {i}")
+    for e in ep:
+        path = out + "/" + info["video_path"].format(video_key=key, chunk_index=e[f"videos/{key}/chunk_index"], file_index=e[f"videos/{key}/file_index"])
+        if e[f"videos/{key}/from_timestamp"] != 0.0 or abs(e[f"videos/{key}/to_timestamp"] - e["length"] / info["fps"]) > 1e-9: problems.append("video time range")
+        with av.open(path) as c:
+            s = c.streams.video[0]
+            if (s.width, s.height) != (f["shape"][1], f["shape"][0]): problems.append(f"{path} size")
+            frames = list(c.decode(video=0))
+            if len(frames) != e["length"]: problems.append(f"{path}: {len(frames)} frames, episode {e['length']}")
+            times = [float(fr.pts * fr.time_base) for fr in frames]
+            if any(abs(t - k / info["fps"]) > 1e-6 for k, t in enumerate(times)): problems.append(f"{path}: frame times {times[:4]}")
+            keys = [k for k, fr in enumerate(frames) if fr.key_frame]
+            if keys[:3] != [0, 2, 4]: problems.append(f"{path}: keyframes {keys[:6]}")
+print(json.dumps({"problems": problems}))
+"#,
+        &[&out, &images],
+    );
+    let v: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
+    assert_eq!(v["problems"], serde_json::json!([]), "{report}");
 }

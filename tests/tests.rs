@@ -12,6 +12,7 @@ mod convert_mcap;
 mod convert_rig;
 mod fit;
 mod layers;
+mod lerobot;
 mod pointer;
 mod scale;
 mod schema;

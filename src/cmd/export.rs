@@ -8,6 +8,7 @@
 //! interrupted export leaves no partial output.
 
 mod lerobot;
+mod video;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -83,6 +84,19 @@ pub struct Args {
     /// Only these splits (comma-separated: train,val,unseen).
     #[arg(long, value_name = "SPLITS", value_delimiter = ',')]
     pub splits: Option<Vec<String>>,
+    /// `--format lerobot`: info.json's `robot_type` (tracekit datasets do not record one).
+    #[arg(long, value_name = "NAME", default_value = lerobot::DEFAULT_ROBOT_TYPE)]
+    pub robot_type: String,
+    /// `--format lerobot`: store the cameras as MP4 videos (LeRobot's default) instead of
+    /// images inside the Parquet rows.
+    #[arg(long)]
+    pub video: bool,
+    /// The video codec of `--video`: av1 (SVT-AV1, LeRobot's default) or h264.
+    #[arg(long, value_enum, default_value_t = video::VideoCodec::Av1, requires = "video")]
+    pub video_codec: video::VideoCodec,
+    /// The constant rate factor of `--video` (lower is better and larger; LeRobot's default 30).
+    #[arg(long, value_name = "CRF", default_value_t = video::DEFAULT_CRF, requires = "video")]
+    pub crf: u32,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -327,6 +341,7 @@ impl Plan {
         let mut cols: Vec<&str> = vec![
             format::FRAME_INDEX,
             format::TIMESTAMP,
+            format::TIME_NS,
             format::STATE,
             format::ACTION,
         ];
@@ -364,6 +379,11 @@ impl Plan {
         let timestamp = column(format::TIMESTAMP)?
             .as_primitive_opt::<Float64Type>()
             .with_context(|| format!("{}: timestamp is not float64", steps_path.display()))?
+            .values()
+            .to_vec();
+        let time_ns = column(format::TIME_NS)?
+            .as_primitive_opt::<Int64Type>()
+            .with_context(|| format!("{}: time_ns is not int64", steps_path.display()))?
             .values()
             .to_vec();
         let fixed = |name: &str, width: usize| -> anyhow::Result<Vec<f32>> {
@@ -410,6 +430,7 @@ impl Plan {
             task_index: record.task_index,
             frame_index,
             timestamp,
+            time_ns,
             images,
             state,
             action,
@@ -497,6 +518,8 @@ pub struct EpisodeData {
     pub task_index: i64,
     pub frame_index: Vec<i64>,
     pub timestamp: Vec<f64>,
+    /// The recording clock of each step (the dataset's `time_ns`).
+    pub time_ns: Vec<i64>,
     /// One struct{bytes, path} array per camera, in manifest order.
     pub images: Vec<ArrayRef>,
     pub state: Vec<f32>,
@@ -840,6 +863,9 @@ pub struct Summary {
     pub image_size: Option<u32>,
     /// Trace points invalidated because the centre crop cut them off.
     pub cropped_trace_points: usize,
+    /// `--video`: the FFmpeg encoder and the PyAV it came with.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub video_encoder: Option<String>,
     pub seconds: f64,
 }
 
@@ -880,12 +906,28 @@ pub fn export(args: &Args) -> anyhow::Result<Summary> {
     if args.format == FormatArg::Molmoact && args.no_traces {
         bail!("--format molmoact exports traces; it cannot be combined with --no-traces");
     }
+    if args.format != FormatArg::Lerobot
+        && (args.video || args.robot_type != lerobot::DEFAULT_ROBOT_TYPE)
+    {
+        bail!("--video and --robot-type are options of --format lerobot");
+    }
+    // The encoder is checked before anything is written.
+    let video = if args.video {
+        Some(video::backend(args.video_codec, args.crf)?)
+    } else {
+        None
+    };
     let plan = Plan::new(
         &args.dataset,
         resize,
         args.no_traces,
         args.splits.as_deref(),
     )?;
+    if let Some(b) = &video {
+        for c in &plan.cameras {
+            video::check_size(b, &c.name, c.width, c.height)?;
+        }
+    }
     let staging = Staging::new(&args.out, args.overwrite)?;
     let bar = super::progress(plan.episodes.len() as u64, "export", args.json);
     let mut summary = Summary {
@@ -901,6 +943,7 @@ pub fn export(args: &Args) -> anyhow::Result<Summary> {
         k: plan.k,
         image_size: resize,
         cropped_trace_points: 0,
+        video_encoder: video.as_ref().map(video::Backend::describe),
         seconds: 0.0,
     };
     let count = |d: &EpisodeData, s: &mut Summary| {
@@ -914,7 +957,11 @@ pub fn export(args: &Args) -> anyhow::Result<Summary> {
         s.cropped_trace_points += d.outside;
     };
     if args.format == FormatArg::Lerobot {
-        let mut w = lerobot::LerobotWriter::new(&staging.dir, &plan, bound)?;
+        let options = lerobot::Options {
+            robot_type: args.robot_type.clone(),
+            video,
+        };
+        let mut w = lerobot::LerobotWriter::new(&staging.dir, &plan, bound, options)?;
         for (split, e) in &plan.episodes {
             let d = plan.load(*split, *e)?;
             w.write(&d)?;

@@ -1,0 +1,232 @@
+//! MP4 encoding of camera frames for `--format lerobot --video`: PyAV (whose PyPI wheel ships
+//! FFmpeg and its encoders) through the embedded interpreter, with LeRobot's encoder options
+//! (see `encode_video.py` beside this file).
+
+use std::ffi::CString;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyModule};
+use tracekit_convert::python;
+
+const SOURCE: &str = include_str!("encode_video.py");
+const MODULE: &str = "tracekit_encode_video";
+
+/// The keyframe interval LeRobot's encoder uses (`encode_video_frames(g=2)`): every second
+/// frame is a keyframe, so a random frame decodes from at most one frame before it.
+pub const GOP: u32 = 2;
+/// LeRobot's default constant rate factor (`crf=30`).
+pub const DEFAULT_CRF: u32 = 30;
+/// LeRobot's SVT-AV1 preset (`LIBSVTAV1_DEFAULT_PRESET`), set in encode_video.py.
+pub const SVTAV1_PRESET: u32 = 12;
+/// The pixel format LeRobot writes.
+pub const PIX_FMT: &str = "yuv420p";
+
+/// `--video-codec`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum VideoCodec {
+    /// AV1 through SVT-AV1 (libsvtav1), LeRobot's default.
+    Av1,
+    /// H.264 (libx264, else OpenH264).
+    H264,
+}
+
+impl VideoCodec {
+    /// The name LeRobot records in `info.json` (`video.codec`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VideoCodec::Av1 => "av1",
+            VideoCodec::H264 => "h264",
+        }
+    }
+}
+
+/// The chosen FFmpeg encoder and what the PyAV in use has.
+#[derive(Debug, Clone)]
+pub struct Backend {
+    pub codec: VideoCodec,
+    /// FFmpeg's encoder name (libsvtav1, libx264, ...).
+    pub encoder: String,
+    pub crf: u32,
+    /// PyAV's version.
+    pub av_version: String,
+}
+
+fn module(py: Python<'_>) -> PyResult<Bound<'_, PyModule>> {
+    if let Ok(m) = py.import(MODULE) {
+        return Ok(m);
+    }
+    let code = CString::new(SOURCE)
+        .map_err(|e| pyo3::exceptions::PyValueError::new_err(format!("encode_video.py: {e}")))?;
+    let file = CString::new("encode_video.py").unwrap_or_default();
+    let name = CString::new(MODULE).unwrap_or_default();
+    let m = PyModule::from_code(py, &code, &file, &name)?;
+    py.import("sys")?.getattr("modules")?.set_item(MODULE, &m)?;
+    Ok(m)
+}
+
+/// Checks, before anything is written, that PyAV imports and has an encoder for `codec`.
+pub fn backend(codec: VideoCodec, crf: u32) -> anyhow::Result<Backend> {
+    let imported = python::attach(|py| {
+        Ok(python::import(py, "av").map(|m| {
+            m.getattr("__version__")
+                .and_then(|v| v.extract::<String>())
+                .unwrap_or_default()
+        }))
+    })
+    .map_err(|e| anyhow::anyhow!("--video: {e}"))?;
+    let av_version = imported.map_err(|e| {
+        anyhow::anyhow!(
+            "--video encodes through PyAV, which the project venv does not have ({e}); install it with `.venv/bin/pip install -r scripts/requirements.txt` (the `av` pin) or run scripts/setup.sh"
+        )
+    })?;
+    let (encoder, present) = python::attach(|py| {
+        let m = module(py)?;
+        let encoder: Option<String> = m
+            .call_method1("pick_encoder", (codec.as_str(),))?
+            .extract()?;
+        let present: String = py
+            .import("json")?
+            .call_method1("dumps", (m.call_method0("describe")?,))?
+            .extract()?;
+        Ok((encoder, present))
+    })
+    .map_err(|e| anyhow::anyhow!("--video: {e}"))?;
+    let Some(encoder) = encoder else {
+        let wanted = match codec {
+            VideoCodec::Av1 => "the libsvtav1 encoder (SVT-AV1)",
+            VideoCodec::H264 => "an H.264 encoder (libx264 or libopenh264)",
+        };
+        bail!(
+            "--video-codec {}: the FFmpeg inside PyAV {av_version} has no {wanted} ({present}); install the PyPI wheel of `av` pinned in scripts/requirements.txt (`.venv/bin/pip install -r scripts/requirements.txt`), whose FFmpeg has it, or choose another --video-codec",
+            codec.as_str()
+        );
+    };
+    if crf > 63 {
+        bail!("--crf {crf}: must be 0..=63 (0 best; LeRobot's default is {DEFAULT_CRF})");
+    }
+    tracing::info!("--video: FFmpeg encoder {encoder} of PyAV {av_version}");
+    Ok(Backend {
+        codec,
+        encoder,
+        crf,
+        av_version,
+    })
+}
+
+impl Backend {
+    /// `libsvtav1 (PyAV 15.1.0)`.
+    pub fn describe(&self) -> String {
+        format!("{} (PyAV {})", self.encoder, self.av_version)
+    }
+
+    /// The encoder preset LeRobot records (SVT-AV1's 12; none for H.264).
+    pub fn preset(&self) -> Option<u32> {
+        (self.encoder == "libsvtav1").then_some(SVTAV1_PRESET)
+    }
+}
+
+/// SVT-AV1 3.0 (PyAV 15.1's) takes the whole process down (SIGFPE) on frames narrower than
+/// this, so narrower cameras are refused up front.
+pub const SVTAV1_MIN_WIDTH: u32 = 32;
+
+/// Checks, before anything is written, that `camera`'s frames can be stored with `backend`.
+pub fn check_size(backend: &Backend, camera: &str, width: u32, height: u32) -> anyhow::Result<()> {
+    if width % 2 == 1 || height % 2 == 1 {
+        bail!(
+            "camera {camera}: {width}x{height} frames cannot be stored as {PIX_FMT} video (width and height must be even); export with --resize or without --video"
+        );
+    }
+    if backend.encoder == "libsvtav1" && width < SVTAV1_MIN_WIDTH {
+        bail!(
+            "camera {camera}: {width}x{height} frames are too narrow for SVT-AV1 (at least {SVTAV1_MIN_WIDTH} pixels wide); use --video-codec h264, --resize, or no --video"
+        );
+    }
+    Ok(())
+}
+
+/// One MP4 being written: RGB frames in, one every 1/fps from time 0. Dropped unfinished
+/// (an error elsewhere), it still closes its encoder so no encoder thread outlives it.
+pub struct Mp4 {
+    obj: Py<PyAny>,
+    path: PathBuf,
+    width: u32,
+    height: u32,
+    frames: usize,
+    finished: bool,
+}
+
+impl Drop for Mp4 {
+    fn drop(&mut self) {
+        if !self.finished {
+            let _ = python::attach(|py| {
+                self.obj.bind(py).call_method0("close")?;
+                Ok(())
+            });
+        }
+    }
+}
+
+impl Mp4 {
+    pub fn create(
+        path: &Path,
+        backend: &Backend,
+        fps: f64,
+        width: u32,
+        height: u32,
+    ) -> anyhow::Result<Mp4> {
+        check_size(backend, &path.display().to_string(), width, height)?;
+        let obj = python::attach(|py| {
+            let kwargs = PyDict::new(py);
+            kwargs.set_item("path", path.to_string_lossy().as_ref())?;
+            kwargs.set_item("encoder", &backend.encoder)?;
+            kwargs.set_item("fps", fps)?;
+            kwargs.set_item("width", width)?;
+            kwargs.set_item("height", height)?;
+            kwargs.set_item("crf", backend.crf)?;
+            kwargs.set_item("gop", GOP)?;
+            Ok(module(py)?
+                .getattr("Encoder")?
+                .call((), Some(&kwargs))?
+                .unbind())
+        })
+        .with_context(|| format!("{}: opening the video encoder", path.display()))?;
+        Ok(Mp4 {
+            obj,
+            path: path.to_path_buf(),
+            width,
+            height,
+            frames: 0,
+            finished: false,
+        })
+    }
+
+    /// Encodes `rgb`: whole frames of this file's size, packed RGB8.
+    pub fn push(&mut self, rgb: &[u8]) -> anyhow::Result<()> {
+        let frame = self.width as usize * self.height as usize * 3;
+        if frame == 0 || !rgb.len().is_multiple_of(frame) {
+            bail!("{}: a partial frame", self.path.display());
+        }
+        let count = rgb.len() / frame;
+        python::attach(|py| {
+            let data = PyBytes::new(py, rgb);
+            self.obj.bind(py).call_method1("encode", (data, count))?;
+            Ok(())
+        })
+        .with_context(|| format!("{}: encoding", self.path.display()))?;
+        self.frames += count;
+        Ok(())
+    }
+
+    /// Flushes the encoder and closes the file; returns the frames written.
+    pub fn finish(mut self) -> anyhow::Result<usize> {
+        self.finished = true;
+        python::attach(|py| {
+            self.obj.bind(py).call_method0("close")?;
+            Ok(())
+        })
+        .with_context(|| format!("{}: finishing", self.path.display()))?;
+        Ok(self.frames)
+    }
+}

@@ -1,0 +1,109 @@
+//! Tests: `--format lerobot` exports (images, AV1 and H.264 video) loaded by the real
+//! `lerobot` 0.7.1 through scripts/check_lerobot.py, in `.venv-lerobot`
+//! (`bash scripts/setup.sh --lerobot`); skipped, saying so, when that venv is missing.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::common;
+
+fn lerobot_python() -> Option<PathBuf> {
+    let py = common::repo().join(".venv-lerobot/bin/python");
+    py.exists().then_some(py)
+}
+
+fn ok(args: &[&str]) {
+    let out = common::run(args);
+    assert!(
+        out.status.success(),
+        "tracekit {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A small synthetic, annotated and split dataset (two cameras).
+fn dataset(root: &Path) -> PathBuf {
+    let rec = root.join("rec");
+    let data = root.join("dataset");
+    ok(&[
+        "synth",
+        "--out",
+        s(&rec),
+        "--episodes",
+        "4",
+        "--tasks",
+        "2",
+        "--seed",
+        "3",
+        "--size",
+        "320x240",
+    ]);
+    ok(&["convert", s(&rec), "--out", s(&data)]);
+    ok(&["annotate", s(&data), "--method", "projection"]);
+    ok(&["split", s(&data), "--unseen", "1", "--val-episodes", "0"]);
+    data
+}
+
+fn check(py: &Path, export: &Path, data: &Path) -> serde_json::Value {
+    let out = Command::new(py)
+        .arg(common::repo().join("scripts/check_lerobot.py"))
+        .args([export, data])
+        .arg("--json")
+        .env("HF_HUB_OFFLINE", "1")
+        .output()
+        .expect("check_lerobot.py runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let line = stdout.lines().last().unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(line).unwrap_or_else(|e| {
+        panic!(
+            "check_lerobot.py printed no summary ({e}):\n{stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert!(out.status.success(), "{v:#}");
+    v
+}
+
+#[test]
+// Saying that it skipped is the point of the message.
+#[allow(clippy::print_stderr)]
+fn the_real_lerobot_loads_image_and_video_exports() {
+    let Some(py) = lerobot_python() else {
+        eprintln!(
+            "SKIPPED lerobot::the_real_lerobot_loads_image_and_video_exports: .venv-lerobot is missing (run `bash scripts/setup.sh --lerobot`)"
+        );
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let data = dataset(tmp.path());
+    for (name, extra) in [
+        ("images", &[][..]),
+        ("av1", &["--video"][..]),
+        ("h264", &["--video", "--video-codec", "h264"][..]),
+    ] {
+        let out = tmp.path().join(name);
+        let mut args = vec!["export", s(&data), "--out", s(&out), "--format", "lerobot"];
+        args.extend_from_slice(extra);
+        ok(&args);
+        let v = check(&py, &out, &data);
+        let frames = v["frames"].as_u64().unwrap();
+        assert!(frames > 100, "{v:#}");
+        assert_eq!(v["timestamps_exact"].as_u64(), Some(frames), "{v:#}");
+        assert_eq!(v["problems"], serde_json::json!([]), "{v:#}");
+        assert!(v["action_chunks"].as_u64().unwrap() >= 4, "{v:#}");
+        if name == "images" {
+            assert_eq!(v["images_equal"].as_u64(), Some(2 * frames), "{v:#}");
+        } else {
+            let codec = if name == "av1" { "av1" } else { "h264" };
+            for cam in ["observation.images.third_view", "observation.images.wrist"] {
+                assert_eq!(v["cameras"][cam], "video", "{v:#}");
+                assert_eq!(v["video_codec"][cam], codec, "{v:#}");
+                assert!(v["psnr_db"][cam]["mean"].as_f64().unwrap() > 35.0, "{v:#}");
+            }
+        }
+    }
+}
