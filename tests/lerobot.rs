@@ -80,10 +80,15 @@ fn the_real_lerobot_loads_image_and_video_exports() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let data = dataset(tmp.path());
+    // crf 20: at LeRobot's default 30 the synthetic 320x240 wrist camera averages 33.8 dB
+    // (AV1), under the check's 35 dB; 640x480 cameras pass at 30 (docs/export.md).
     for (name, extra) in [
         ("images", &[][..]),
-        ("av1", &["--video"][..]),
-        ("h264", &["--video", "--video-codec", "h264"][..]),
+        ("av1", &["--video", "--crf", "20"][..]),
+        (
+            "h264",
+            &["--video", "--video-codec", "h264", "--crf", "20"][..],
+        ),
     ] {
         let out = tmp.path().join(name);
         let mut args = vec!["export", s(&data), "--out", s(&out), "--format", "lerobot"];
@@ -106,4 +111,53 @@ fn the_real_lerobot_loads_image_and_video_exports() {
             }
         }
     }
+}
+
+#[test]
+#[allow(clippy::print_stderr)]
+fn hugging_face_datasets_decodes_the_native_steps_as_images() {
+    let Some(py) = lerobot_python() else {
+        eprintln!(
+            "SKIPPED lerobot::hugging_face_datasets_decodes_the_native_steps_as_images: .venv-lerobot (which has `datasets`) is missing (run `bash scripts/setup.sh --lerobot`)"
+        );
+        return;
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("rec");
+    let data = tmp.path().join("dataset");
+    ok(&[
+        "synth",
+        "--out",
+        s(&rec),
+        "--episodes",
+        "2",
+        "--tasks",
+        "1",
+        "--size",
+        "64x48",
+    ]);
+    ok(&["convert", s(&rec), "--out", s(&data)]);
+    let out = Command::new(py)
+        .arg("-c")
+        .arg(
+            r#"
+import sys, glob, datasets, PIL.Image
+ds = datasets.load_dataset("parquet", data_files=sorted(glob.glob(sys.argv[1] + "/steps/*.parquet")), split="train", cache_dir=sys.argv[2])
+row = ds[0]
+assert isinstance(row["observation.images.third_view"], PIL.Image.Image), type(row["observation.images.third_view"])
+assert row["observation.images.wrist"].size == (64, 48)
+assert len(row["observation.state"]) == 8 and len(row["action"]) == 7
+print(len(ds))
+"#,
+        )
+        .arg(&data)
+        .arg(tmp.path().join("hf-cache"))
+        .env("HF_DATASETS_OFFLINE", "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

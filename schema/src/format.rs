@@ -108,6 +108,39 @@ pub fn image_struct() -> DataType {
     ]))
 }
 
+/// The `huggingface` schema metadata Hugging Face `datasets` reads feature types from:
+/// image structs as `Image` (so `load_dataset("parquet", ...)` decodes them), fixed-size
+/// lists as `List` with their length, primitives as `Value`.
+pub fn huggingface_metadata(schema: &Schema) -> String {
+    fn value(dt: &DataType) -> Option<serde_json::Value> {
+        let dtype = match dt {
+            DataType::Int64 => "int64",
+            DataType::Int32 => "int32",
+            DataType::Float64 => "float64",
+            DataType::Float32 => "float32",
+            DataType::Boolean => "bool",
+            DataType::Utf8 => "string",
+            _ => return None,
+        };
+        Some(serde_json::json!({"dtype": dtype, "_type": "Value"}))
+    }
+    let features: serde_json::Map<String, serde_json::Value> = schema
+        .fields()
+        .iter()
+        .filter_map(|f| {
+            let feature = match f.data_type() {
+                dt if *dt == image_struct() => serde_json::json!({"_type": "Image"}),
+                DataType::FixedSizeList(item, n) => serde_json::json!({
+                    "feature": value(item.data_type())?, "length": n, "_type": "List"
+                }),
+                dt => value(dt)?,
+            };
+            Some((f.name().clone(), feature))
+        })
+        .collect();
+    serde_json::json!({"info": {"features": features}}).to_string()
+}
+
 /// Columns of `steps/part-NNNNN.parquet`, one row per step, sorted by
 /// (episode_index, frame_index).
 pub fn steps_schema(cameras: &[String], joints: Option<usize>) -> SchemaRef {
@@ -145,7 +178,9 @@ pub fn steps_schema(cameras: &[String], joints: Option<usize>) -> SchemaRef {
         fields.push(field(
             &image_column(camera),
             image_struct(),
-            false,
+            // Nullable as Hugging Face `datasets` declares `Image` columns, which it only
+            // decodes when the file's field matches its own (every row has an image).
+            true,
             meta(
                 "",
                 camera,

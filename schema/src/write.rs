@@ -163,6 +163,15 @@ impl DatasetWriter {
         }
         let joints = meta.joint_names.as_ref().map(|j| j.len());
         let schema = format::steps_schema(&meta.camera_names(), joints);
+        // Hugging Face `datasets` then decodes the image columns as images.
+        let hf = format::huggingface_metadata(&schema);
+        let schema = Arc::new(
+            schema.as_ref().clone().with_metadata(
+                [("huggingface".to_string(), hf)]
+                    .into_iter()
+                    .collect::<HashMap<_, _>>(),
+            ),
+        );
         let mut writer = DatasetWriter {
             dir: dir.to_path_buf(),
             meta: meta.clone(),
