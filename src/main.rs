@@ -30,6 +30,8 @@ enum Command {
     Convert(cmd::convert::Args),
     /// Find the gripper pixel in every frame and build the visual reasoning traces.
     Annotate(cmd::annotate::Args),
+    /// Train a gripper pointer for this rig from annotated frames, or measure one.
+    Pointer(cmd::pointer::Args),
     /// Write chosen frames as images with an index, for a pointing model to answer.
     Frames(cmd::frames::Args),
     /// Check a dataset: schema, time sync, NaNs, annotations, traces.
@@ -54,6 +56,7 @@ fn main() -> ExitCode {
         Command::Convert(args) => cmd::convert::run(args),
         Command::Annotate(args) => cmd::annotate::run(args),
         Command::Frames(args) => cmd::frames::run(args),
+        Command::Pointer(args) => cmd::pointer::run(args),
         Command::Validate(args) => cmd::validate::run(args),
         Command::Split(args) => cmd::split::run(args),
         Command::View(args) => cmd::view::run(args),

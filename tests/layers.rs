@@ -12,6 +12,7 @@ fn allowed() -> BTreeMap<&'static str, &'static [&'static str]> {
         ("tracekit-annotate", &["tracekit-schema"][..]),
         ("tracekit-viewer", &["tracekit-schema"][..]),
         ("tracekit-trainer", &["tracekit-schema"][..]),
+        ("tracekit-pointer", &["tracekit-schema"][..]),
         (
             "tracekit-synth",
             &["tracekit-schema", "tracekit-convert"][..],
@@ -73,16 +74,18 @@ fn the_layer_rule_rejects_a_forbidden_dependency() {
 #[test]
 fn heavy_dependencies_stay_in_one_crate_each() {
     let root = common::repo();
-    let owners = [
-        ("rerun", "viewer"),
-        ("ort", "annotate"),
-        ("pyo3", "convert"),
-        ("mcap", "convert"),
-        ("candle-core", "trainer"),
+    // The tensor library has two owners: the policy trainer and the pointer trainer, which
+    // learn different things from different stages' outputs and share nothing else.
+    let owners: [(&str, &[&str]); 5] = [
+        ("rerun", &["viewer"]),
+        ("ort", &["annotate"]),
+        ("pyo3", &["convert"]),
+        ("mcap", &["convert"]),
+        ("candle-core", &["trainer", "pointer"]),
     ];
     for (dep, owner) in owners {
         for member in [
-            "schema", "convert", "annotate", "viewer", "trainer", "synth",
+            "schema", "convert", "annotate", "viewer", "trainer", "synth", "pointer",
         ] {
             let manifest: toml::Table = toml::from_str(
                 &std::fs::read_to_string(root.join(member).join("Cargo.toml")).unwrap(),
@@ -94,8 +97,8 @@ fn heavy_dependencies_stay_in_one_crate_each() {
                 .is_some_and(|d| d.contains_key(dep));
             assert_eq!(
                 has,
-                member == owner,
-                "{dep} belongs in {owner} only (found in {member}: {has})"
+                owner.contains(&member),
+                "{dep} belongs in {owner:?} only (found in {member}: {has})"
             );
         }
     }

@@ -13,6 +13,7 @@ mod convert_rig;
 mod fit;
 mod layers;
 mod pointer;
+mod rig_pointer;
 mod scale;
 mod schema;
 mod split_export;

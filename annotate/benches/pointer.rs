@@ -3,7 +3,9 @@
 //! and the time of a camera fit.
 //!
 //! `cargo bench -p tracekit-annotate --bench pointer` (set `POINTER_BENCH_FRAMES=N` for more
-//! or fewer frames, default 192).
+//! or fewer frames, default 192; `POINTER_BENCH_MODEL=PATH` for another model with a card,
+//! such as one from `tracekit pointer train`: Python then gets the frames as the card prepares
+//! them, at the card's input size).
 
 #![allow(clippy::print_stdout, clippy::unwrap_used)]
 
@@ -55,8 +57,10 @@ fn frame(k: usize) -> Vec<u8> {
     out
 }
 
-fn write_npy(path: &Path, frames: &[RgbImage]) {
-    let (w, h) = frames[0].dimensions();
+/// The frames as the card prepares them (resized, normalised; NCHW float32) in a .npy file.
+fn write_npy(path: &Path, frames: &[RgbImage], card: &tracekit_annotate::card::ModelCard) {
+    let (fw, fh) = frames[0].dimensions();
+    let (w, h) = card.input_size(fw, fh);
     let header = format!(
         "{{'descr': '<f4', 'fortran_order': False, 'shape': ({}, 3, {h}, {w}), }}",
         frames.len()
@@ -70,19 +74,20 @@ fn write_npy(path: &Path, frames: &[RgbImage]) {
     f.write_all(b"\x93NUMPY\x01\x00").unwrap();
     f.write_all(&(header.len() as u16).to_le_bytes()).unwrap();
     f.write_all(&header).unwrap();
+    let mut buf = vec![0.0f32; 3 * (w * h) as usize];
     for img in frames {
-        for c in 0..3 {
-            for p in img.pixels() {
-                f.write_all(&(f32::from(p.0[c]) / 255.0).to_le_bytes())
-                    .unwrap();
-            }
+        card.prepare_into(img, &mut buf);
+        for v in &buf {
+            f.write_all(&v.to_le_bytes()).unwrap();
         }
     }
 }
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let model = root.join("models/gripper_pointer.onnx");
+    let model = std::env::var_os("POINTER_BENCH_MODEL")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| root.join("models/gripper_pointer.onnx"));
     let n: usize = std::env::var("POINTER_BENCH_FRAMES")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -96,14 +101,17 @@ fn main() {
         .collect();
     let decode_1t = t.elapsed().as_secs_f64();
     println!(
-        "pointer bench: {n} frames 320x240, ONNX Runtime intra-op threads {threads}; JPEG decode on one thread {:.0} frames/s",
+        "pointer bench: {} on {n} frames 320x240, ONNX Runtime intra-op threads {threads}; JPEG decode on one thread {:.0} frames/s",
+        model.display(),
         n as f64 / decode_1t
     );
     let mut rust_infer = Vec::new();
+    let mut card = None;
     for batch in [1usize, 8, 32] {
         let pointer =
             PointerMethod::load(&model, &PointerOptions::new().batch(batch).threads(threads))
                 .unwrap();
+        card.get_or_insert_with(|| pointer.card().clone());
         pointer.point_images(&jpegs[..batch.min(n)]).unwrap(); // warm-up
         let (_, timings) = pointer.point_images_timed(&jpegs).unwrap();
         let t = Instant::now();
@@ -122,7 +130,7 @@ fn main() {
     // Plain onnxruntime in Python on the same decoded frames.
     let python = root.join(".venv/bin/python");
     let npy = std::env::temp_dir().join(format!("pointer_bench_{}.npy", std::process::id()));
-    write_npy(&npy, &decoded);
+    write_npy(&npy, &decoded, card.as_ref().unwrap());
     let out = Command::new(&python)
         .arg(root.join("scripts/bench_pointer.py"))
         .arg(&model)

@@ -6,6 +6,7 @@ pub mod demo;
 pub mod export;
 pub mod frames;
 pub mod inspect;
+pub mod pointer;
 pub mod split;
 pub mod synth;
 pub mod train;

@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_synth::{CameraMove, Format, SynthOptions, Task};
+use tracekit_synth::{
+    Background, CameraMove, Format, GripperLook, Lighting, Look, SynthOptions, Task,
+};
 
 /// Arguments of `tracekit synth`.
 #[derive(clap::Args)]
@@ -44,6 +46,26 @@ pub struct Args {
     /// table), as between two recording days: `N:DX,DY,DZ`.
     #[arg(long, value_name = "N:DX,DY,DZ", value_parser = parse_camera_move, allow_hyphen_values = true)]
     pub camera_move: Option<CameraMove>,
+    /// The gripper: `magenta` (the default, what models/gripper_pointer.onnx was built for),
+    /// `parallel` (a two-finger parallel gripper, orange body; `--gripper-rgb` sets it) or
+    /// `dark` (the parallel gripper in dark anodised grey).
+    #[arg(long, value_enum, default_value_t = GripperArg::Magenta)]
+    pub gripper: GripperArg,
+    /// Body colour of the parallel gripper, R,G,B (0..255).
+    #[arg(long, value_name = "R,G,B", value_parser = parse_rgb)]
+    pub gripper_rgb: Option<[u8; 3]>,
+    /// The table: `wood`, or `clutter` (the planks under a litter of flat things in any
+    /// colour, different in every episode).
+    #[arg(long, value_enum, default_value_t = BackgroundArg::Wood)]
+    pub background: BackgroundArg,
+    /// The lights: `standard`, or `varied` (any direction, dim to bright, warm to cold, per
+    /// episode).
+    #[arg(long, value_enum, default_value_t = LightingArg::Standard)]
+    pub lighting: LightingArg,
+    /// Move each episode's third-view camera by up to this many metres per axis (still looking
+    /// at the table), as a camera bumped between episodes. 0 = fixed.
+    #[arg(long, value_name = "METRES", default_value_t = 0.0)]
+    pub camera_jitter: f64,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -69,6 +91,40 @@ fn parse_camera_move(s: &str) -> Result<CameraMove, String> {
         from_episode,
         offset_m: [x, y, z],
     })
+}
+
+/// `--gripper`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum GripperArg {
+    Magenta,
+    Parallel,
+    Dark,
+}
+
+/// `--background`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BackgroundArg {
+    Wood,
+    Clutter,
+}
+
+/// `--lighting`.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LightingArg {
+    Standard,
+    Varied,
+}
+
+fn parse_rgb(s: &str) -> Result<[u8; 3], String> {
+    let v: Vec<u8> = s
+        .split(',')
+        .map(|t| t.trim().parse::<u8>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("expected R,G,B with values 0..255, got {s:?}"))?;
+    let [r, g, b] = v[..] else {
+        return Err(format!("expected three values R,G,B, got {s:?}"));
+    };
+    Ok([r, g, b])
 }
 
 /// `--format`.
@@ -108,6 +164,24 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         FormatArg::Ros1 => Format::Ros1,
         FormatArg::Libero => Format::Libero,
     };
+    let gripper = match (args.gripper, args.gripper_rgb) {
+        (GripperArg::Magenta, None) => GripperLook::Magenta,
+        (GripperArg::Parallel, rgb) => GripperLook::parallel(rgb.unwrap_or([235, 120, 30])),
+        (GripperArg::Dark, None) => GripperLook::dark(),
+        (_, Some(_)) => anyhow::bail!("--gripper-rgb needs --gripper parallel"),
+    };
+    let look = Look {
+        gripper,
+        background: match args.background {
+            BackgroundArg::Wood => Background::Wood,
+            BackgroundArg::Clutter => Background::Clutter,
+        },
+        lighting: match args.lighting {
+            LightingArg::Standard => Lighting::Standard,
+            LightingArg::Varied => Lighting::Varied,
+        },
+        camera_jitter_m: args.camera_jitter,
+    };
     let options = SynthOptions::new()
         .episodes(args.episodes)
         .seed(args.seed)
@@ -118,7 +192,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .tasks(tasks)
         .format(format)
         .max_pauses(args.max_pauses)
-        .camera_move(args.camera_move);
+        .camera_move(args.camera_move)
+        .look(look);
     let bar = super::progress(args.episodes as u64, "synth", args.json);
     let started = std::time::Instant::now();
     let summary = tracekit_synth::generate(&args.out, &options, &|n| bar.set_position(n as u64))

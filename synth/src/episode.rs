@@ -310,6 +310,7 @@ impl Episode {
             let gripper = GripperPose {
                 pose: hand.pose,
                 finger_m: hand.finger_m,
+                look: rig.gripper,
             };
             // Per-frame flicker of the lights.
             let flicker = 1.0 + (noise.f64() as f32 - 0.5) * 0.02;

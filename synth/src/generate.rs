@@ -10,6 +10,7 @@ use tracekit_schema::{Camera, ImageFlip, Pose};
 use crate::episode::{Episode, EpisodeRecord, EpisodeSpec, FrameTruth, Sink};
 use crate::error::{Error, Result};
 use crate::mcap_sink::McapSink;
+use crate::render::{GripperLook, Light, TableTexture};
 use crate::rig::Rig;
 use crate::rng::Rng;
 use crate::scene::{Task, choose_tasks};
@@ -54,6 +55,48 @@ pub struct SynthOptions {
     noise_sigma: f32,
     flip: ImageFlip,
     camera_move: Option<CameraMove>,
+    look: Look,
+}
+
+/// How the recordings look beyond the scene: the gripper, the table, the lights and the
+/// camera's placement. The default is the look of every set before these options existed
+/// (and gives byte-identical files).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Look {
+    pub gripper: GripperLook,
+    pub background: Background,
+    pub lighting: Lighting,
+    /// Each episode's third-view camera eye moved by up to this many metres per axis
+    /// (uniform), still looking at the same point of the table; 0 = fixed camera.
+    pub camera_jitter_m: f64,
+}
+
+impl Look {
+    pub fn is_default(&self) -> bool {
+        *self == Look::default()
+    }
+}
+
+/// The table under the scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Background {
+    /// Wooden planks, the same for every episode of a seed.
+    #[default]
+    Wood,
+    /// The planks under a litter of flat things in any colour, different in every episode.
+    Clutter,
+}
+
+/// The lights of each episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Lighting {
+    /// A light from the same side, a narrow range of brightness and colour.
+    #[default]
+    Standard,
+    /// Any direction, dim to bright, warm to cold (`Light::varied`), per episode.
+    Varied,
 }
 
 /// The third-view camera moved between recording days: from episode `from_episode` on, its eye
@@ -81,6 +124,7 @@ impl Default for SynthOptions {
             noise_sigma: 2.0,
             flip: ImageFlip::None,
             camera_move: None,
+            look: Look::default(),
         }
     }
 }
@@ -150,6 +194,11 @@ impl SynthOptions {
         self.camera_move = camera_move;
         self
     }
+    /// The gripper, table, lights and camera jitter.
+    pub fn look(mut self, look: Look) -> Self {
+        self.look = look;
+        self
+    }
 
     fn check(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidOption(m));
@@ -188,6 +237,10 @@ impl SynthOptions {
                     m.offset_m
                 ));
             }
+        }
+        let jitter = self.look.camera_jitter_m;
+        if !(jitter.is_finite() && (0.0..=0.1).contains(&jitter)) {
+            return bad(format!("--camera-jitter {jitter} is outside 0..0.1 m"));
         }
         Ok(())
     }
@@ -233,7 +286,21 @@ impl SynthOptions {
         } else {
             self.flip
         };
-        Rig::new(self.width, self.height, flip)
+        Rig {
+            gripper: self.look.gripper,
+            ..Rig::new(self.width, self.height, flip)
+        }
+    }
+
+    /// Episode `index`'s rig: `rig` with its third view moved by the camera jitter.
+    fn jittered(&self, rig: &Rig, index: usize) -> Option<Rig> {
+        let j = self.look.camera_jitter_m;
+        if j <= 0.0 {
+            return None;
+        }
+        let mut rng = Rng::new(self.seed, index as u64).fork(41);
+        let offset = [rng.range(-j, j), rng.range(-j, j), rng.range(-j, j)];
+        Some(rig.with_third_view_moved(offset))
     }
 }
 
@@ -247,6 +314,9 @@ pub struct CamerasRecord {
     /// The third view from `--camera-move`'s episode on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub moved_third_view: Option<MovedCamera>,
+    /// Each episode's third view (by file stem) when `--camera-jitter` moved it.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub jittered_third_view: BTreeMap<String, Camera>,
 }
 
 /// A third-view camera that moved, and the first episode it recorded.
@@ -267,6 +337,9 @@ pub struct ScenesFile {
     pub height: u32,
     pub recording_format: Format,
     pub cameras: CamerasRecord,
+    /// Gripper, table, lights and camera jitter, when not the default.
+    #[serde(default, skip_serializing_if = "Look::is_default")]
+    pub look: Look,
     pub tasks: Vec<String>,
     /// By file stem (`episode_0003`).
     pub episodes: BTreeMap<String, EpisodeRecord>,
@@ -296,8 +369,14 @@ pub struct Summary {
     pub scenes: PathBuf,
 }
 
-/// One recorded episode: stem, frame truths, scene record, file.
-type Recorded = (String, Vec<FrameTruth>, EpisodeRecord, PathBuf);
+/// One recorded episode: stem, frame truths, scene record, file, jittered third view.
+type Recorded = (
+    String,
+    Vec<FrameTruth>,
+    EpisodeRecord,
+    PathBuf,
+    Option<Camera>,
+);
 
 /// A sink for one episode of `format`.
 fn create_sink(
@@ -355,7 +434,7 @@ pub fn generate(
             *n - 1
         })
         .collect();
-    let table = crate::render::TableTexture::new(options.seed ^ 0x7AB1E);
+    let table = TableTexture::new(options.seed ^ 0x7AB1E);
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Recorded>> = specs
         .par_iter()
@@ -371,24 +450,38 @@ pub fn generate(
                 }
                 _ => (spec.stem(), out.join(format!("{}.{ext}", spec.stem()))),
             };
-            let episode = Episode::plan(spec)?;
+            let mut episode = Episode::plan(spec)?;
+            if options.look.lighting == Lighting::Varied {
+                episode.light = Light::varied(&mut Rng::new(spec.seed, spec.index as u64).fork(40));
+            }
             let mut sink = create_sink(options.format, out, spec, demo)?;
             let rig = match &moved {
                 Some((from, moved)) if spec.index >= *from => moved,
                 _ => &rig,
             };
-            let (truth, record) = episode.record(rig, &table, sink.as_mut())?;
+            let jittered = options.jittered(rig, spec.index);
+            let rig = jittered.as_ref().unwrap_or(rig);
+            let cluttered = (options.look.background == Background::Clutter).then(|| {
+                TableTexture::cluttered(options.seed ^ 0x7AB1E ^ ((spec.index as u64 + 1) << 32))
+            });
+            let table = cluttered.as_ref().unwrap_or(&table);
+            let (truth, record) = episode.record(rig, table, sink.as_mut())?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
             progress(n);
             tracing::debug!(episode = %stem, frames = truth.len(), "recorded");
-            Ok((stem, truth, record, path))
+            let jittered = jittered.map(|r| r.third_view);
+            Ok((stem, truth, record, path, jittered))
         })
         .collect();
     let mut truths = Vec::with_capacity(results.len());
     let mut episodes = BTreeMap::new();
     let mut files = Vec::new();
+    let mut jittered_third_view = BTreeMap::new();
     for r in results {
-        let (stem, truth, record, path) = r?;
+        let (stem, truth, record, path, jittered) = r?;
+        if let Some(camera) = jittered {
+            jittered_third_view.insert(stem.clone(), camera);
+        }
         episodes.insert(stem.clone(), record);
         truths.push((stem, truth));
         files.push(path);
@@ -411,7 +504,9 @@ pub fn generate(
                 from_episode: *from,
                 camera: r.third_view,
             }),
+            jittered_third_view,
         },
+        look: options.look,
         tasks: tasks.clone(),
         episodes,
     };

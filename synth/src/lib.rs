@@ -35,5 +35,8 @@ pub mod scene;
 pub mod truth;
 
 pub use error::{Error, Result};
-pub use generate::{CameraMove, Format, ScenesFile, Summary, SynthOptions, generate};
+pub use generate::{
+    Background, CameraMove, Format, Lighting, Look, ScenesFile, Summary, SynthOptions, generate,
+};
+pub use render::GripperLook;
 pub use scene::Task;

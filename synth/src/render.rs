@@ -43,6 +43,22 @@ impl Light {
         }
     }
 
+    /// A light drawn from much wider ranges (`--lighting varied`): from grazing to overhead,
+    /// dim to bright, warm to cold, for recordings under another room's lights.
+    pub fn varied(rng: &mut Rng) -> Light {
+        let az = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+        let el = rng.range(0.45, 1.45);
+        let warm = rng.range(-0.14, 0.14) as f32;
+        let green = rng.range(-0.04, 0.04) as f32;
+        Light {
+            dir: Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()).normalize(),
+            ambient: rng.range(0.3, 0.65) as f32,
+            diffuse: rng.range(0.3, 0.75) as f32,
+            exposure: rng.range(0.7, 1.25) as f32,
+            tint: [1.0 + warm, 1.0 + green, 1.0 - warm],
+        }
+    }
+
     fn shade(&self, normal: &Vector3<f64>) -> f32 {
         self.ambient + self.diffuse * (normal.dot(&self.dir).max(0.0) as f32)
     }
@@ -65,6 +81,82 @@ pub struct GripperPose {
     pub pose: Pose,
     /// Finger joint position, metres.
     pub finger_m: f64,
+    /// Its shape and colours.
+    pub look: GripperLook,
+}
+
+/// The gripper's shape and colours. The tool point (the ground truth) is the palm centre in
+/// every look.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum GripperLook {
+    /// The default: a saturated magenta palm with two block fingers.
+    #[default]
+    Magenta,
+    /// A two-finger parallel gripper: a slim body on a wide rail, two long thin fingers with
+    /// lighter pads at the tips; `body` and `fingers` are sRGB colours.
+    Parallel { body: [u8; 3], fingers: [u8; 3] },
+}
+
+impl GripperLook {
+    /// A parallel gripper in a saturated colour (fingers of brushed aluminium).
+    pub fn parallel(body: [u8; 3]) -> GripperLook {
+        GripperLook::Parallel {
+            body,
+            fingers: [178, 182, 188],
+        }
+    }
+
+    /// A dark, anodised parallel gripper (what colour thresholds cannot separate from shadow).
+    pub fn dark() -> GripperLook {
+        GripperLook::Parallel {
+            body: [38, 40, 44],
+            fingers: [62, 64, 70],
+        }
+    }
+
+    /// The parts in the tool frame: (centre, extents, colour), palm first.
+    fn parts(&self, opening: f64) -> Vec<(Vector3<f64>, [f64; 3], [f32; 3])> {
+        let palm_z = gripper::PALM[2] / 2.0;
+        match *self {
+            GripperLook::Magenta => {
+                let finger_x = opening + gripper::FINGER[0] / 2.0;
+                let finger_z = palm_z + gripper::FINGER[2] / 2.0;
+                vec![
+                    (Vector3::zeros(), gripper::PALM, GRIPPER_RGB),
+                    (
+                        Vector3::new(finger_x, 0.0, finger_z),
+                        gripper::FINGER,
+                        GRIPPER_RGB,
+                    ),
+                    (
+                        Vector3::new(-finger_x, 0.0, finger_z),
+                        gripper::FINGER,
+                        GRIPPER_RGB,
+                    ),
+                ]
+            }
+            GripperLook::Parallel { body, fingers } => {
+                let body = scale(body, 1.0);
+                let fingers = scale(fingers, 1.0);
+                let pads = scale_f(fingers, 1.2);
+                let finger = [0.008, 0.018, 0.058];
+                let rail = [0.11, 0.02, 0.012];
+                let finger_x = opening + finger[0] / 2.0;
+                let finger_z = palm_z + finger[2] / 2.0;
+                let pad = [0.009, 0.019, 0.014];
+                let pad_z = palm_z + finger[2] - pad[2] / 2.0;
+                vec![
+                    (Vector3::zeros(), [0.05, 0.04, 0.034], body),
+                    (Vector3::new(0.0, 0.0, palm_z), rail, body),
+                    (Vector3::new(finger_x, 0.0, finger_z), finger, fingers),
+                    (Vector3::new(-finger_x, 0.0, finger_z), finger, fingers),
+                    (Vector3::new(finger_x, 0.0, pad_z), pad, pads),
+                    (Vector3::new(-finger_x, 0.0, pad_z), pad, pads),
+                ]
+            }
+        }
+    }
 }
 
 /// A float RGB image being drawn (values 0..255, sRGB).
@@ -310,6 +402,67 @@ impl TableTexture {
             }
         }
         TableTexture { nx, ny, texels }
+    }
+
+    /// A cluttered table: the wood under a litter of flat things (papers, cloths, tape, cables,
+    /// printed patterns in any colour, magenta and dark ones included), different per salt.
+    pub fn cluttered(salt: u64) -> TableTexture {
+        let mut t = TableTexture::new(salt);
+        let mut rng = Rng::new(salt, 0xC1_0773);
+        let n = 40 + rng.below(30);
+        for _ in 0..n {
+            let colour = [
+                rng.range(10.0, 250.0) as f32,
+                rng.range(10.0, 250.0) as f32,
+                rng.range(10.0, 250.0) as f32,
+            ];
+            let second = [
+                rng.range(10.0, 250.0) as f32,
+                rng.range(10.0, 250.0) as f32,
+                rng.range(10.0, 250.0) as f32,
+            ];
+            let (cx, cy) = (
+                rng.range(TABLE_X.0, TABLE_X.1),
+                rng.range(TABLE_Y.0, TABLE_Y.1),
+            );
+            let thin = rng.chance(0.3);
+            let (hw, hh) = if thin {
+                (rng.range(0.05, 0.25), rng.range(0.002, 0.008))
+            } else {
+                (rng.range(0.015, 0.12), rng.range(0.015, 0.12))
+            };
+            let yaw = rng.range(0.0, std::f64::consts::PI);
+            let round = !thin && rng.chance(0.3);
+            let pattern = rng.below(3);
+            let (s, c) = yaw.sin_cos();
+            let reach = hw.hypot(hh);
+            let i0 = (((cx - reach - TABLE_X.0) / TEXEL_M).floor().max(0.0)) as usize;
+            let i1 = ((((cx + reach - TABLE_X.0) / TEXEL_M).ceil().max(0.0)) as usize).min(t.nx);
+            let j0 = (((cy - reach - TABLE_Y.0) / TEXEL_M).floor().max(0.0)) as usize;
+            let j1 = ((((cy + reach - TABLE_Y.0) / TEXEL_M).ceil().max(0.0)) as usize).min(t.ny);
+            for j in j0..j1 {
+                let y = TABLE_Y.0 + (j as f64 + 0.5) * TEXEL_M - cy;
+                for i in i0..i1 {
+                    let x = TABLE_X.0 + (i as f64 + 0.5) * TEXEL_M - cx;
+                    let (u, v) = (c * x + s * y, -s * x + c * y);
+                    let inside = if round {
+                        (u / hw).powi(2) + (v / hh).powi(2) <= 1.0
+                    } else {
+                        u.abs() <= hw && v.abs() <= hh
+                    };
+                    if !inside {
+                        continue;
+                    }
+                    let alt = match pattern {
+                        0 => false,
+                        1 => (u * 60.0).rem_euclid(1.0) < 0.5,
+                        _ => ((u * 40.0).floor() + (v * 40.0).floor()).rem_euclid(2.0) < 1.0,
+                    };
+                    t.texels[j * t.nx + i] = if alt { second } else { colour };
+                }
+            }
+        }
+        t
     }
 
     fn at(&self, x: f64, y: f64) -> Option<[f32; 3]> {
@@ -760,22 +913,16 @@ pub fn draw_gripper(view: &View, light: &Light, canvas: &mut Canvas, hand: &Grip
         ARM_RGB,
     );
 
-    // Palm and two fingers, farthest part first.
+    // Palm and fingers, farthest part first.
     let opening = hand.finger_m.clamp(0.0, gripper::FINGER_OPEN_M);
-    let finger_x = opening + gripper::FINGER[0] / 2.0;
-    let finger_z = gripper::PALM[2] / 2.0 + gripper::FINGER[2] / 2.0;
-    let mut parts: Vec<(Vector3<f64>, [f64; 3])> = vec![
-        (Vector3::zeros(), gripper::PALM),
-        (Vector3::new(finger_x, 0.0, finger_z), gripper::FINGER),
-        (Vector3::new(-finger_x, 0.0, finger_z), gripper::FINGER),
-    ];
+    let mut parts = hand.look.parts(opening);
     parts.sort_by(|a, b| {
         view.depth(&to_base(b.0))
             .total_cmp(&view.depth(&to_base(a.0)))
     });
     // Make sure the palm is drawn after the fingers when it is nearer or equal: the palm
     // centre is the tool point the ground truth refers to.
-    for (centre, size) in parts {
+    for (centre, size, rgb) in parts {
         let h = [size[0] / 2.0, size[1] / 2.0, size[2] / 2.0];
         let local = [
             Vector3::new(-h[0], -h[1], -h[2]),
@@ -805,7 +952,7 @@ pub fn draw_gripper(view: &View, light: &Light, canvas: &mut Canvas, hand: &Grip
             }
             let shade = 0.78 + 0.22 * (nrm.dot(&light.dir).max(0.0) as f32);
             let pts = view.polygon(f);
-            canvas.fill_convex(&pts, 1.0, 1.0, |_, _| scale_f(GRIPPER_RGB, shade));
+            canvas.fill_convex(&pts, 1.0, 1.0, |_, _| scale_f(rgb, shade));
         }
     }
 }

@@ -4,6 +4,8 @@
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use tracekit_schema::{Camera, ImageFlip, Pose};
 
+use crate::render::GripperLook;
+
 /// Vertical field of view of the third-view camera.
 pub const THIRD_VIEW_FOVY_RAD: f64 = 0.85;
 /// Vertical field of view of the wrist camera (a wide lens, as wrist cameras have).
@@ -17,6 +19,8 @@ pub struct Rig {
     /// Intrinsics only; its pose is `ee_pose * tool_from_wrist` at each frame.
     pub wrist: Camera,
     pub tool_from_wrist: Pose,
+    /// What the gripper looks like.
+    pub gripper: GripperLook,
 }
 
 /// The pose of a camera at `eye` looking at `target`, as an OpenCV optical frame (x right,
@@ -53,6 +57,7 @@ impl Rig {
             third_view,
             wrist,
             tool_from_wrist,
+            gripper: GripperLook::Magenta,
         }
     }
 
