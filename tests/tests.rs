@@ -14,6 +14,7 @@ mod fit;
 mod layers;
 mod lerobot;
 mod pointer;
+mod rig_pointer;
 mod scale;
 mod schema;
 mod split_export;
