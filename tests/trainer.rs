@@ -114,6 +114,68 @@ fn check_passes_on_a_synthetic_export_and_writes_metrics_checkpoint_summary() {
 }
 
 #[test]
+fn variant_all_with_closed_loop_writes_the_five_rows_and_the_oracle() {
+    let shards = shards();
+    let root = shards.parent().unwrap();
+    let out = root.join("run-closed-loop");
+    let args = |json: bool| {
+        let mut a = vec![
+            "train".to_string(),
+            shards.to_string_lossy().into_owned(),
+            "--variant".into(),
+            "all".into(),
+            "--steps".into(),
+            "20".into(),
+            "--closed-loop".into(),
+            root.join("rec").to_string_lossy().into_owned(),
+            "--rollouts".into(),
+            "2".into(),
+            "--out".into(),
+            out.to_string_lossy().into_owned(),
+        ];
+        if json {
+            a.push("--json".into());
+        }
+        a
+    };
+    let a = args(false);
+    let stdout = ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    for row in ["oracle", "icrt", "to", "to-dropout", "ours", "ours-dropout"] {
+        assert!(
+            stdout.lines().any(|l| l.starts_with(&format!("{row} "))),
+            "no table row {row}:\n{stdout}"
+        );
+    }
+    assert!(stdout.contains("steps/s"), "{stdout}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let table = summary["closed_loop"].as_object().unwrap();
+    assert_eq!(table.len(), 6, "{table:?}");
+    for (row, r) in table {
+        assert_eq!(r["rollouts"], 2, "{row}");
+        for split in ["seen", "unseen"] {
+            let rate = r[split].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&rate), "{row} {split}");
+            let i = &r[format!("{split}_interval")];
+            assert!(i[0].as_f64().unwrap() <= rate && rate <= i[1].as_f64().unwrap());
+        }
+    }
+    // The demonstrations' own plans solve the environment's scenes.
+    assert_eq!(table["oracle"]["seen"], 1.0, "{table:?}");
+    assert_eq!(table["oracle"]["unseen"], 1.0, "{table:?}");
+    let run = &summary["closed_loop_run"];
+    assert!(run["env_steps"].as_u64().unwrap() >= 5 * 4);
+    assert!(run["policy_steps"].as_u64().unwrap() > 0);
+    // Recordings without scenes.json are refused, naming the file.
+    let mut bad = args(true);
+    bad[7] = root.join("ds").to_string_lossy().into_owned();
+    let res = common::run(&bad.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("scenes.json"), "{err}");
+}
+
+#[test]
 fn icrt_has_no_trace_error_and_to_has_one() {
     let shards = shards();
     for (variant, has_trace) in [("icrt", false), ("to", true)] {

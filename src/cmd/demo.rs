@@ -206,6 +206,10 @@ fn stages(args: &Args) -> Vec<Stage> {
                 s(&["train"]),
                 vec![arg(&shards)],
                 s(&["--check", "--steps", &args.train_steps.to_string()]),
+                // A small closed-loop table (ours and the scripted oracle).
+                s(&["--closed-loop"]),
+                vec![arg(&rec)],
+                s(&["--rollouts", "2"]),
             ]
             .concat(),
             needs: &["export"],

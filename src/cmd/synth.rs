@@ -34,6 +34,11 @@ pub struct Args {
     /// Overrides --tasks.
     #[arg(long = "task")]
     pub task: Vec<String>,
+    /// Add N put tasks that recombine the other tasks' objects and receptacles into pairs
+    /// none of them has (scenes.json lists them as held_out_tasks; hold them out with
+    /// `split --unseen-tasks`).
+    #[arg(long, default_value_t = 0, value_name = "N")]
+    pub held_out_combinations: usize,
     /// Recording format.
     #[arg(long, value_enum, default_value_t = FormatArg::Mcap)]
     pub format: FormatArg,
@@ -118,7 +123,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .tasks(tasks)
         .format(format)
         .max_pauses(args.max_pauses)
-        .camera_move(args.camera_move);
+        .camera_move(args.camera_move)
+        .held_out_combinations(args.held_out_combinations);
     let bar = super::progress(args.episodes as u64, "synth", args.json);
     let started = std::time::Instant::now();
     let summary = tracekit_synth::generate(&args.out, &options, &|n| bar.set_position(n as u64))
@@ -146,6 +152,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             secs,
             summary.frames as f64 / secs.max(1e-9),
         ));
+        let held: Vec<String> = options.held_out_tasks().iter().map(Task::label).collect();
+        if !held.is_empty() {
+            super::say(format!(
+                "held-out combinations (split --unseen-tasks \"{}\")",
+                held.join(",")
+            ));
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

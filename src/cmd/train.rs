@@ -5,15 +5,21 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_trainer::{RunOptions, TrainOptions, Variant};
+use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
+use tracekit_synth::{ScenesFile, Task};
+use tracekit_trainer::closed_loop::Row;
+use tracekit_trainer::{
+    ClosedLoopOptions, Environment, Environments, Observation, Outcome, RunOptions, TrainOptions,
+    Variant,
+};
 
 /// Arguments of `tracekit train`.
 #[derive(clap::Args)]
 pub struct Args {
     /// Shard directory written by `tracekit export` (manifest.json, stats.json, <split>/shard-*.parquet).
     pub shards: PathBuf,
-    /// Model variant: ours, ours-dropout, to, icrt, or all (trains ours, to and icrt and
-    /// evaluates the four).
+    /// Model variant: ours, ours-dropout, to, to-dropout, icrt, or all (trains ours, to and
+    /// icrt and evaluates the five rows).
     #[arg(long, default_value = "ours")]
     pub variant: String,
     /// Optimiser steps.
@@ -54,9 +60,128 @@ pub struct Args {
     /// unseen tasks are predicted better with a prompt of the right task than of another.
     #[arg(long)]
     pub check: bool,
+    /// Also evaluate every row in closed loop in the synthetic tabletop of these recordings
+    /// (the `tracekit synth` output whose scenes.json describes the scenes).
+    #[arg(long, value_name = "RECORDINGS")]
+    pub closed_loop: Option<PathBuf>,
+    /// Closed-loop rollouts per row on seen and on unseen tasks.
+    #[arg(long, default_value_t = 30)]
+    pub rollouts: usize,
+    /// Environment steps before a closed-loop episode counts as failed (default: 1.5 times
+    /// the longest recorded episode).
+    #[arg(long)]
+    pub step_budget: Option<usize>,
+    /// Environment steps per policy step in closed loop (default: the training spacing of
+    /// target steps).
+    #[arg(long)]
+    pub query_every: Option<usize>,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The synthetic tabletop of a set of recordings as the trainer's environments.
+struct Tabletop {
+    scenes: ScenesFile,
+    budget: usize,
+}
+
+struct TabletopEpisode(TabletopEnv);
+
+fn env_error(e: tracekit_synth::Error) -> tracekit_trainer::Error {
+    tracekit_trainer::Error::Environment(e.to_string())
+}
+
+impl Tabletop {
+    fn load(recordings: &std::path::Path, budget: Option<usize>) -> anyhow::Result<Self> {
+        let path = recordings.join("scenes.json");
+        let scenes = ScenesFile::load(&path).with_context(|| {
+            format!(
+                "reading the scenes for --closed-loop (a `tracekit synth` output) from {}",
+                path.display()
+            )
+        })?;
+        let longest = scenes
+            .episodes
+            .values()
+            .map(|e| e.frames)
+            .max()
+            .unwrap_or(0);
+        let budget = budget.unwrap_or(longest * 3 / 2);
+        anyhow::ensure!(
+            budget > 0,
+            "{}: no recorded episode to size the step budget by; pass --step-budget",
+            path.display()
+        );
+        Ok(Self { scenes, budget })
+    }
+
+    fn reset_env(&self, task: &str, scene: u64) -> tracekit_trainer::Result<TabletopEnv> {
+        let task = Task::parse(task).map_err(env_error)?;
+        TabletopEnv::reset(&self.scenes, &task, ROLLOUT_SCENE_BASE + scene, self.budget)
+            .map_err(env_error)
+    }
+}
+
+impl Environments for Tabletop {
+    fn reset(&self, task: &str, scene: u64) -> tracekit_trainer::Result<Box<dyn Environment>> {
+        Ok(Box::new(TabletopEpisode(self.reset_env(task, scene)?)))
+    }
+    fn oracle(&self, task: &str, scene: u64) -> tracekit_trainer::Result<bool> {
+        self.reset_env(task, scene)?.run_oracle().map_err(env_error)
+    }
+}
+
+impl Environment for TabletopEpisode {
+    fn observe(&mut self) -> tracekit_trainer::Result<Observation> {
+        let image = |(rgb, cam): (Vec<u8>, tracekit_schema::Camera)| {
+            image::RgbImage::from_raw(cam.width, cam.height, rgb).ok_or_else(|| {
+                tracekit_trainer::Error::Environment("a rendered image has the wrong size".into())
+            })
+        };
+        let (third, wrist) = self.0.render();
+        Ok(Observation {
+            third_view: image(third)?,
+            wrist: image(wrist)?,
+            state: self.0.state(),
+        })
+    }
+    fn step(&mut self, action: &[f32; 7]) -> tracekit_trainer::Result<Outcome> {
+        let out = self.0.step(&action.map(f64::from)).map_err(env_error)?;
+        Ok(Outcome {
+            done: out.done,
+            success: out.success,
+        })
+    }
+}
+
+/// The closed-loop table, Table I style.
+fn table_lines(rows: &std::collections::BTreeMap<String, Row>) -> Vec<String> {
+    let mut lines = vec![format!(
+        "{:<14} {:>24} {:>24} {:>9}",
+        "closed loop", "seen tasks", "unseen tasks", "rollouts"
+    )];
+    let order = std::iter::once("oracle").chain(Variant::ALL.iter().map(|v| v.name()));
+    for name in order {
+        if let Some(r) = rows.get(name) {
+            let cell = |rate: f64, k: usize, i: [f64; 2]| {
+                format!(
+                    "{:>5.1}% ({k:>2}) [{:>3.0}-{:>3.0}%]",
+                    100.0 * rate,
+                    100.0 * i[0],
+                    100.0 * i[1]
+                )
+            };
+            lines.push(format!(
+                "{:<14} {:>24} {:>24} {:>9}",
+                name,
+                cell(r.seen, r.seen_successes, r.seen_interval),
+                cell(r.unseen, r.unseen_successes, r.unseen_interval),
+                r.rollouts
+            ));
+        }
+    }
+    lines
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
@@ -69,7 +194,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     } else {
         vec![Variant::parse(&args.variant).with_context(|| {
             format!(
-                "unknown variant `{}` (expected ours, ours-dropout, to, icrt or all)",
+                "unknown variant `{}` (expected ours, ours-dropout, to, to-dropout, icrt or all)",
                 args.variant
             )
         })?]
@@ -89,10 +214,20 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .layers(args.layers)
         .patch_dropout(args.patch_dropout)
         .target_stride(args.target_stride);
+    let tabletop = args
+        .closed_loop
+        .as_deref()
+        .map(|rec| Tabletop::load(rec, args.step_budget))
+        .transpose()?;
     let options = RunOptions::new(&args.shards, &out)
         .variants(variants.clone())
         .train_options(train)
-        .check(args.check);
+        .check(args.check)
+        .closed_loop(tabletop.as_ref().map(|_| ClosedLoopOptions {
+            rollouts: args.rollouts,
+            query_every: args.query_every,
+            seed: args.seed,
+        }));
     let trained = variants
         .iter()
         .map(|v| v.training())
@@ -103,13 +238,31 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             acc
         })
         .len();
-    let bar = super::progress((args.steps * trained) as u64, "train", args.json);
-    let summary = tracekit_trainer::run(&options, &mut |variant, m| {
-        bar.inc(1);
-        if m.step % 10 == 0 {
-            bar.set_message(format!("{variant} {:.3}", m.loss));
-        }
-    })
+    let rollouts = if tabletop.is_some() {
+        2 * args.rollouts * variants.len()
+    } else {
+        0
+    };
+    let bar = super::progress((args.steps * trained + rollouts) as u64, "train", args.json);
+    let envs = tabletop.as_ref().map(|t| t as &dyn Environments);
+    let summary = tracekit_trainer::run_with(
+        &options,
+        envs,
+        &mut |variant, m| {
+            bar.inc(1);
+            if m.step % 10 == 0 {
+                bar.set_message(format!("{variant} {:.3}", m.loss));
+            }
+        },
+        &mut |variant, r| {
+            bar.inc(1);
+            bar.set_message(format!(
+                "{variant} rollout: {} in {} steps",
+                if r.success { "success" } else { "failure" },
+                r.env_steps
+            ));
+        },
+    )
     .with_context(|| format!("training on {}", args.shards.display()))?;
     bar.finish_and_clear();
     if args.json {
@@ -143,6 +296,21 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 e.mean_action_l1,
                 fmt_opt(e.trace_l1),
                 fmt_opt(e.trace_l1_px),
+            ));
+        }
+        if let Some(run) = &summary.closed_loop_run {
+            for line in table_lines(&summary.closed_loop) {
+                super::say(line);
+            }
+            super::say(format!(
+                "closed loop: {} seen and {} unseen tasks, {} environment steps ({} policy steps, one every {}) in {:.1} s ({:.0} steps/s)",
+                run.seen_tasks,
+                run.unseen_tasks,
+                run.env_steps,
+                run.policy_steps,
+                run.query_every,
+                run.secs,
+                run.env_steps_per_sec
             ));
         }
         super::say(format!(

@@ -179,17 +179,7 @@ impl Episode {
     /// The items of the scene at active time `tau`: standing ones (receptacles with their
     /// contents) and the one in the gripper.
     fn items_at(&self, tau: f64) -> (Vec<Item<'_>>, Option<Item<'_>>) {
-        let mut receptacles: Vec<Item> = self
-            .scene
-            .receptacles
-            .iter()
-            .map(|r| Item {
-                placed: r,
-                position: Vector3::new(r.position[0], r.position[1], 0.0),
-                yaw: r.yaw,
-                contents: Vec::new(),
-            })
-            .collect();
+        let mut receptacles = receptacle_items(&self.scene);
         let mut standing = Vec::new();
         let mut held = None;
         for (i, o) in self.scene.objects.iter().enumerate() {
@@ -401,6 +391,20 @@ impl Episode {
             receptacles,
         }
     }
+}
+
+/// The scene's receptacles where they stand, still empty.
+pub(crate) fn receptacle_items(scene: &Scene) -> Vec<Item<'_>> {
+    scene
+        .receptacles
+        .iter()
+        .map(|r| Item {
+            placed: r,
+            position: Vector3::new(r.position[0], r.position[1], 0.0),
+            yaw: r.yaw,
+            contents: Vec::new(),
+        })
+        .collect()
 }
 
 /// Baseline JPEG (4:2:0), as camera drivers send.

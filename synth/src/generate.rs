@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 use crate::mcap_sink::McapSink;
 use crate::rig::Rig;
 use crate::rng::Rng;
-use crate::scene::{Task, choose_tasks};
+use crate::scene::{Task, choose_tasks, unseen_combinations};
 
 /// File formats of the recordings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -54,6 +54,7 @@ pub struct SynthOptions {
     noise_sigma: f32,
     flip: ImageFlip,
     camera_move: Option<CameraMove>,
+    held_out_combinations: usize,
 }
 
 /// The third-view camera moved between recording days: from episode `from_episode` on, its eye
@@ -81,6 +82,7 @@ impl Default for SynthOptions {
             noise_sigma: 2.0,
             flip: ImageFlip::None,
             camera_move: None,
+            held_out_combinations: 0,
         }
     }
 }
@@ -151,6 +153,14 @@ impl SynthOptions {
         self
     }
 
+    /// Add `n` put tasks (after the others) that recombine objects and receptacles of the
+    /// other tasks into pairs none of them has, to be held out as unseen tasks (see
+    /// [`unseen_combinations`]). 0 (the default) adds none.
+    pub fn held_out_combinations(mut self, n: usize) -> Self {
+        self.held_out_combinations = n;
+        self
+    }
+
     fn check(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidOption(m));
         if self.episodes == 0 {
@@ -189,6 +199,15 @@ impl SynthOptions {
                 ));
             }
         }
+        if self.held_out_combinations > 0 {
+            let found = self.held_out_tasks().len();
+            if found < self.held_out_combinations {
+                return bad(format!(
+                    "--held-out-combinations {}: the tasks allow only {found} unseen object/receptacle combinations",
+                    self.held_out_combinations
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -218,13 +237,31 @@ impl SynthOptions {
             .collect())
     }
 
-    /// The tasks of the set.
+    /// The tasks of the set: the chosen or given ones, then the held-out combinations.
     pub fn task_list(&self) -> Vec<Task> {
+        let mut tasks = self.base_tasks();
+        tasks.extend(self.held_out_tasks());
+        tasks
+    }
+
+    fn base_tasks(&self) -> Vec<Task> {
         if self.tasks.is_empty() {
             choose_tasks(self.n_tasks, &mut Rng::new(self.seed, u64::MAX - 1))
         } else {
             self.tasks.clone()
         }
+    }
+
+    /// The tasks `held_out_combinations` adds (empty by default).
+    pub fn held_out_tasks(&self) -> Vec<Task> {
+        if self.held_out_combinations == 0 {
+            return Vec::new();
+        }
+        unseen_combinations(
+            &self.base_tasks(),
+            self.held_out_combinations,
+            &mut Rng::new(self.seed, u64::MAX - 2),
+        )
     }
 
     pub fn rig(&self) -> Rig {
@@ -268,11 +305,39 @@ pub struct ScenesFile {
     pub recording_format: Format,
     pub cameras: CamerasRecord,
     pub tasks: Vec<String>,
+    /// Tasks recombining seen objects and receptacles, meant to be held out
+    /// (`--held-out-combinations`); absent when none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub held_out_tasks: Vec<String>,
     /// By file stem (`episode_0003`).
     pub episodes: BTreeMap<String, EpisodeRecord>,
 }
 
 impl ScenesFile {
+    /// `scenes.json` of a set made with `options` holding `episodes` (the cameras of the
+    /// standard rig, no camera move).
+    pub fn for_options(options: &SynthOptions, episodes: BTreeMap<String, EpisodeRecord>) -> Self {
+        let rig = options.rig();
+        ScenesFile {
+            format: "tracekit-synth-scenes".into(),
+            version: 1,
+            seed: options.seed,
+            fps: options.fps,
+            width: options.width,
+            height: options.height,
+            recording_format: options.format,
+            cameras: CamerasRecord {
+                third_view: rig.third_view,
+                wrist: rig.wrist,
+                tool_from_wrist: rig.tool_from_wrist,
+                moved_third_view: None,
+            },
+            tasks: options.task_list().iter().map(Task::label).collect(),
+            held_out_tasks: options.held_out_tasks().iter().map(Task::label).collect(),
+            episodes,
+        }
+    }
+
     pub fn load(path: &Path) -> Result<ScenesFile> {
         let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
         serde_json::from_str(&text).map_err(|source| Error::Json {
@@ -394,27 +459,12 @@ pub fn generate(
         files.push(path);
     }
     crate::truth::write(&gt_path, &truths)?;
-    let tasks: Vec<String> = options.task_list().iter().map(Task::label).collect();
-    let scenes = ScenesFile {
-        format: "tracekit-synth-scenes".into(),
-        version: 1,
-        seed: options.seed,
-        fps: options.fps,
-        width: options.width,
-        height: options.height,
-        recording_format: options.format,
-        cameras: CamerasRecord {
-            third_view: rig.third_view,
-            wrist: rig.wrist,
-            tool_from_wrist: rig.tool_from_wrist,
-            moved_third_view: moved.as_ref().map(|(from, r)| MovedCamera {
-                from_episode: *from,
-                camera: r.third_view,
-            }),
-        },
-        tasks: tasks.clone(),
-        episodes,
-    };
+    let mut scenes = ScenesFile::for_options(options, episodes);
+    scenes.cameras.moved_third_view = moved.as_ref().map(|(from, r)| MovedCamera {
+        from_episode: *from,
+        camera: r.third_view,
+    });
+    let tasks = scenes.tasks.clone();
     let json = serde_json::to_string_pretty(&scenes).map_err(|source| Error::Json {
         path: scenes_path.clone(),
         source,

@@ -21,6 +21,7 @@
 //! # Ok::<(), tracekit_synth::Error>(())
 //! ```
 
+pub mod env;
 pub mod episode;
 pub mod error;
 pub mod generate;
@@ -34,6 +35,7 @@ pub mod ros1;
 pub mod scene;
 pub mod truth;
 
+pub use env::{StepOutcome, TabletopEnv};
 pub use error::{Error, Result};
 pub use generate::{CameraMove, Format, ScenesFile, Summary, SynthOptions, generate};
 pub use scene::Task;

@@ -270,6 +270,32 @@ pub fn choose_tasks(n: usize, rng: &mut Rng) -> Vec<Task> {
     tasks
 }
 
+/// `n` put tasks that combine an object and a receptacle each seen in `tasks` (the object in
+/// any task, the receptacle in a put task) but never together there: held-out tasks whose
+/// parts are all familiar, so that only a prompt can say which combination is wanted. Fewer
+/// when fewer such combinations exist.
+pub fn unseen_combinations(tasks: &[Task], n: usize, rng: &mut Rng) -> Vec<Task> {
+    let mut objects: Vec<&str> = tasks.iter().map(Task::object).collect();
+    objects.sort_unstable();
+    objects.dedup();
+    let mut receptacles: Vec<&str> = tasks.iter().filter_map(Task::receptacle).collect();
+    receptacles.sort_unstable();
+    receptacles.dedup();
+    let mut candidates: Vec<Task> = objects
+        .iter()
+        .flat_map(|o| {
+            receptacles.iter().map(move |r| Task::Put {
+                object: o.to_string(),
+                receptacle: r.to_string(),
+            })
+        })
+        .filter(|t| !tasks.contains(t))
+        .collect();
+    rng.shuffle(&mut candidates);
+    candidates.truncate(n);
+    candidates
+}
+
 /// An item placed on the table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Placed {
@@ -466,6 +492,24 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn unseen_combinations_reuse_seen_parts_only() {
+        let tasks = choose_tasks(6, &mut Rng::new(22, 0));
+        let held = unseen_combinations(&tasks, 2, &mut Rng::new(1, 0));
+        assert_eq!(held.len(), 2);
+        for t in &held {
+            assert!(!tasks.contains(t), "{} is a training task", t.label());
+            assert!(tasks.iter().any(|s| s.object() == t.object()));
+            assert!(tasks.iter().any(|s| s.receptacle() == t.receptacle()));
+        }
+        assert_ne!(held[0], held[1]);
+        // Without a put task there is no receptacle to recombine.
+        let pokes = vec![Task::Poke {
+            object: "hippo".into(),
+        }];
+        assert!(unseen_combinations(&pokes, 3, &mut Rng::new(1, 0)).is_empty());
     }
 
     #[test]

@@ -45,6 +45,10 @@ fn data(episodes: usize, len: usize, k: usize) -> TrainingData {
         tasks: BTreeMap::new(),
         trace_normaliser: Normaliser::identity(2 * k),
         trace_image_size: Some((320, 240)),
+        state_normaliser: Normaliser::identity(8),
+        action_normaliser: Normaliser::identity(7),
+        // Features are given directly; no encoder runs here.
+        cameras: Vec::new(),
     }
 }
 

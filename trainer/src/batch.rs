@@ -6,7 +6,7 @@ use candle_core::{Device, Tensor};
 
 use crate::Result;
 use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
-use crate::model::{Inputs, Variant};
+use crate::model::{Inputs, Variant, reasoning_input};
 use crate::rng::Rng;
 
 /// Episodes of one training or evaluation sequence (indices into `TrainingData::episodes`).
@@ -71,7 +71,7 @@ pub struct Batch {
     pub mask_ratio: Vec<f64>,
     /// [B * S]: (episode, frame) of every step.
     pub frames: Vec<(usize, usize)>,
-    /// Host copy of `inputs.trace`, [B * S * 2K].
+    /// Host copy of `inputs.trace` (reasoning inputs), [B * S * 3K].
     pub trace_input: Vec<f32>,
     /// Host copies of the targets and masks.
     pub trace_target_host: Vec<f32>,
@@ -136,12 +136,13 @@ pub fn build_batch(
     let s = episodes_per_seq * per_episode;
     let n = b * s;
     let k2 = 2 * data.k;
+    let k3 = 3 * data.k;
     let ftok = data.feature_tokens * data.feature_dim;
     let chunk_w = shape.chunk * ACTION_DIM;
     let mut features = Vec::with_capacity(n * ftok);
     let mut state = Vec::with_capacity(n * STATE_DIM);
     let mut action = Vec::with_capacity(n * ACTION_DIM);
-    let mut trace_in = vec![0f32; n * k2];
+    let mut trace_in = vec![0f32; n * k3];
     let mut trace_target = vec![0f32; n * k2];
     let mut trace_mask = vec![0f32; n * k2];
     let mut action_target = vec![0f32; n * chunk_w];
@@ -203,6 +204,7 @@ pub fn build_batch(
                 state.extend_from_slice(&ep.state[f * STATE_DIM..(f + 1) * STATE_DIM]);
                 action.extend_from_slice(&ep.action[f * ACTION_DIM..(f + 1) * ACTION_DIM]);
                 let trace = &ep.trace[f * k2..(f + 1) * k2];
+                let valid = &ep.trace_valid[f * data.k..(f + 1) * data.k];
                 let keep = if !variant.reasoning_tokens() {
                     false
                 } else if target {
@@ -210,9 +212,10 @@ pub fn build_batch(
                 } else {
                     variant.prompt_traces()
                 };
-                if keep {
-                    trace_in[row * k2..(row + 1) * k2].copy_from_slice(trace);
-                }
+                reasoning_input(
+                    keep.then_some((trace, valid)),
+                    &mut trace_in[row * k3..(row + 1) * k3],
+                );
                 trace_kept[row] = keep;
                 if !target {
                     continue;
@@ -251,7 +254,7 @@ pub fn build_batch(
                 device,
             )?,
             state: Tensor::from_vec(state, (n, STATE_DIM), device)?,
-            trace: Tensor::from_slice(&trace_in, (n, k2), device)?,
+            trace: Tensor::from_slice(&trace_in, (n, k3), device)?,
             action: Tensor::from_vec(action, (n, ACTION_DIM), device)?,
         },
         trace_target: t3(&trace_target, k2)?,
@@ -327,7 +330,7 @@ mod tests {
         );
         assert_eq!(data.feature_tokens, 48 + 12);
         assert_eq!(b.inputs.state.dims(), &[2 * s, 8]);
-        assert_eq!(b.inputs.trace.dims(), &[2 * s, 10]);
+        assert_eq!(b.inputs.trace.dims(), &[2 * s, 15]);
         assert_eq!(b.action_target.dims(), &[2, s, 16 * 7]);
         assert_eq!(b.trace_mask.dims(), &[2, s, 10]);
         for row in 0..2 * s {
@@ -393,14 +396,21 @@ mod tests {
                         .filter(|&r| !b.is_target[r])
                         .all(|r| b.trace_kept[r])
                 );
-                // A masked step's reasoning input is the zero vector, a kept one its trace.
+                // A masked step's reasoning input is the zero vector with every flag 0, a
+                // kept one its trace with its validity flags.
                 for r in rows {
-                    let v = &b.trace_input[r * 10..(r + 1) * 10];
+                    let v = &b.trace_input[r * 15..(r + 1) * 15];
                     if !b.trace_kept[r] {
                         assert!(v.iter().all(|&x| x == 0.0));
                     } else {
                         let (ep, f) = b.frames[r];
-                        assert_eq!(v, &data.episodes[ep].trace[f * 10..(f + 1) * 10]);
+                        let e = &data.episodes[ep];
+                        assert_eq!(&v[..10], &e.trace[f * 10..(f + 1) * 10]);
+                        let flags: Vec<f32> = e.trace_valid[f * 5..(f + 1) * 5]
+                            .iter()
+                            .map(|&ok| if ok { 1.0 } else { 0.0 })
+                            .collect();
+                        assert_eq!(&v[10..], &flags[..]);
                     }
                 }
                 ratios.push(ratio);

@@ -60,6 +60,12 @@ pub struct TrainingData {
     pub trace_normaliser: Normaliser,
     /// Third-view image size (width, height) in pixels, when the manifest gives it.
     pub trace_image_size: Option<(u32, u32)>,
+    /// The normalisation of states and actions (closed-loop rollouts apply and undo them).
+    pub state_normaliser: Normaliser,
+    pub action_normaliser: Normaliser,
+    /// Per camera of the shards, in feature order: its role (`third_view`, `wrist`) and the
+    /// frozen encoder its images went through.
+    pub cameras: Vec<(String, PatchEncoder)>,
 }
 
 impl TrainingData {
@@ -209,6 +215,14 @@ fn load(dir: &Path, options: &LoadOptions) -> Result<TrainingData> {
             .collect(),
         trace_normaliser: trace_norm,
         trace_image_size: trace_camera,
+        state_normaliser: state_norm,
+        action_normaliser: action_norm,
+        cameras: manifest
+            .cameras
+            .iter()
+            .map(|c| c.role.clone())
+            .zip(encoders)
+            .collect(),
     })
 }
 

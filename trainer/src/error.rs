@@ -53,6 +53,9 @@ pub enum Error {
     NotEnoughData { what: String, message: String },
     #[error("invalid training option: {0}")]
     Options(String),
+    /// The closed-loop environment failed (reset, render or step).
+    #[error("closed-loop environment: {0}")]
+    Environment(String),
     #[error("{path}: checkpoint: {message}")]
     Checkpoint { path: PathBuf, message: String },
     #[error("the loss became {value} at step {step}: training diverged")]

@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 use crate::Result;
 use crate::batch::{SequencePlan, SequenceShape, TargetTraceInput, build_batch};
 use crate::data::TrainingData;
-use crate::model::{Policy, TargetTraces, Variant};
+use crate::model::{Policy, TargetTraces, Variant, reasoning_input};
 
 /// Mean absolute errors over a set of sequences' target steps.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -48,6 +48,8 @@ pub fn evaluate(
     let device = Device::Cpu;
     let mut sums = Sums::default();
     let k2 = 2 * data.k;
+    let k3 = 3 * data.k;
+    let all_given = vec![true; data.k];
     let px_scale: Option<Vec<f64>> = data.trace_image_size.map(|(w, h)| {
         (0..k2)
             .map(|c| {
@@ -77,17 +79,17 @@ pub fn evaluate(
             let mut trace_in = batch.trace_input.clone();
             let target_start = s - shape.steps_per_episode;
             for j in 0..shape.steps_per_episode {
-                let t = Tensor::from_slice(&trace_in, (b * s, k2), &device)?;
+                let t = Tensor::from_slice(&trace_in, (b * s, k3), &device)?;
                 let r = policy.embed_traces(&t)?;
                 let out = policy.decode(&states, Some(&r), &actions, b, s)?;
                 let step = target_start + j;
                 let pred = out.trace.narrow(1, step, 1)?.squeeze(1)?.to_vec2::<f32>()?;
                 for (bi, row) in pred.into_iter().enumerate() {
-                    let at = (bi * s + step) * k2;
-                    trace_in[at..at + k2].copy_from_slice(&row);
+                    let at = (bi * s + step) * k3;
+                    reasoning_input(Some((&row, &all_given)), &mut trace_in[at..at + k3]);
                 }
             }
-            let t = Tensor::from_slice(&trace_in, (b * s, k2), &device)?;
+            let t = Tensor::from_slice(&trace_in, (b * s, k3), &device)?;
             let r = policy.embed_traces(&t)?;
             policy.decode(&states, Some(&r), &actions, b, s)?
         } else if variant.reasoning_tokens() {

@@ -15,6 +15,7 @@
 
 pub mod batch;
 pub mod checkpoint;
+pub mod closed_loop;
 pub mod data;
 pub mod encoder;
 pub mod error;
@@ -28,7 +29,8 @@ pub mod rng;
 pub mod run;
 pub mod train;
 
+pub use closed_loop::{ClosedLoopOptions, Environment, Environments, Observation, Outcome};
 pub use error::{Error, Result};
 pub use model::{ModelConfig, Policy, Variant};
-pub use run::{RunOptions, RunSummary, run};
+pub use run::{RunOptions, RunSummary, run, run_with};
 pub use train::{StepMetrics, TrainOptions};

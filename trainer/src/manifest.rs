@@ -52,6 +52,16 @@ impl Normaliser {
         }
     }
 
+    /// Undo [`Normaliser::apply`] on a row-major [rows, dim] buffer in place.
+    pub fn invert(&self, values: &mut [f32]) {
+        let dim = self.mean.len();
+        for row in values.chunks_exact_mut(dim) {
+            for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
+                *v = *v * s + m;
+            }
+        }
+    }
+
     /// Normalise a row-major [rows, dim] buffer in place.
     pub fn apply(&self, values: &mut [f32]) {
         let dim = self.mean.len();

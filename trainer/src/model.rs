@@ -18,6 +18,8 @@ pub enum Variant {
     OursDropout,
     /// Target-only reasoning: no traces in the prompts.
     To,
+    /// Trained as `to`; at inference a zero vector replaces the target's traces.
+    ToDropout,
     /// No traces at all (ICRT): state and action tokens only.
     Icrt,
 }
@@ -34,9 +36,11 @@ pub enum TargetTraces {
 }
 
 impl Variant {
-    pub const ALL: [Variant; 4] = [
+    /// The paper's five rows (Table I), in its order.
+    pub const ALL: [Variant; 5] = [
         Variant::Icrt,
         Variant::To,
+        Variant::ToDropout,
         Variant::Ours,
         Variant::OursDropout,
     ];
@@ -46,6 +50,7 @@ impl Variant {
             Variant::Ours => "ours",
             Variant::OursDropout => "ours-dropout",
             Variant::To => "to",
+            Variant::ToDropout => "to-dropout",
             Variant::Icrt => "icrt",
         }
     }
@@ -54,10 +59,11 @@ impl Variant {
         Self::ALL.into_iter().find(|v| v.name() == s)
     }
 
-    /// The variant whose training this one uses (`ours-dropout` differs only at inference).
+    /// The variant whose training this one uses (the dropout rows differ only at inference).
     pub fn training(self) -> Self {
         match self {
             Variant::OursDropout => Variant::Ours,
+            Variant::ToDropout => Variant::To,
             v => v,
         }
     }
@@ -75,7 +81,7 @@ impl Variant {
     pub fn target_traces(self) -> TargetTraces {
         match self {
             Variant::Ours | Variant::To => TargetTraces::Generated,
-            Variant::OursDropout => TargetTraces::Zero,
+            Variant::OursDropout | Variant::ToDropout => TargetTraces::Zero,
             Variant::Icrt => TargetTraces::Absent,
         }
     }
@@ -84,6 +90,7 @@ impl Variant {
     pub fn evaluated_as(self) -> Vec<Variant> {
         match self.training() {
             Variant::Ours => vec![Variant::Ours, Variant::OursDropout],
+            Variant::To => vec![Variant::To, Variant::ToDropout],
             v => vec![v],
         }
     }
@@ -140,6 +147,12 @@ impl ModelConfig {
         2 * self.trace_points
     }
 
+    /// Width of a reasoning-token input: the 2K normalised coordinates, then K flags (1: the
+    /// point is given). See [`reasoning_input`].
+    pub fn reasoning_input_dim(&self) -> usize {
+        3 * self.trace_points
+    }
+
     pub fn tokens_per_step(&self) -> usize {
         if self.reasoning_tokens { 3 } else { 2 }
     }
@@ -166,6 +179,35 @@ impl ModelConfig {
     }
 }
 
+/// Writes the reasoning-token input of one trace into `out` ([3K]): the normalised
+/// coordinates of every given point, then one flag per point, 1 when it is given and 0 when
+/// it is not (an invalid point, or the whole trace masked or dropped). A missing point is
+/// therefore never confused with a point at the training mean (0 after normalisation) or at
+/// the image origin (0 before it): "no reasoning" is the all-zero input with every flag 0.
+/// `trace` is `None` for a masked, dropped or absent trace.
+pub fn reasoning_input(trace: Option<(&[f32], &[bool])>, out: &mut [f32]) {
+    let k = out.len() / 3;
+    out.fill(0.0);
+    let Some((values, valid)) = trace else {
+        return;
+    };
+    for p in 0..k {
+        if valid.get(p).copied().unwrap_or(false) {
+            out[2 * p] = values[2 * p];
+            out[2 * p + 1] = values[2 * p + 1];
+            out[2 * k + p] = 1.0;
+        }
+    }
+}
+
+fn p_flags(p: &mut Params, config: &ModelConfig) -> Result<Tensor> {
+    p.constant(
+        "reasoning.flags",
+        &[config.trace_points, config.d_model],
+        0.0,
+    )
+}
+
 /// One step's inputs for a batch of sequences; every tensor has B*S rows, steps of one
 /// sequence contiguous, in sequence order.
 pub struct Inputs {
@@ -175,7 +217,8 @@ pub struct Inputs {
     pub features: Tensor,
     /// [B*S, state_dim], normalised.
     pub state: Tensor,
-    /// [B*S, 2K], normalised; zero where the trace is masked or absent.
+    /// [B*S, 3K]: reasoning inputs (see [`reasoning_input`]); all zero where the trace is
+    /// masked or absent.
     pub trace: Tensor,
     /// [B*S, action_dim], normalised.
     pub action: Tensor,
@@ -217,6 +260,8 @@ pub struct Policy {
     pool_norm: RmsNorm,
     pool_mlp: Mlp,
     reasoning: Mlp,
+    /// [K, d]: what each given point adds to the reasoning MLP's hidden layer.
+    reasoning_flags: Tensor,
     action_enc: Mlp,
     blocks: Vec<Block>,
     final_norm: RmsNorm,
@@ -267,9 +312,12 @@ impl Policy {
             config.chunk * config.action_dim,
             0.1,
         )?;
+        // Last, and without random draws: every other parameter starts as it would without
+        // the flags. Zero at first, so "given" and "not given" start out alike and training
+        // learns what a given point adds.
+        let reasoning_flags = p_flags(&mut p, &config)?;
         Ok(Self {
             config,
-            params: p,
             patch_k,
             patch_v,
             pos_k,
@@ -288,6 +336,8 @@ impl Policy {
             final_norm,
             trace_head,
             action_head,
+            reasoning_flags,
+            params: p,
         })
     }
 
@@ -344,9 +394,14 @@ impl Policy {
         Ok((&x + self.pool_mlp.forward(&self.pool_norm.forward(&x)?)?)?)
     }
 
-    /// Reasoning tokens [N, d] from flattened, normalised traces [N, 2K].
+    /// Reasoning tokens [N, d] from reasoning inputs [N, 3K] (see [`reasoning_input`]): the
+    /// MLP of the coordinates, with the flags' learned embedding added to its hidden layer.
     pub fn embed_traces(&self, trace: &Tensor) -> Result<Tensor> {
-        self.reasoning.forward(trace)
+        let k2 = self.config.trace_dim();
+        let values = trace.narrow(1, 0, k2)?;
+        let flags = trace.narrow(1, k2, self.config.trace_points)?;
+        self.reasoning
+            .forward_plus(&values, &flags.matmul(&self.reasoning_flags)?)
     }
 
     /// Action tokens [N, d].
@@ -437,9 +492,66 @@ mod tests {
             steps,
             features: Tensor::randn(0f32, 1.0, (n, c.feature_tokens, c.feature_dim), dev).unwrap(),
             state: Tensor::randn(0f32, 1.0, (n, c.state_dim), dev).unwrap(),
-            trace: Tensor::randn(0f32, 1.0, (n, c.trace_dim()), dev).unwrap(),
+            trace: Tensor::randn(0f32, 1.0, (n, c.reasoning_input_dim()), dev).unwrap(),
             action: Tensor::randn(0f32, 1.0, (n, c.action_dim), dev).unwrap(),
         }
+    }
+
+    #[test]
+    fn a_missing_trace_is_not_the_mean_trace() {
+        let k = 5;
+        let mean_trace = vec![0f32; 2 * k];
+        let mut mean_in = vec![9f32; 3 * k];
+        reasoning_input(Some((&mean_trace, &[true; 5])), &mut mean_in);
+        let mut masked = vec![9f32; 3 * k];
+        reasoning_input(None, &mut masked);
+        assert!(masked.iter().all(|&v| v == 0.0));
+        assert_eq!(&mean_in[2 * k..], &[1.0; 5], "given points are flagged");
+        assert_ne!(mean_in, masked);
+        // An invalid point: no value, flag 0; the others are kept.
+        let trace: Vec<f32> = (0..2 * k).map(|i| i as f32 + 1.0).collect();
+        let mut partial = vec![0f32; 3 * k];
+        reasoning_input(
+            Some((&trace, &[true, false, true, true, true])),
+            &mut partial,
+        );
+        assert_eq!(&partial[..4], &[1.0, 2.0, 0.0, 0.0]);
+        assert_eq!(&partial[10..], &[1.0, 0.0, 1.0, 1.0, 1.0]);
+        // The flags' embedding starts at zero (training starts from the model without
+        // flags) and is what tells the two apart once it has been learned.
+        let dev = Device::Cpu;
+        let m = Policy::new(ModelConfig::small(4, 6, k), 2, &dev).unwrap();
+        let both = Tensor::from_vec([mean_in, masked].concat(), (2, 3 * k), &dev).unwrap();
+        let r = m.embed_traces(&both).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(r[0], r[1]);
+        let (_, flags) = m
+            .params()
+            .named()
+            .iter()
+            .find(|(n, _)| n == "reasoning.flags")
+            .unwrap();
+        assert_eq!(flags.dims(), &[k, 64]);
+        flags
+            .set(&Tensor::ones((k, 64), DType::F32, &dev).unwrap())
+            .unwrap();
+        let r = m.embed_traces(&both).unwrap().to_vec2::<f32>().unwrap();
+        assert_ne!(r[0], r[1]);
+    }
+
+    #[test]
+    fn the_five_rows_share_three_trainings() {
+        assert_eq!(
+            Variant::ALL.map(Variant::name),
+            ["icrt", "to", "to-dropout", "ours", "ours-dropout"]
+        );
+        assert_eq!(Variant::ToDropout.training(), Variant::To);
+        assert_eq!(Variant::ToDropout.target_traces(), TargetTraces::Zero);
+        assert!(!Variant::ToDropout.prompt_traces());
+        assert_eq!(
+            Variant::To.evaluated_as(),
+            vec![Variant::To, Variant::ToDropout]
+        );
+        assert_eq!(Variant::parse("to-dropout"), Some(Variant::ToDropout));
     }
 
     #[test]
@@ -494,7 +606,7 @@ mod tests {
             "the last action token is seen by no prediction"
         );
         let mut trace = c2.trace.to_vec2::<f32>().unwrap();
-        trace[1] = vec![5.0; 10];
+        trace[1] = vec![5.0; 15];
         let c3 = Inputs {
             trace: Tensor::new(trace, &dev).unwrap(),
             ..c2

@@ -166,6 +166,11 @@ impl Mlp {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.fc2.forward(&self.fc1.forward(x)?.silu()?)
     }
+
+    /// The MLP with `extra` added to the first layer's output (before the activation).
+    pub fn forward_plus(&self, x: &Tensor, extra: &Tensor) -> Result<Tensor> {
+        self.fc2.forward(&(self.fc1.forward(x)? + extra)?.silu()?)
+    }
 }
 
 /// The SwiGLU feed-forward block of Llama: W2 (silu(W1 x) * W3 x).

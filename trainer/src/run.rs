@@ -10,6 +10,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::SequencePlan;
 use crate::checkpoint::{self, write_atomic};
+use crate::closed_loop::{
+    self, ClosedLoopOptions, ClosedLoopRun, Environments, Rate, RolloutResult, Row,
+};
 use crate::data::{LoadOptions, TrainingData};
 use crate::eval::{Errors, evaluate};
 use crate::manifest::Split;
@@ -30,6 +33,7 @@ pub struct RunOptions {
     train: TrainOptions,
     check: bool,
     frames_per_episode: usize,
+    closed_loop: Option<ClosedLoopOptions>,
 }
 
 impl RunOptions {
@@ -42,6 +46,7 @@ impl RunOptions {
             train: TrainOptions::new(),
             check: false,
             frames_per_episode: 64,
+            closed_loop: None,
         }
     }
     /// The variants to train and evaluate (`ours-dropout` shares `ours`' training).
@@ -60,6 +65,11 @@ impl RunOptions {
     }
     pub fn frames_per_episode(mut self, n: usize) -> Self {
         self.frames_per_episode = n;
+        self
+    }
+    /// Evaluate every row in closed loop too (needs the environments passed to [`run_with`]).
+    pub fn closed_loop(mut self, options: Option<ClosedLoopOptions>) -> Self {
+        self.closed_loop = options;
         self
     }
 }
@@ -132,6 +142,13 @@ pub struct RunSummary {
     pub models: Vec<ModelSummary>,
     /// Variant name -> offline errors on unseen tasks (the paper's comparison).
     pub comparison: BTreeMap<String, Errors>,
+    /// Variant name (and `oracle`, the scripted demonstrations) -> closed-loop success on
+    /// seen and unseen tasks (empty without `--closed-loop`).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub closed_loop: BTreeMap<String, Row>,
+    /// How the closed-loop table was made and what it cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub closed_loop_run: Option<ClosedLoopRun>,
     /// Whether the checks were asked for.
     pub checked: bool,
     /// All checks passed (always true when they were not asked for).
@@ -178,6 +195,68 @@ pub fn pools(data: &TrainingData, prompts: usize) -> Pools {
         held_out,
         unseen,
         held_out_source: source,
+    }
+}
+
+/// The rollouts every closed-loop row runs.
+struct ClosedLoopSetup<'a> {
+    envs: &'a dyn Environments,
+    options: ClosedLoopOptions,
+    seen: Vec<(String, Vec<usize>, u64)>,
+    unseen: Vec<(String, Vec<usize>, u64)>,
+    seen_tasks: usize,
+    unseen_tasks: usize,
+    query_every: usize,
+}
+
+impl<'a> ClosedLoopSetup<'a> {
+    fn new(
+        data: &TrainingData,
+        pools: &Pools,
+        options: &RunOptions,
+        cl: &ClosedLoopOptions,
+        envs: &'a dyn Environments,
+    ) -> Result<Self> {
+        let prompts = options.train.prompts;
+        let seen_tasks = closed_loop::rollout_tasks(data, &pools.train, prompts);
+        let unseen_tasks = closed_loop::rollout_tasks(data, &pools.unseen, prompts);
+        if seen_tasks.is_empty() || unseen_tasks.is_empty() {
+            return Err(Error::NotEnoughData {
+                what: "evaluate in closed loop".into(),
+                message: format!(
+                    "closed-loop rows need seen and unseen tasks with {prompts} episode(s) each for prompts ({} seen, {} unseen found)",
+                    seen_tasks.len(),
+                    unseen_tasks.len()
+                ),
+            });
+        }
+        if cl.rollouts == 0 {
+            return Err(Error::Options("--rollouts must be at least 1".into()));
+        }
+        let query_every = cl.query_every.unwrap_or_else(|| {
+            closed_loop::training_query_spacing(data, &pools.train, options.train.target_stride)
+        });
+        Ok(Self {
+            envs,
+            options: cl.clone(),
+            seen: closed_loop::rollout_plan(
+                &seen_tasks,
+                prompts,
+                cl.rollouts,
+                closed_loop::SEEN_SCENES,
+                cl.seed,
+            ),
+            unseen: closed_loop::rollout_plan(
+                &unseen_tasks,
+                prompts,
+                cl.rollouts,
+                closed_loop::UNSEEN_SCENES,
+                cl.seed,
+            ),
+            seen_tasks: seen_tasks.len(),
+            unseen_tasks: unseen_tasks.len(),
+            query_every,
+        })
     }
 }
 
@@ -354,6 +433,17 @@ pub fn run(
     options: &RunOptions,
     on_step: &mut dyn FnMut(Variant, &StepMetrics),
 ) -> Result<RunSummary> {
+    run_with(options, None, on_step, &mut |_, _| {})
+}
+
+/// Run, with `envs` for the closed-loop evaluation when the options ask for it;
+/// `on_rollout` sees (row, rollout result) of every closed-loop rollout.
+pub fn run_with(
+    options: &RunOptions,
+    envs: Option<&dyn Environments>,
+    on_step: &mut dyn FnMut(Variant, &StepMetrics),
+    on_rollout: &mut dyn FnMut(Variant, &RolloutResult),
+) -> Result<RunSummary> {
     let start = Instant::now();
     let data = LoadOptions::new()
         .frames_per_episode(
@@ -387,6 +477,23 @@ pub fn run(
             });
         }
     }
+    let closed = match (&options.closed_loop, envs) {
+        (Some(cl), Some(envs)) => Some(ClosedLoopSetup::new(&data, &pools, options, cl, envs)?),
+        (Some(_), None) => {
+            return Err(Error::Options(
+                "closed-loop evaluation needs environments to roll out in".into(),
+            ));
+        }
+        _ => None,
+    };
+    let mut closed_rows: BTreeMap<String, Row> = BTreeMap::new();
+    let mut closed_cost = (0usize, 0usize, 0f64);
+    if let Some(c) = &closed {
+        closed_rows.insert(
+            "oracle".into(),
+            closed_loop::oracle_row(c.envs, &c.seen, &c.unseen)?,
+        );
+    }
     std::fs::create_dir_all(&options.out).map_err(|e| Error::io(&options.out, e))?;
     let trained_list = trained_variants(&options.variants);
     let several = trained_list.len() > 1;
@@ -418,6 +525,33 @@ pub fn run(
             let e = evaluate(&trained.policy, &data, &right, v, shape)?;
             comparison.insert(v.name().to_string(), e.clone());
             unseen.insert(v.name().to_string(), e);
+        }
+        if let Some(c) = &closed {
+            for v in tv.evaluated_as() {
+                if !options.variants.contains(&v) {
+                    continue;
+                }
+                let t0 = Instant::now();
+                let mut rates = Vec::new();
+                for plan in [&c.seen, &c.unseen] {
+                    let (rate, env_steps, policy_steps): (Rate, usize, usize) =
+                        closed_loop::evaluate_row(
+                            &trained.policy,
+                            &data,
+                            v,
+                            plan,
+                            c.envs,
+                            shape,
+                            c.query_every,
+                            &mut |r| on_rollout(v, r),
+                        )?;
+                    closed_cost.0 += env_steps;
+                    closed_cost.1 += policy_steps;
+                    rates.push(rate);
+                }
+                closed_cost.2 += t0.elapsed().as_secs_f64();
+                closed_rows.insert(v.name().to_string(), Row::new(&rates[0], &rates[1]));
+            }
         }
         let train_loss = train_loss_check(&trained.metrics);
         let held_errors = evaluate(&trained.policy, &data, &held, primary, shape)?;
@@ -476,6 +610,17 @@ pub fn run(
         total_secs: start.elapsed().as_secs_f64(),
         models,
         comparison,
+        closed_loop: closed_rows,
+        closed_loop_run: closed.as_ref().map(|c| ClosedLoopRun {
+            options: c.options.clone(),
+            seen_tasks: c.seen_tasks,
+            unseen_tasks: c.unseen_tasks,
+            query_every: c.query_every,
+            env_steps: closed_cost.0,
+            policy_steps: closed_cost.1,
+            secs: closed_cost.2,
+            env_steps_per_sec: closed_cost.0 as f64 / closed_cost.2.max(1e-9),
+        }),
         checked: options.check,
         passed,
     };
