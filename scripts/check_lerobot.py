@@ -166,6 +166,16 @@ def main():
                     problem(f"{where}: {cam} differs from the dataset's image")
             frames += 1
     iterate_s = time.time() - t0
+    # What the MP4s hold, against what info.json says (LeRobot reads the pixel format from it).
+    stream_pix_fmt = {}
+    for cam in video:
+        import av
+
+        first = args.export / info.video_path.format(video_key=cam, chunk_index=0, file_index=0)
+        with av.open(str(first)) as c:
+            stream_pix_fmt[cam] = c.streams.video[0].format.name
+        if stream_pix_fmt[cam] != features[cam].get("info", {}).get("video.pix_fmt"):
+            problem(f"{cam}: {first} is {stream_pix_fmt[cam]}, info.json says {features[cam].get('info', {}).get('video.pix_fmt')}")
     for cam, values in psnrs.items():
         if values and float(np.mean(values)) <= args.min_psnr:
             worst = int(np.argmin(values))
@@ -209,6 +219,8 @@ def main():
         "fps": fps,
         "cameras": {k: features[k]["dtype"] for k in cameras},
         "video_codec": {k: features[k].get("info", {}).get("video.codec") for k in video},
+        "video_pix_fmt": {k: features[k].get("info", {}).get("video.pix_fmt") for k in video},
+        "stream_pix_fmt": stream_pix_fmt,
         "video_backend": getattr(ds, "_video_backend", "?") if video else None,
         "timestamps_exact": ts_exact,
         "images_equal": exact_images,
@@ -228,7 +240,7 @@ def main():
             kind = features[k]["dtype"]
             if kind == "video":
                 p = summary["psnr_db"].get(k, {})
-                print(f"  {k}: video ({summary['video_codec'][k]}, decoded by {getattr(ds, "_video_backend", "?")}), PSNR min {p.get('min')} dB, mean {p.get('mean')} dB over {len(psnrs[k])} frames")
+                print(f"  {k}: video ({summary['video_codec'][k]} {summary['stream_pix_fmt'][k]}, decoded by {getattr(ds, "_video_backend", "?")}), PSNR min {p.get('min')} dB, mean {p.get('mean')} dB over {len(psnrs[k])} frames")
             else:
                 print(f"  {k}: image, equal to the dataset's")
         print(f"  images equal: {exact_images}; timestamps == frame_index / fps: {ts_exact} of {frames}")

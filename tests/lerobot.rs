@@ -1,5 +1,5 @@
-//! Tests: `--format lerobot` exports (images, AV1 and H.264 video) loaded by the real
-//! `lerobot` 0.7.1 through scripts/check_lerobot.py, in `.venv-lerobot`
+//! Tests: `--format lerobot` exports (images; AV1 and H.264 video in yuv444p, AV1 in yuv420p)
+//! loaded by the real `lerobot` 0.7.1 through scripts/check_lerobot.py, in `.venv-lerobot`
 //! (`bash scripts/setup.sh --lerobot`); skipped, saying so, when that venv is missing.
 
 use std::path::{Path, PathBuf};
@@ -48,16 +48,16 @@ fn dataset(root: &Path) -> PathBuf {
     data
 }
 
-/// The PSNR floor of this test's 320x240 synthetic cameras at crf 20: its wrist view
-/// averages 34.5 dB (AV1); a frame fetched one step off scores far lower. The 35 dB of
-/// LeRobot-typical quality is measured on 640x480 cameras (docs/export.md).
-const MIN_PSNR: f64 = 32.0;
+/// LeRobot-typical quality (scripts/check_lerobot.py's default floor), which these 320x240
+/// cameras reach in yuv444p (`--pix-fmt auto` below 640x480); a frame fetched one step off
+/// scores far lower.
+const MIN_PSNR: f64 = 35.0;
 
-fn check(py: &Path, export: &Path, data: &Path) -> serde_json::Value {
+fn check(py: &Path, export: &Path, data: &Path, min_psnr: f64) -> serde_json::Value {
     let out = Command::new(py)
         .arg(common::repo().join("scripts/check_lerobot.py"))
         .args([export, data])
-        .args(["--json", "--min-psnr", &MIN_PSNR.to_string()])
+        .args(["--json", "--min-psnr", &min_psnr.to_string()])
         .env("HF_HUB_OFFLINE", "1")
         .output()
         .expect("check_lerobot.py runs");
@@ -85,21 +85,30 @@ fn the_real_lerobot_loads_image_and_video_exports() {
     };
     let tmp = tempfile::tempdir().unwrap();
     let data = dataset(tmp.path());
-    // crf 20: at LeRobot's default 30 the synthetic 320x240 wrist camera averages 33.8 dB
-    // (AV1); 640x480 cameras pass 35 dB at 30 (docs/export.md).
-    for (name, extra) in [
-        ("images", &[][..]),
-        ("av1", &["--video", "--crf", "20"][..]),
+    // The default settings: AV1 (libaom, since SVT-AV1 has no 4:4:4) and H.264 in yuv444p
+    // for these cameras smaller than 640x480; and LeRobot's own yuv420p through SVT-AV1.
+    for (name, extra, pix_fmt) in [
+        ("images", &[][..], ""),
+        ("av1", &["--video"][..], "yuv444p"),
         (
             "h264",
             &["--video", "--video-codec", "h264", "--crf", "20"][..],
+            "yuv444p",
+        ),
+        (
+            "av1-420",
+            &["--video", "--pix-fmt", "yuv420p", "--crf", "20"][..],
+            "yuv420p",
         ),
     ] {
         let out = tmp.path().join(name);
         let mut args = vec!["export", s(&data), "--out", s(&out), "--format", "lerobot"];
         args.extend_from_slice(extra);
         ok(&args);
-        let v = check(&py, &out, &data);
+        // yuv420p halves the chroma: at 320x240 its wrist view averages 34.5 dB even at
+        // crf 20 (docs/export.md), so it is held to a lower floor.
+        let floor = if pix_fmt == "yuv420p" { 32.0 } else { MIN_PSNR };
+        let v = check(&py, &out, &data, floor);
         let frames = v["frames"].as_u64().unwrap();
         assert!(frames > 100, "{v:#}");
         assert_eq!(v["timestamps_exact"].as_u64(), Some(frames), "{v:#}");
@@ -108,14 +117,13 @@ fn the_real_lerobot_loads_image_and_video_exports() {
         if name == "images" {
             assert_eq!(v["images_equal"].as_u64(), Some(2 * frames), "{v:#}");
         } else {
-            let codec = if name == "av1" { "av1" } else { "h264" };
+            let codec = if name == "h264" { "h264" } else { "av1" };
             for cam in ["observation.images.third_view", "observation.images.wrist"] {
                 assert_eq!(v["cameras"][cam], "video", "{v:#}");
                 assert_eq!(v["video_codec"][cam], codec, "{v:#}");
-                assert!(
-                    v["psnr_db"][cam]["mean"].as_f64().unwrap() > MIN_PSNR,
-                    "{v:#}"
-                );
+                assert_eq!(v["video_pix_fmt"][cam], pix_fmt, "{v:#}");
+                assert_eq!(v["stream_pix_fmt"][cam], pix_fmt, "{v:#}");
+                assert!(v["psnr_db"][cam]["mean"].as_f64().unwrap() > floor, "{v:#}");
             }
         }
     }

@@ -925,7 +925,8 @@ fn lerobot_video_without_pyav_names_what_to_install_and_writes_nothing() {
         "{err}"
     );
     nothing_written(tmp.path(), &out);
-    // SVT-AV1 cannot encode the 16-pixel-wide wrist camera: refused before anything is written.
+    // SVT-AV1 (yuv420p) cannot encode the 16-pixel-wide wrist camera: refused before anything
+    // is written.
     let err = fails(&[
         "export",
         d,
@@ -934,6 +935,8 @@ fn lerobot_video_without_pyav_names_what_to_install_and_writes_nothing() {
         "--format",
         "lerobot",
         "--video",
+        "--pix-fmt",
+        "yuv420p",
     ]);
     assert!(
         err.contains("camera wrist") && err.contains("too narrow"),
@@ -985,13 +988,15 @@ for key in ["observation.images.third_view", "observation.images.wrist"]:
     f = info["features"][key]
     if f["dtype"] != "video": problems.append(f"{key} dtype")
     i = f["info"]
-    if (i["video.codec"], i["video.pix_fmt"], i["video.g"], i["video.crf"]) != ("h264", "yuv420p", 2, 20): problems.append(f"{key} info {i}")
+    # 40x30 cameras: --pix-fmt auto stores cameras smaller than 640x480 as yuv444p.
+    if (i["video.codec"], i["video.pix_fmt"], i["video.g"], i["video.crf"]) != ("h264", "yuv444p", 2, 20): problems.append(f"{key} info {i}")
     for e in ep:
         path = out + "/" + info["video_path"].format(video_key=key, chunk_index=e[f"videos/{key}/chunk_index"], file_index=e[f"videos/{key}/file_index"])
         if e[f"videos/{key}/from_timestamp"] != 0.0 or abs(e[f"videos/{key}/to_timestamp"] - e["length"] / info["fps"]) > 1e-9: problems.append("video time range")
         with av.open(path) as c:
             s = c.streams.video[0]
             if (s.width, s.height) != (f["shape"][1], f["shape"][0]): problems.append(f"{path} size")
+            if s.format.name != i["video.pix_fmt"]: problems.append(f"{path}: {s.format.name}, info.json {i['video.pix_fmt']}")
             frames = list(c.decode(video=0))
             if len(frames) != e["length"]: problems.append(f"{path}: {len(frames)} frames, episode {e['length']}")
             times = [float(fr.pts * fr.time_base) for fr in frames]

@@ -97,6 +97,11 @@ pub struct Args {
     /// The constant rate factor of `--video` (lower is better and larger; LeRobot's default 30).
     #[arg(long, value_name = "CRF", default_value_t = video::DEFAULT_CRF, requires = "video")]
     pub crf: u32,
+    /// The pixel format of `--video`: auto (yuv444p for cameras smaller than 640x480, where
+    /// yuv420p's half-resolution chroma keeps the PSNR under 35 dB; yuv420p from there on),
+    /// yuv420p (LeRobot's default) or yuv444p.
+    #[arg(long, value_enum, default_value_t = video::PixFmtArg::Auto, requires = "video")]
+    pub pix_fmt: video::PixFmtArg,
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
@@ -913,7 +918,7 @@ pub fn export(args: &Args) -> anyhow::Result<Summary> {
     }
     // The encoder is checked before anything is written.
     let video = if args.video {
-        Some(video::backend(args.video_codec, args.crf)?)
+        Some(video::backend(args.video_codec, args.crf, args.pix_fmt)?)
     } else {
         None
     };

@@ -547,25 +547,31 @@ impl LerobotWriter {
         let mut m = serde_json::Map::new();
         for f in &self.features {
             let mut v = json!({"dtype": f.dtype, "shape": f.shape, "names": f.names});
-            if let (true, Some(b)) = (f.is_video(), &self.video) {
+            // The camera's encoding was checked by video::check_size before anything was
+            // written, so it resolves here.
+            let enc = match &self.video {
+                Some(b) if f.is_video() => b.camera(f.shape[1] as u32, f.shape[0] as u32).ok(),
+                _ => None,
+            };
+            if let (Some(b), Some(enc)) = (&self.video, enc) {
                 // What LeRobot 0.7.1's get_video_info records: the stream, then the
                 // encoder settings.
                 v["info"] = json!({
                     "video.height": f.shape[0],
                     "video.width": f.shape[1],
                     "video.codec": b.codec.as_str(),
-                    "video.pix_fmt": video::PIX_FMT,
+                    "video.pix_fmt": enc.pix_fmt.as_str(),
                     "video.fps": self.fps_json(),
                     "video.channels": 3,
                     "has_audio": false,
                     "video.g": video::GOP,
                     "video.crf": b.crf,
-                    "video.preset": b.preset(),
+                    "video.preset": enc.preset,
                     "video.fast_decode": 0,
                     "video.video_backend": "pyav",
-                    "video.extra_options": {},
+                    "video.extra_options": enc.extra_options,
                     "is_depth_map": false,
-                    "video.encoder": b.encoder,
+                    "video.encoder": enc.encoder,
                 });
             }
             m.insert(f.name.clone(), v);

@@ -1,6 +1,8 @@
 //! MP4 encoding of camera frames for `--format lerobot --video`: PyAV (whose PyPI wheel ships
-//! FFmpeg and its encoders) through the embedded interpreter, with LeRobot's encoder options
-//! (see `encode_video.py` beside this file).
+//! FFmpeg and its encoders) through the embedded interpreter, with the encoder options of
+//! LeRobot's `VideoEncoderConfig` (see `encode_video.py` beside this file). Why PyAV and not
+//! Debian's FFmpeg through a Rust binding, and why small cameras are stored as yuv444p:
+//! docs/export.md, "Encoder settings" and "Encoder build".
 
 use std::ffi::CString;
 use std::path::{Path, PathBuf};
@@ -20,8 +22,55 @@ pub const GOP: u32 = 2;
 pub const DEFAULT_CRF: u32 = 30;
 /// LeRobot's SVT-AV1 preset (`LIBSVTAV1_DEFAULT_PRESET`), set in encode_video.py.
 pub const SVTAV1_PRESET: u32 = 12;
-/// The pixel format LeRobot writes.
-pub const PIX_FMT: &str = "yuv420p";
+/// libaom's speed setting for AV1 in yuv444p (`cpu-used`, 0 slowest .. 8 fastest in good
+/// quality mode), set in encode_video.py and recorded in `video.extra_options`.
+pub const AOM_CPU_USED: u32 = 8;
+/// Cameras with fewer pixels than this are stored as yuv444p by `--pix-fmt auto`: below
+/// 640x480, yuv420p's half-resolution chroma alone keeps the PSNR under 35 dB (measured in
+/// docs/export.md).
+pub const YUV444_BELOW_PIXELS: u32 = 640 * 480;
+
+/// `--pix-fmt`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PixFmtArg {
+    /// yuv444p for cameras smaller than 640x480, yuv420p (LeRobot's default) from there on.
+    Auto,
+    /// Chroma at half resolution: LeRobot's default.
+    Yuv420p,
+    /// Chroma at full resolution (AV1 through libaom, since SVT-AV1 encodes 4:2:0 only).
+    Yuv444p,
+}
+
+/// The pixel format a camera's MP4s are stored in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PixFmt {
+    Yuv420p,
+    Yuv444p,
+}
+
+impl PixFmt {
+    /// FFmpeg's name, which LeRobot records as `video.pix_fmt`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            PixFmt::Yuv420p => "yuv420p",
+            PixFmt::Yuv444p => "yuv444p",
+        }
+    }
+}
+
+impl PixFmtArg {
+    /// The pixel format of a `width` x `height` camera.
+    pub fn resolve(self, width: u32, height: u32) -> PixFmt {
+        match self {
+            PixFmtArg::Yuv420p => PixFmt::Yuv420p,
+            PixFmtArg::Yuv444p => PixFmt::Yuv444p,
+            PixFmtArg::Auto if width.saturating_mul(height) < YUV444_BELOW_PIXELS => {
+                PixFmt::Yuv444p
+            }
+            PixFmtArg::Auto => PixFmt::Yuv420p,
+        }
+    }
+}
 
 /// `--video-codec`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -42,15 +91,30 @@ impl VideoCodec {
     }
 }
 
-/// The chosen FFmpeg encoder and what the PyAV in use has.
+/// The chosen FFmpeg encoders and what the PyAV in use has.
 #[derive(Debug, Clone)]
 pub struct Backend {
     pub codec: VideoCodec,
-    /// FFmpeg's encoder name (libsvtav1, libx264, ...).
-    pub encoder: String,
+    /// FFmpeg's encoder for yuv420p (libsvtav1, libx264, ...).
+    encoder_420: String,
+    /// FFmpeg's encoder for yuv444p (libaom-av1, libx264), when this PyAV has one.
+    encoder_444: Option<String>,
     pub crf: u32,
+    pub pix_fmt: PixFmtArg,
     /// PyAV's version.
     pub av_version: String,
+}
+
+/// How one camera's MP4s are encoded, as info.json records it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraEncoding {
+    /// FFmpeg's encoder name.
+    pub encoder: String,
+    pub pix_fmt: PixFmt,
+    /// The encoder preset LeRobot records (SVT-AV1's 12; none for libaom and H.264).
+    pub preset: Option<u32>,
+    /// Options beyond LeRobot's structured ones (`video.extra_options`): libaom's speed.
+    pub extra_options: serde_json::Value,
 }
 
 fn module(py: Python<'_>) -> PyResult<Bound<'_, PyModule>> {
@@ -67,7 +131,7 @@ fn module(py: Python<'_>) -> PyResult<Bound<'_, PyModule>> {
 }
 
 /// Checks, before anything is written, that PyAV imports and has an encoder for `codec`.
-pub fn backend(codec: VideoCodec, crf: u32) -> anyhow::Result<Backend> {
+pub fn backend(codec: VideoCodec, crf: u32, pix_fmt: PixFmtArg) -> anyhow::Result<Backend> {
     let imported = python::attach(|py| {
         Ok(python::import(py, "av").map(|m| {
             m.getattr("__version__")
@@ -81,16 +145,19 @@ pub fn backend(codec: VideoCodec, crf: u32) -> anyhow::Result<Backend> {
             "--video encodes through PyAV, which the project venv does not have ({e}); install it with `.venv/bin/pip install -r scripts/requirements.txt` (the `av` pin) or run scripts/setup.sh"
         )
     })?;
-    let (encoder, present) = python::attach(|py| {
+    let (encoder, encoder_444, present) = python::attach(|py| {
         let m = module(py)?;
         let encoder: Option<String> = m
-            .call_method1("pick_encoder", (codec.as_str(),))?
+            .call_method1("pick_encoder", (codec.as_str(), "yuv420p"))?
+            .extract()?;
+        let encoder_444: Option<String> = m
+            .call_method1("pick_encoder", (codec.as_str(), "yuv444p"))?
             .extract()?;
         let present: String = py
             .import("json")?
             .call_method1("dumps", (m.call_method0("describe")?,))?
             .extract()?;
-        Ok((encoder, present))
+        Ok((encoder, encoder_444, present))
     })
     .map_err(|e| anyhow::anyhow!("--video: {e}"))?;
     let Some(encoder) = encoder else {
@@ -109,21 +176,67 @@ pub fn backend(codec: VideoCodec, crf: u32) -> anyhow::Result<Backend> {
     tracing::info!("--video: FFmpeg encoder {encoder} of PyAV {av_version}");
     Ok(Backend {
         codec,
-        encoder,
+        encoder_420: encoder,
+        encoder_444,
         crf,
+        pix_fmt,
         av_version,
     })
 }
 
 impl Backend {
-    /// `libsvtav1 (PyAV 15.1.0)`.
+    /// `libsvtav1 (PyAV 15.1.0)`, or `libsvtav1 / libaom-av1 (PyAV 15.1.0)` when `--pix-fmt
+    /// auto` may use either.
     pub fn describe(&self) -> String {
-        format!("{} (PyAV {})", self.encoder, self.av_version)
+        let mut names = Vec::new();
+        if self.pix_fmt != PixFmtArg::Yuv444p {
+            names.push(self.encoder_420.as_str());
+        }
+        if self.pix_fmt != PixFmtArg::Yuv420p
+            && let Some(e) = &self.encoder_444
+            && !names.contains(&e.as_str())
+        {
+            names.push(e);
+        }
+        format!("{} (PyAV {})", names.join(" / "), self.av_version)
     }
 
-    /// The encoder preset LeRobot records (SVT-AV1's 12; none for H.264).
-    pub fn preset(&self) -> Option<u32> {
-        (self.encoder == "libsvtav1").then_some(SVTAV1_PRESET)
+    /// How a `width` x `height` camera is encoded; an error when it needs yuv444p and this
+    /// PyAV has no encoder for it.
+    pub fn camera(&self, width: u32, height: u32) -> anyhow::Result<CameraEncoding> {
+        let pix_fmt = self.pix_fmt.resolve(width, height);
+        let encoder = match pix_fmt {
+            PixFmt::Yuv420p => self.encoder_420.clone(),
+            PixFmt::Yuv444p => match &self.encoder_444 {
+                Some(e) => e.clone(),
+                None => bail!(
+                    "{width}x{height} cameras are stored as yuv444p (--pix-fmt {}), and the FFmpeg inside PyAV {} has no {} encoder for it ({}); install the PyPI wheel of `av` pinned in scripts/requirements.txt, or pass --pix-fmt yuv420p",
+                    if self.pix_fmt == PixFmtArg::Auto {
+                        "auto: smaller than 640x480"
+                    } else {
+                        "yuv444p"
+                    },
+                    self.av_version,
+                    self.codec.as_str(),
+                    match self.codec {
+                        VideoCodec::Av1 => "libaom-av1",
+                        VideoCodec::H264 => "libx264",
+                    }
+                ),
+            },
+        };
+        let preset = (encoder == "libsvtav1").then_some(SVTAV1_PRESET);
+        let extra_options = if encoder == "libaom-av1" {
+            serde_json::json!({"cpu-used": AOM_CPU_USED, "row-mt": 1})
+        } else {
+            serde_json::json!({})
+        };
+        Ok(CameraEncoding {
+            encoder,
+            pix_fmt,
+            preset,
+            extra_options,
+        })
     }
 }
 
@@ -133,12 +246,15 @@ pub const SVTAV1_MIN_WIDTH: u32 = 32;
 
 /// Checks, before anything is written, that `camera`'s frames can be stored with `backend`.
 pub fn check_size(backend: &Backend, camera: &str, width: u32, height: u32) -> anyhow::Result<()> {
-    if width % 2 == 1 || height % 2 == 1 {
+    let encoding = backend
+        .camera(width, height)
+        .with_context(|| format!("camera {camera}"))?;
+    if encoding.pix_fmt == PixFmt::Yuv420p && (width % 2 == 1 || height % 2 == 1) {
         bail!(
-            "camera {camera}: {width}x{height} frames cannot be stored as {PIX_FMT} video (width and height must be even); export with --resize or without --video"
+            "camera {camera}: {width}x{height} frames cannot be stored as yuv420p video (width and height must be even); export with --resize, --pix-fmt yuv444p or without --video"
         );
     }
-    if backend.encoder == "libsvtav1" && width < SVTAV1_MIN_WIDTH {
+    if encoding.encoder == "libsvtav1" && width < SVTAV1_MIN_WIDTH {
         bail!(
             "camera {camera}: {width}x{height} frames are too narrow for SVT-AV1 (at least {SVTAV1_MIN_WIDTH} pixels wide); use --video-codec h264, --resize, or no --video"
         );
@@ -177,10 +293,12 @@ impl Mp4 {
         height: u32,
     ) -> anyhow::Result<Mp4> {
         check_size(backend, &path.display().to_string(), width, height)?;
+        let encoding = backend.camera(width, height)?;
         let obj = python::attach(|py| {
             let kwargs = PyDict::new(py);
             kwargs.set_item("path", path.to_string_lossy().as_ref())?;
-            kwargs.set_item("encoder", &backend.encoder)?;
+            kwargs.set_item("encoder", &encoding.encoder)?;
+            kwargs.set_item("pix_fmt", encoding.pix_fmt.as_str())?;
             kwargs.set_item("fps", fps)?;
             kwargs.set_item("width", width)?;
             kwargs.set_item("height", height)?;
@@ -228,5 +346,20 @@ impl Mp4 {
         })
         .with_context(|| format!("{}: finishing", self.path.display()))?;
         Ok(self.frames)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn auto_stores_cameras_below_640x480_as_yuv444p() {
+        assert_eq!(PixFmtArg::Auto.resolve(160, 120), PixFmt::Yuv444p);
+        assert_eq!(PixFmtArg::Auto.resolve(320, 240), PixFmt::Yuv444p);
+        assert_eq!(PixFmtArg::Auto.resolve(640, 480), PixFmt::Yuv420p);
+        assert_eq!(PixFmtArg::Auto.resolve(1280, 720), PixFmt::Yuv420p);
+        assert_eq!(PixFmtArg::Yuv420p.resolve(160, 120), PixFmt::Yuv420p);
+        assert_eq!(PixFmtArg::Yuv444p.resolve(1280, 720), PixFmt::Yuv444p);
     }
 }
