@@ -906,6 +906,71 @@ fn images_stream_in_whatever_order_the_file_holds_them() {
     }
 }
 
+#[test]
+fn frames_kept_from_the_first_read_give_the_bytes_of_a_second_read() {
+    // Two compressed cameras, the wrist's frames stored after everything else and at 2x the
+    // third-view rate (so most are not used): the first pass's copy of the frames (the
+    // default) and a second read of the recording must write the same dataset.
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("ep.mcap");
+    let mut w = McapRecorder::new(File::create(&rec).unwrap(), &RecorderOptions::new()).unwrap();
+    let frames = 200usize;
+    for k in 0..frames {
+        let t = T0 + k as i64 * FRAME_NS;
+        let pose = PoseStamped {
+            header: header(t, "base"),
+            pose: RawPose {
+                position: [k as f64 * 1e-3, 0.0, 0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+        };
+        w.write("/ee_pose", t as u64, &pose).unwrap();
+        let jpeg = CompressedImage {
+            header: header(t, "cam"),
+            format: "jpeg".into(),
+            data: frame_jpeg(k),
+        };
+        w.write("/cam/image/compressed", t as u64, &jpeg).unwrap();
+    }
+    for n in 0..2 * frames {
+        let tw = T0 + n as i64 * FRAME_NS / 2 + 1_000;
+        let jpeg = CompressedImage {
+            header: header(tw, "wrist"),
+            format: "jpeg".into(),
+            data: frame_jpeg(1000 + n),
+        };
+        w.write("/wrist/image/compressed", tw as u64, &jpeg)
+            .unwrap();
+    }
+    w.finish().unwrap();
+    let toml = TWO_CAMERA_PROFILE.replace("/wrist/image_raw", "/wrist/image/compressed");
+    let profile = tracekit_convert::profile::Profile::from_toml(&toml, &rec).unwrap();
+    let part = |spill: bool| {
+        let out = tmp.path().join(format!("ds-{spill}"));
+        let options = tracekit_convert::pipeline::ConvertOptions::new()
+            .profile(profile.clone())
+            .spill(spill);
+        let summary =
+            tracekit_convert::pipeline::convert(std::slice::from_ref(&rec), &out, &options)
+                .unwrap();
+        assert_eq!(summary.steps_written, frames as u64, "{summary:?}");
+        let r = tracekit_schema::DatasetReader::open(&out).unwrap();
+        let steps = r
+            .read_steps(0, &tracekit_schema::StepProjection::all())
+            .unwrap();
+        for (k, s) in steps.iter().enumerate() {
+            assert_eq!(s.images[0].bytes, frame_jpeg(k), "third view of step {k}");
+            assert_eq!(
+                s.images[1].bytes,
+                frame_jpeg(1000 + 2 * k),
+                "wrist of step {k}"
+            );
+        }
+        std::fs::read(out.join("steps/part-00000.parquet")).unwrap()
+    };
+    assert!(part(true) == part(false), "the steps differ");
+}
+
 /// A recording whose second read (the images, see docs/convert.md "Memory") stops after
 /// `keep` messages, as if the file had changed between the two reads.
 struct Shrinking {
@@ -976,6 +1041,8 @@ fn a_recording_that_changes_between_its_two_reads_fails_cleanly() {
             .profile(profile.clone())
             .part_size_bytes(1) // one part per episode
             .reader(std::sync::Arc::new(ShrinkingReader { keep }))
+            // the second pass reads the recording again (not the first pass's copy of its frames)
+            .spill(false)
     };
 
     // Short: nothing of it was written yet, so it is one failed input among good ones.

@@ -18,4 +18,5 @@ pub mod python;
 pub mod rosbag;
 pub mod rosbag2;
 pub mod shard;
+pub mod spill;
 pub mod write;

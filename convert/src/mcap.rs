@@ -4,20 +4,26 @@
 //!
 //! The reader streams: it drives the `mcap` crate's sans-io [`MessageReader`] from a buffered
 //! file, so at most one (decompressed) chunk is in memory at a time, whatever the recording's
-//! length. Chunked and unchunked files, zstd/lz4/uncompressed chunks, with or without summary
+//! length. A whole file (its summary reads) with compressed chunks is read a window of chunks at
+//! a time instead, the window's chunks decompressed in parallel, one thread each (a few chunks
+//! in memory; the messages come out in the same order). Chunked and unchunked files, zstd/lz4/uncompressed chunks, with or without summary
 //! and indexes all read the same way, in file order (the conversion core sorts streams by
 //! time). Only the topics asked for are decoded; other channels are skipped, whatever their
 //! encoding. A container error (truncated file, unclosed chunk, bad CRC) ends the stream with
 //! [`Error::Mcap`].
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::borrow::Cow;
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::fs::File;
 use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use mcap::read::ChannelAccumulator;
+use mcap::records::{MessageHeader, SchemaHeader, op};
 use mcap::sans_io::{
-    LinearReaderOptions, MessageReadEvent, MessageReader, SummaryReadEvent, SummaryReader,
+    LinearReadEvent, LinearReader, LinearReaderOptions, MessageReadEvent, MessageReader,
+    SummaryReadEvent, SummaryReader,
 };
 
 use crate::cdr::{self, Wire};
@@ -58,8 +64,18 @@ pub struct RawMessages {
     /// Index of the file being read; `files.len()` when done.
     current: usize,
     input: Option<Box<dyn Read + Send>>,
-    reader: MessageReader,
+    reader: Engine,
     failed: bool,
+}
+
+/// How the current file is read.
+enum Engine {
+    /// The `mcap` crate's reader: one record after the other, chunks decompressed as they
+    /// come (streaming, so a truncated chunk still gives its first messages).
+    Linear(MessageReader),
+    /// Whole compressed chunks a window at a time, decompressed in parallel: for files that
+    /// end with their summary (not truncated) and have compressed chunks.
+    Parallel(ParallelChunks),
 }
 
 impl RawMessages {
@@ -77,7 +93,7 @@ impl RawMessages {
             only: None,
             current: 0,
             input: None,
-            reader: MessageReader::new(),
+            reader: Engine::Linear(MessageReader::new()),
             failed: false,
         };
         raw.open_current()?;
@@ -108,7 +124,17 @@ impl RawMessages {
             ),
         };
         let options = LinearReaderOptions::default().with_record_length_limit(limit);
-        self.reader = MessageReader::new_with_options(options);
+        // Chunks are decompressed in parallel only where the file is whole (its summary
+        // reads, so it cannot end inside a chunk) and they are compressed at all.
+        let parallel = self.compression != Compression::FileZstd
+            && chunk_window() > 1
+            && read_summary(path)
+                .is_some_and(|s| s.chunk_indexes.iter().any(|c| !c.compression.is_empty()));
+        self.reader = if parallel {
+            Engine::Parallel(ParallelChunks::new(options, limit))
+        } else {
+            Engine::Linear(MessageReader::new_with_options(options))
+        };
         self.input = Some(input);
         Ok(())
     }
@@ -166,6 +192,43 @@ impl RawMessages {
     }
 }
 
+impl RawMessages {
+    /// The message as yielded, or `None` when its topic is not wanted.
+    fn take(&mut self, m: mcap::Message<'static>) -> Option<RawMessage> {
+        self.last_log_time_ns = Some(
+            self.last_log_time_ns
+                .map_or(m.log_time, |l| l.max(m.log_time)),
+        );
+        if self
+            .only
+            .as_ref()
+            .is_some_and(|only| !only.contains(&m.channel.topic))
+        {
+            return None;
+        }
+        Some(RawMessage {
+            channel: m.channel,
+            file: self.current,
+            log_time_ns: m.log_time,
+            publish_time_ns: m.publish_time,
+            sequence: m.sequence,
+            data: m.data.into_owned(),
+        })
+    }
+
+    /// The current file is done: on to the next of a split bag.
+    fn next_file(&mut self) -> Option<Error> {
+        self.current += 1;
+        match self.open_current() {
+            Ok(()) => None,
+            Err(e) => {
+                self.failed = true;
+                Some(e)
+            }
+        }
+    }
+}
+
 impl Iterator for RawMessages {
     type Item = Result<RawMessage>;
 
@@ -175,20 +238,37 @@ impl Iterator for RawMessages {
                 return None;
             }
             let input = self.input.as_mut()?;
-            match self.reader.next_event() {
-                None => {
-                    // This file is done: on to the next of a split bag.
-                    self.current += 1;
-                    if let Err(e) = self.open_current() {
+            let reader = match &mut self.reader {
+                Engine::Linear(reader) => reader,
+                Engine::Parallel(chunks) => match chunks.next(input.as_mut()) {
+                    None => {
+                        if let Some(e) = self.next_file() {
+                            return Some(Err(e));
+                        }
+                        continue;
+                    }
+                    Some(Err(Fail::Mcap(e))) => return self.mcap_error(e).map(Err),
+                    Some(Err(Fail::Io(e))) => {
                         self.failed = true;
+                        return Some(Err(Error::io(self.path(), e)));
+                    }
+                    Some(Ok(m)) => match self.take(m) {
+                        Some(raw) => return Some(Ok(raw)),
+                        None => continue,
+                    },
+                },
+            };
+            match reader.next_event() {
+                None => {
+                    if let Some(e) = self.next_file() {
                         return Some(Err(e));
                     }
                 }
                 Some(Err(e)) => return self.mcap_error(e).map(Err),
                 Some(Ok(MessageReadEvent::ReadRequest(n))) => {
-                    let buf = self.reader.insert(n);
+                    let buf = reader.insert(n);
                     match input.read(buf) {
-                        Ok(read) => self.reader.notify_read(read),
+                        Ok(read) => reader.notify_read(read),
                         Err(e) => {
                             self.failed = true;
                             return Some(Err(Error::io(self.path(), e)));
@@ -196,26 +276,283 @@ impl Iterator for RawMessages {
                     }
                 }
                 Some(Ok(MessageReadEvent::Message(m))) => {
-                    self.last_log_time_ns = Some(
-                        self.last_log_time_ns
-                            .map_or(m.log_time, |l| l.max(m.log_time)),
-                    );
-                    if self
-                        .only
-                        .as_ref()
-                        .is_some_and(|only| !only.contains(&m.channel.topic))
-                    {
-                        continue;
+                    if let Some(raw) = self.take(m) {
+                        return Some(Ok(raw));
                     }
-                    return Some(Ok(RawMessage {
-                        channel: m.channel,
-                        file: self.current,
-                        log_time_ns: m.log_time,
-                        publish_time_ns: m.publish_time,
-                        sequence: m.sequence,
-                        data: m.data.into_owned(),
+                }
+            }
+        }
+    }
+}
+
+/// How many compressed chunks are decompressed at once, each on a thread of its own (a few MB
+/// in memory: every chunk is held compressed and decompressed).
+fn chunk_window() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get().min(4))
+}
+
+/// What ended a read.
+enum Fail {
+    Mcap(mcap::McapError),
+    Io(std::io::Error),
+}
+
+/// A data-section record the message stream needs, owned.
+enum DataRecord {
+    Schema(SchemaHeader, Vec<u8>),
+    Channel(mcap::records::Channel),
+    Message(MessageHeader, Vec<u8>),
+}
+
+/// The record of `opcode` if the message stream needs it (others: `None`).
+fn data_record(
+    opcode: u8,
+    data: &[u8],
+) -> Option<std::result::Result<DataRecord, mcap::McapError>> {
+    if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+        return None;
+    }
+    Some(mcap::parse_record(opcode, data).map(|record| match record {
+        mcap::records::Record::Schema { header, data } => {
+            DataRecord::Schema(header, data.into_owned())
+        }
+        mcap::records::Record::Channel(c) => DataRecord::Channel(c),
+        mcap::records::Record::Message { header, data } => {
+            DataRecord::Message(header, data.into_owned())
+        }
+        _ => unreachable!("parse_record gives the record of its opcode"),
+    }))
+}
+
+/// The schema, channel and message records of one chunk record's body. zstd and uncompressed
+/// chunks are decompressed in one call into a buffer of their stated size and split into
+/// records here; other compressions go through the `mcap` crate's reader.
+fn chunk_records(
+    body: &[u8],
+    limit: usize,
+) -> std::result::Result<Vec<DataRecord>, mcap::McapError> {
+    let mcap::records::Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
+        unreachable!("parse_record gives the record of its opcode")
+    };
+    // A chunk may decompress to more than the whole file; the bound is what a chunk can be.
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|&n| n <= MAX_RECORD_BYTES)
+        .ok_or(mcap::McapError::ChunkTooLarge(header.uncompressed_size))?;
+    let decompressed: Cow<'_, [u8]> = match header.compression.as_str() {
+        "" => data,
+        "zstd" => Cow::Owned(
+            zstd::bulk::decompress(&data, size)
+                .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?,
+        ),
+        _ => return linear_chunk_records(body, limit),
+    };
+    if decompressed.len() != size {
+        return Err(mcap::McapError::DecompressionError(format!(
+            "the chunk decompresses to {} bytes, its header says {size}",
+            decompressed.len()
+        )));
+    }
+    let mut out = Vec::new();
+    let mut rest: &[u8] = &decompressed;
+    while !rest.is_empty() {
+        let (Some(&opcode), Some(len)) = (rest.first(), rest.get(1..9)) else {
+            return Err(mcap::McapError::UnexpectedEoc);
+        };
+        let mut le = [0u8; 8];
+        le.copy_from_slice(len);
+        let end = usize::try_from(u64::from_le_bytes(le))
+            .ok()
+            .and_then(|n| n.checked_add(9))
+            .ok_or(mcap::McapError::UnexpectedEoc)?;
+        let record = rest.get(9..end).ok_or(mcap::McapError::UnexpectedEoc)?;
+        if let Some(record) = data_record(opcode, record) {
+            out.push(record?);
+        }
+        rest = &rest[end..];
+    }
+    Ok(out)
+}
+
+/// [`chunk_records`] through the `mcap` crate's reader (its decompressors, its checks).
+fn linear_chunk_records(
+    body: &[u8],
+    limit: usize,
+) -> std::result::Result<Vec<DataRecord>, mcap::McapError> {
+    let options = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_record_length_limit(limit);
+    let mut reader = LinearReader::new_with_options(options);
+    let (opcode, len) = ([op::CHUNK], (body.len() as u64).to_le_bytes());
+    let mut input = opcode.as_slice().chain(len.as_slice()).chain(body);
+    let mut out = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(n) => {
+                let read = input.read(reader.insert(n))?;
+                reader.notify_read(read);
+            }
+            LinearReadEvent::Record { opcode, data } => {
+                if let Some(record) = data_record(opcode, data) {
+                    out.push(record?);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A record of the data section in file order: needed outside chunks, or a chunk's body.
+enum Item {
+    Record(DataRecord),
+    Chunk(Vec<u8>),
+}
+
+/// Messages of a whole MCAP file, its compressed chunks decompressed [`chunk_window`] at a
+/// time in parallel, in file order, checked like [`MessageReader`] checks them (schemas and
+/// channels through the `mcap` crate's `ChannelAccumulator`; the summary section is read to the
+/// end magic, its records not re-checked).
+struct ParallelChunks {
+    reader: LinearReader,
+    limit: usize,
+    channels: ChannelAccumulator<'static>,
+    ready: VecDeque<DataRecord>,
+    /// How the file's read ended, once it has (`None` inside: at its end magic); reported
+    /// after the records before it.
+    end: Option<Option<Fail>>,
+    past_data_end: bool,
+    done: bool,
+}
+
+impl ParallelChunks {
+    fn new(options: LinearReaderOptions, limit: usize) -> Self {
+        Self {
+            reader: LinearReader::new_with_options(options.with_emit_chunks(true)),
+            limit,
+            channels: ChannelAccumulator::default(),
+            ready: VecDeque::new(),
+            end: None,
+            past_data_end: false,
+            done: false,
+        }
+    }
+
+    fn next(
+        &mut self,
+        input: &mut dyn Read,
+    ) -> Option<std::result::Result<mcap::Message<'static>, Fail>> {
+        loop {
+            if self.done {
+                return None;
+            }
+            let Some(record) = self.ready.pop_front() else {
+                if let Some(end) = self.end.take() {
+                    self.done = true;
+                    return end.map(Err);
+                }
+                self.fill(input);
+                continue;
+            };
+            let checked = match record {
+                DataRecord::Schema(header, data) => {
+                    self.channels.add_schema(header, Cow::Owned(data))
+                }
+                DataRecord::Channel(channel) => self.channels.add_channel(channel),
+                DataRecord::Message(header, data) => {
+                    let Some(channel) = self.channels.get(header.channel_id) else {
+                        self.done = true;
+                        return Some(Err(Fail::Mcap(mcap::McapError::UnknownChannel(
+                            header.sequence,
+                            header.channel_id,
+                        ))));
+                    };
+                    return Some(Ok(mcap::Message {
+                        channel,
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: Cow::Owned(data),
                     }));
                 }
+            };
+            if let Err(e) = checked {
+                self.done = true;
+                return Some(Err(Fail::Mcap(e)));
+            }
+        }
+    }
+
+    /// Read on to the next [`chunk_window`] chunks (or the end), decompress them in
+    /// parallel, and queue their records and those between them in file order.
+    fn fill(&mut self, input: &mut dyn Read) {
+        let window = chunk_window();
+        let mut items: Vec<Item> = Vec::new();
+        let mut chunks = 0;
+        while chunks < window && self.end.is_none() {
+            match self.reader.next_event() {
+                None => self.end = Some(None),
+                Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
+                Some(Ok(LinearReadEvent::ReadRequest(n))) => {
+                    match input.read(self.reader.insert(n)) {
+                        Ok(read) => self.reader.notify_read(read),
+                        Err(e) => self.end = Some(Some(Fail::Io(e))),
+                    }
+                }
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    // The summary repeats schemas and channels: read to the end magic
+                    // without re-checking them.
+                    if self.past_data_end {
+                        continue;
+                    }
+                    match opcode {
+                        op::CHUNK => {
+                            items.push(Item::Chunk(data.to_vec()));
+                            chunks += 1;
+                        }
+                        op::DATA_END => self.past_data_end = true,
+                        _ => match data_record(opcode, data) {
+                            Some(Ok(record)) => items.push(Item::Record(record)),
+                            Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
+                            None => {}
+                        },
+                    }
+                }
+            }
+        }
+        let limit = self.limit;
+        let mut decoded = std::thread::scope(|scope| {
+            let mut bodies = items.iter().filter_map(|item| match item {
+                Item::Chunk(body) => Some(body.as_slice()),
+                Item::Record(_) => None,
+            });
+            let first = bodies.next();
+            let others: Vec<_> = bodies
+                .map(|body| scope.spawn(move || chunk_records(body, limit)))
+                .collect();
+            let mut decoded = Vec::with_capacity(chunks);
+            decoded.extend(first.map(|body| chunk_records(body, limit)));
+            for handle in others {
+                decoded.push(handle.join().unwrap_or_else(|_| {
+                    Err(mcap::McapError::DecompressionError(
+                        "a chunk's decompression failed".into(),
+                    ))
+                }));
+            }
+            decoded.into_iter()
+        });
+        for item in items {
+            match item {
+                Item::Record(record) => self.ready.push_back(record),
+                Item::Chunk(_) => match decoded.next() {
+                    Some(Ok(records)) => self.ready.extend(records),
+                    Some(Err(e)) => {
+                        // The file's read ends here, after the records before this chunk.
+                        self.end = Some(Some(Fail::Mcap(e)));
+                        return;
+                    }
+                    None => {}
+                },
             }
         }
     }
@@ -375,6 +712,38 @@ impl McapRecording {
     }
 }
 
+impl McapRecording {
+    /// Topics, types and message counts from the summaries (no time ranges), when every file
+    /// has a summary listing its channels and their message counts.
+    fn summary_topics(&self) -> Option<Vec<TopicInfo>> {
+        let summaries = self.summaries();
+        if summaries.len() != self.files.len() {
+            return None;
+        }
+        let mut topics: BTreeMap<String, TopicInfo> = BTreeMap::new();
+        for summary in &summaries {
+            let stats = summary.stats.as_ref()?;
+            if summary.channels.is_empty() {
+                return None;
+            }
+            for (id, c) in &summary.channels {
+                let entry = topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
+                    topic: c.topic.clone(),
+                    message_type: c
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    encoding: c.message_encoding.clone(),
+                    ..TopicInfo::default()
+                });
+                entry.message_count += stats.channel_message_counts.get(id).copied().unwrap_or(0);
+            }
+        }
+        Some(topics.into_values().collect())
+    }
+}
+
 fn check_magic(path: &Path) -> Result<()> {
     let mut file = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut magic = [0u8; 8];
@@ -461,6 +830,28 @@ impl Recording for McapRecording {
             }
         }
         Ok(topics.into_values().collect())
+    }
+
+    /// Files without compression (no per-file or per-message zstd, no compressed chunk in
+    /// their summaries).
+    fn rereads_cheaply(&self) -> bool {
+        if self.compression != Compression::None {
+            return false;
+        }
+        let summaries = self.summaries();
+        summaries.len() == self.files.len()
+            && summaries
+                .iter()
+                .all(|s| s.chunk_indexes.iter().all(|c| c.compression.is_empty()))
+    }
+
+    /// From the summaries when every file has one with channels and message counts (no read
+    /// of the messages), otherwise [`Recording::topics`].
+    fn listed_topics(&mut self) -> Result<Vec<TopicInfo>> {
+        match self.summary_topics() {
+            Some(topics) => Ok(topics),
+            None => self.topics(),
+        }
     }
 
     fn set_salvage(&mut self, salvage: bool) {

@@ -283,6 +283,20 @@ pub trait Recording: Send {
     /// Every topic with its type, encoding, message count and time range.
     fn topics(&mut self) -> Result<Vec<TopicInfo>>;
 
+    /// The topics with their types, encodings and message counts, as cheaply as the format
+    /// allows (from an index or summary; time ranges may be missing): what choosing a profile
+    /// needs. By default [`Recording::topics`].
+    fn listed_topics(&mut self) -> Result<Vec<TopicInfo>> {
+        self.topics()
+    }
+
+    /// Whether reading the camera topics a second time costs no more than keeping the first
+    /// read's frames on disk (an uncompressed file: a second read is a copy from the page
+    /// cache). The conversion core then reads them again instead (see [`crate::spill`]).
+    fn rereads_cheaply(&self) -> bool {
+        false
+    }
+
     /// The decoded messages of `topics` (other topics are skipped, not decoded). Topics of a
     /// type the decoder does not support give an error naming the topic when they are asked for.
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>>;

@@ -46,9 +46,11 @@ use crate::error::{Error, Result};
 use crate::inspect::{first_joint_names, suggest_profile};
 use crate::mcap::McapRecording;
 use crate::messages::{
-    CameraInfo, Image, Message, MessageIter, RawPose, Recording, TimedMessage, TransformStamped,
+    CameraInfo, Image, Message, MessageIter, RawPose, Recording, TimedMessage, TopicInfo,
+    TransformStamped,
 };
 use crate::profile::{CameraRoleName, Profile};
+use crate::spill::Spill;
 
 /// What a reader hands the core.
 pub enum Source {
@@ -139,6 +141,7 @@ pub struct ConvertOptions {
     progress: Option<ProgressFn>,
     window: usize,
     salvage: bool,
+    spill: bool,
 }
 
 impl Default for ConvertOptions {
@@ -163,6 +166,7 @@ impl ConvertOptions {
             progress: None,
             window: 2 * rayon::current_num_threads().max(1),
             salvage: true,
+            spill: true,
         }
     }
     /// Use this profile for every input (default: the synth profile, or a suggested one).
@@ -224,6 +228,13 @@ impl ConvertOptions {
     /// or footer) up to its last whole message (the default), or refuse it (`false`).
     pub fn salvage(mut self, salvage: bool) -> Self {
         self.salvage = salvage;
+        self
+    }
+    /// Keep the compressed camera frames the first pass reads in a temporary file for the
+    /// second (the default), or read them from the recording again (`false`). The output is
+    /// the same; see [`crate::spill`] for the disk it takes.
+    pub fn spill(mut self, spill: bool) -> Self {
+        self.spill = spill;
         self
     }
     /// How many inputs are converted in parallel before their episodes are written.
@@ -406,6 +417,9 @@ struct Plan {
     topics: Vec<String>,
     /// Where the recording ends early, when it was salvaged.
     truncation: Option<TruncatedInput>,
+    /// The camera frames as the first pass read them; `None` when the second pass reads
+    /// them from the recording again.
+    spill: Option<Spill>,
 }
 
 /// Convert `inputs` (files or folders) into the dataset at `out`.
@@ -549,6 +563,7 @@ fn prepare(
                 topics,
                 truncation,
                 trimmed,
+                spill,
             } = assemble(recording.as_mut(), source, options)?;
             stats.frames_read = raw.frames.len() + raw.dropped_frames + trimmed;
             stats.frames_dropped = raw.dropped_frames;
@@ -566,6 +581,7 @@ fn prepare(
                             images,
                             topics,
                             truncation,
+                            spill,
                         }),
                     }
                 }
@@ -728,6 +744,7 @@ fn write_streamed(
         built,
         images,
         topics,
+        spill,
         ..
     } = *plan;
     let episode = built.episode;
@@ -744,7 +761,11 @@ fn write_streamed(
     };
     writer.begin_episode(info).map_err(schema_err)?;
     let mut stream = StepStream::new(episode.steps, &images, topics.len());
-    match stream.run(writer, recording, &topics, codec, out) {
+    let streamed = match spill {
+        Some(mut spill) => stream.run_spilled(writer, &mut spill, recording.path(), out),
+        None => stream.run(writer, recording, &topics, codec, out),
+    };
+    match streamed {
         Ok(()) => {
             writer.end_episode().map_err(schema_err)?;
             Ok(())
@@ -762,28 +783,44 @@ fn write_streamed(
 }
 
 /// Messages a reader thread may be ahead of their consumer (a few MB of compressed frames;
-/// raw frames are bounded the same way in count).
-const PREFETCH_MESSAGES: usize = 32;
+/// raw frames are bounded the same way in count): [`PREFETCH_BATCHES`] batches of
+/// [`PREFETCH_BATCH`], handed over a batch at a time so that the two threads wake each other
+/// once per batch, not once per message.
+const PREFETCH_BATCH: usize = 16;
+const PREFETCH_BATCHES: usize = 2;
 
 /// `consume` over `messages`, which are read on a thread of their own up to
-/// [`PREFETCH_MESSAGES`] ahead: reading (decompression, decoding) and what is done with the
-/// messages (collecting, placing images, writing steps) overlap on two cores, in the same
-/// order. When `consume` returns early it drops the receiver, and the reader stops at its next
-/// message.
+/// [`PREFETCH_BATCH`] x ([`PREFETCH_BATCHES`] + 1) ahead: reading (decompression, decoding) and
+/// what is done with the messages (collecting, placing images, writing steps) overlap on two
+/// cores, in the same order. When `consume` returns early it drops its receiver, and the
+/// reader stops at its next batch.
 fn prefetched<R>(
     messages: MessageIter<'_>,
-    consume: impl FnOnce(std::sync::mpsc::Receiver<Result<TimedMessage>>) -> R,
+    consume: impl FnOnce(&mut dyn Iterator<Item = Result<TimedMessage>>) -> R,
 ) -> R {
     std::thread::scope(|scope| {
-        let (tx, rx) = std::sync::mpsc::sync_channel(PREFETCH_MESSAGES);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Result<TimedMessage>>>(PREFETCH_BATCHES);
         scope.spawn(move || {
+            let mut batch = Vec::with_capacity(PREFETCH_BATCH);
             for m in messages {
-                if tx.send(m).is_err() {
-                    break;
+                let failed = m.is_err();
+                batch.push(m);
+                if (batch.len() == PREFETCH_BATCH || failed)
+                    && tx
+                        .send(std::mem::replace(
+                            &mut batch,
+                            Vec::with_capacity(PREFETCH_BATCH),
+                        ))
+                        .is_err()
+                {
+                    return;
                 }
             }
+            if !batch.is_empty() {
+                let _ = tx.send(batch);
+            }
         });
-        consume(rx)
+        consume(&mut rx.into_iter().flatten())
     })
 }
 
@@ -878,6 +915,48 @@ impl StepStream {
         Ok(())
     }
 
+    /// [`StepStream::run`] over the frames the first pass kept (compressed images only, in
+    /// the order it read them), without reading the recording again.
+    fn run_spilled(
+        &mut self,
+        writer: &mut DatasetWriter,
+        spill: &mut Spill,
+        path: &Path,
+        out: &Path,
+    ) -> Result<()> {
+        let total = self.steps.len();
+        let spill_err = |e: std::io::Error| Error::Read {
+            path: path.to_path_buf(),
+            reason: format!("the temporary copy of its camera frames cannot be read: {e}"),
+        };
+        let mut ordinals = vec![0usize; self.cameras];
+        let mut replay = spill.replay().map_err(spill_err)?;
+        while let Some((k, len)) = replay.next_frame() {
+            let ordinal = ordinals[k];
+            ordinals[k] += 1;
+            let Some(users) = self.wanted[k].remove(&ordinal) else {
+                replay.skip(len).map_err(spill_err)?;
+                continue;
+            };
+            let bytes = replay.read(len).map_err(spill_err)?;
+            self.place(k, users, bytes);
+            self.drain(writer, out)?;
+            if self.next == total {
+                break;
+            }
+        }
+        if self.next < total {
+            return Err(Error::Read {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "the images of {} of {total} steps were found in the first read",
+                    self.next
+                ),
+            });
+        }
+        Ok(())
+    }
+
     /// Encode the raw frames gathered so far (in parallel) and place them.
     fn encode(
         &mut self,
@@ -963,6 +1042,8 @@ struct Streams {
     task: Option<String>,
     outcome: Option<String>,
     counts: HashMap<String, usize>,
+    /// The camera frames in file order, for the second pass.
+    spill: Option<Spill>,
 }
 
 enum FrameImage {
@@ -998,7 +1079,7 @@ fn check_monotonic(
     Ok(())
 }
 
-fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> {
+fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Result<Streams> {
     let path = recording.path().to_path_buf();
     let n = profile.cameras.len();
     let mut s = Streams {
@@ -1019,6 +1100,12 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
     // only the small streams, however long the recording.
     let mut logged: Vec<(i64, usize, TimedPayload)> = Vec::new();
     let mut ordinals = vec![0usize; n];
+    // The compressed frames are kept on disk for the second pass (see `spill`).
+    let mut spill = if spill && !recording.rereads_cheaply() {
+        Spill::new()
+    } else {
+        None
+    };
     let mut seq = 0usize;
     prefetched(recording.messages(&topics)?, |messages| -> Result<()> {
         for m in messages {
@@ -1034,14 +1121,21 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
             let stamp = m.stamp_ns();
             let kind = m.message.kind();
             let (frame_id, image) = match m.message {
-                Message::CompressedImage(c) => (
-                    c.header.frame_id,
-                    FrameImage::Compressed {
-                        format: c.format,
-                        data: c.data,
-                    },
-                ),
+                Message::CompressedImage(c) => {
+                    if spill.as_mut().is_some_and(|sp| !sp.push(k, &c.data)) {
+                        spill = None;
+                    }
+                    (
+                        c.header.frame_id,
+                        FrameImage::Compressed {
+                            format: c.format,
+                            data: c.data,
+                        },
+                    )
+                }
                 Message::Image(i) => {
+                    // Raw frames are encoded in the second pass, from the whole message.
+                    spill = None;
                     raw_layout(&i).map_err(|reason| Error::Image {
                         path: path.clone(),
                         topic: m.topic.clone(),
@@ -1075,6 +1169,7 @@ fn collect(recording: &mut dyn Recording, profile: &Profile) -> Result<Streams> 
         }
         Ok(())
     })?;
+    s.spill = spill;
     logged.sort_by_key(|(t, seq, _)| (*t, *seq));
     let mut last_frame: Vec<Option<i64>> = vec![None; n];
     let mut last_pose: Option<i64> = None;
@@ -1209,9 +1304,8 @@ enum TimedPayload {
 
 /// The default profile for a recording: the synth profile when its required topics are there,
 /// else one suggested from the topics.
-fn auto_profile(recording: &mut dyn Recording) -> Result<Profile> {
+fn auto_profile(recording: &mut dyn Recording, topics: Vec<TopicInfo>) -> Result<Profile> {
     let path = recording.path().to_path_buf();
-    let topics = recording.topics()?;
     if !topics.is_empty()
         && topics
             .iter()
@@ -1280,27 +1374,53 @@ fn assemble(
     options: &ConvertOptions,
 ) -> Result<Assembled> {
     let path = recording.path().to_path_buf();
-    let (profile, streams) = match &options.profile {
+    let (profile, mut streams) = match &options.profile {
         Some(p) => {
-            let s = collect(recording, p)?;
+            let s = collect(recording, p, options.spill)?;
             missing_topic(recording, p, &s)?;
             (p.clone(), s)
         }
         None => {
+            // The synth profile when the recording has its topics, else a suggested one. The
+            // topic list (from the summary of an indexed MCAP) decides without reading the
+            // messages, so a recording is read once for the first pass, not once per profile.
             let synth = Profile::synth();
-            let s = collect(recording, &synth)?;
-            if missing_topic(recording, &synth, &s).is_ok() {
-                (synth, s)
+            let listed = recording.listed_topics()?;
+            let has = |topic: &str| {
+                listed
+                    .iter()
+                    .any(|t| t.topic == topic && t.message_count > 0)
+            };
+            let synth_listed = synth
+                .needs()
+                .into_iter()
+                .filter(|n| n.required)
+                .all(|n| has(&n.topic));
+            let from_synth = if synth_listed {
+                let s = collect(recording, &synth, options.spill)?;
+                let fits = synth
+                    .needs()
+                    .into_iter()
+                    .filter(|n| n.required)
+                    .all(|n| s.counts.get(&n.topic).copied().unwrap_or(0) > 0);
+                fits.then_some(s)
             } else {
-                let p = auto_profile(recording)?;
-                tracing::info!(file = %path.display(), "using a suggested profile:\n{}", p.to_toml());
-                let s = collect(recording, &p)?;
-                missing_topic(recording, &p, &s)?;
-                (p, s)
+                None
+            };
+            match from_synth {
+                Some(s) => (synth, s),
+                None => {
+                    let p = auto_profile(recording, listed)?;
+                    tracing::info!(file = %path.display(), "using a suggested profile:\n{}", p.to_toml());
+                    let s = collect(recording, &p, options.spill)?;
+                    missing_topic(recording, &p, &s)?;
+                    (p, s)
+                }
             }
         }
     };
     let truncation = recording.truncation();
+    let spill = streams.spill.take();
     let mut assembled = build_raw(
         &path,
         source,
@@ -1326,6 +1446,7 @@ fn assemble(
             frames_trimmed: assembled.trimmed,
         });
     }
+    assembled.spill = spill;
     Ok(assembled)
 }
 
@@ -1350,6 +1471,8 @@ struct Assembled {
     truncation: Option<TruncatedInput>,
     /// Third-view frames left out at the cut of a truncated recording.
     trimmed: usize,
+    /// The camera frames as the first pass read them.
+    spill: Option<Spill>,
 }
 
 fn build_raw(
@@ -1628,6 +1751,7 @@ fn build_raw(
         topics: profile.cameras.iter().map(|c| c.topic.clone()).collect(),
         truncation: None,
         trimmed,
+        spill: None,
     })
 }
 

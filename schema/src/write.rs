@@ -26,7 +26,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
-use std::io::Write;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -101,7 +101,7 @@ pub struct WriteSummary {
 struct OpenPart {
     number: usize,
     tmp_path: PathBuf,
-    writer: ArrowWriter<File>,
+    writer: ArrowWriter<BufWriter<File>>,
     episodes: Vec<EpisodeRecord>,
     /// The global step index and the task count when the part was opened (restored when an
     /// aborted episode takes the part with it).
@@ -131,6 +131,9 @@ struct OpenEpisode {
 
 /// Image bytes a streamed episode buffers before they are written as a row group.
 pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
+
+/// What a part's file buffers before a write to the kernel.
+const PART_WRITE_BUFFER: usize = 1 << 20;
 
 /// Streams episodes into a dataset directory; see the module docs.
 pub struct DatasetWriter {
@@ -613,7 +616,12 @@ impl DatasetWriter {
             .dir
             .join(format::STEPS_DIR)
             .join(format!(".part-{number:05}.parquet.tmp"));
-        let file = File::create(&tmp_path).map_err(|e| Error::io(&tmp_path, e))?;
+        // Image row groups are megabytes: hand them to the kernel in large pieces, not in the
+        // Parquet writer's own 8 KiB (tens of thousands of system calls per part).
+        let file = BufWriter::with_capacity(
+            PART_WRITE_BUFFER,
+            File::create(&tmp_path).map_err(|e| Error::io(&tmp_path, e))?,
+        );
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
             .set_max_row_group_row_count(Some(self.options.rows_per_group))
@@ -652,7 +660,9 @@ impl DatasetWriter {
         let file = part
             .writer
             .into_inner()
-            .map_err(|e| Error::parquet(&part.tmp_path, e))?;
+            .map_err(|e| Error::parquet(&part.tmp_path, e))?
+            .into_inner()
+            .map_err(|e| Error::io(&part.tmp_path, e.into_error()))?;
         file.sync_all().map_err(|e| Error::io(&part.tmp_path, e))?;
         drop(file);
         std::fs::rename(&part.tmp_path, &final_path).map_err(|e| Error::io(&final_path, e))?;
