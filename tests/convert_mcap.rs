@@ -230,6 +230,71 @@ fn ros1_profile_files_decode_the_same_compressed_or_not() {
 }
 
 #[test]
+fn inspect_into_a_closed_pipe_exits_quietly() {
+    // `tracekit inspect FILE | head -1`: the reader of stdout is gone before anything is
+    // written (closed right after the start), so every line meets a broken pipe.
+    let rec = mcap_data("mcap_rs_ros1_compressed.mcap");
+    for extra in [None, Some("--json")] {
+        let mut child = common::tracekit()
+            .arg("inspect")
+            .arg(&rec)
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success() && out.stderr.is_empty(),
+            "{:?}: {}",
+            out.status,
+            stderr(&out)
+        );
+    }
+}
+
+#[test]
+fn inspect_reads_a_folder_without_metadata_yaml_only_when_it_holds_one_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    let folder = tmp.path().join("bag_without_metadata");
+    std::fs::create_dir(&folder).unwrap();
+    let o = common::run(&["inspect", folder.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("bag_without_metadata")
+            && e.contains("without metadata.yaml")
+            && e.contains("no recording"),
+        "{e}"
+    );
+    // One MCAP file: self-describing, read as that file.
+    std::fs::copy(
+        mcap_data("mcap_rs_ros1_compressed.mcap"),
+        folder.join("a.mcap"),
+    )
+    .unwrap();
+    let o = common::run(&["inspect", "--json", folder.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["path"].as_str().unwrap().ends_with("a.mcap"), "{v}");
+    // Two: which one is meant (or in which order) is unknown, so the folder is named.
+    std::fs::copy(
+        mcap_data("mcap_rs_ros1_compressed.mcap"),
+        folder.join("b.mcap"),
+    )
+    .unwrap();
+    let o = common::run(&["inspect", folder.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("bag_without_metadata") && e.contains("2 recordings (a.mcap, b.mcap)"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+}
+
+#[test]
 fn corrupt_and_unsupported_files_fail_with_a_clear_message_and_no_output() {
     let tmp = tempfile::tempdir().unwrap();
     let out_dir = tmp.path().join("ds");

@@ -22,6 +22,9 @@ pub struct Args {
 /// The recording at `path`, read as `convert` reads it by default: a truncated one up to its
 /// last whole message.
 fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
+    if path.is_dir() && !tracekit_convert::rosbag::is_ros_bag(path) {
+        return open(&lone_recording(path)?);
+    }
     if tracekit_convert::rosbag::is_ros_bag(path)
         && !tracekit_convert::rosbag2::is_mcap_folder(path)
     {
@@ -34,6 +37,42 @@ fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
     };
     recording.set_salvage(true);
     Ok(recording)
+}
+
+/// The one recording of a folder that is not a ROS 2 bag (no `metadata.yaml`): an MCAP file
+/// is self-describing (its channels carry topics, types and schemas), a `.db3` is read with
+/// its own schema table, so a folder holding exactly one of them is read as that file.
+/// Anything else is an error naming the folder and what it holds.
+fn lone_recording(folder: &Path) -> anyhow::Result<PathBuf> {
+    let mut found: Vec<PathBuf> = std::fs::read_dir(folder)
+        .with_context(|| format!("listing {}", folder.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| matches!(e, "mcap" | "db3" | "bag"))
+        })
+        .collect();
+    found.sort();
+    match found.as_slice() {
+        [one] => Ok(one.clone()),
+        [] => anyhow::bail!(
+            "{}: a folder without metadata.yaml is not a ROS 2 bag, and it holds no recording \
+             (.mcap, .db3 or .bag file)",
+            folder.display()
+        ),
+        many => anyhow::bail!(
+            "{}: a folder without metadata.yaml is not a ROS 2 bag; it holds {} recordings ({}): \
+             inspect one of them, or restore the bag's metadata.yaml",
+            folder.display(),
+            many.len(),
+            many.iter()
+                .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {

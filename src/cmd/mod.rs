@@ -48,7 +48,21 @@ pub fn progress(len: u64, what: &str, hidden: bool) -> ProgressBar {
 }
 
 /// Print one line (or a JSON document) on stdout: the summary a command ends with.
-#[allow(clippy::print_stdout)]
+///
+/// When the reader of stdout has gone (`tracekit inspect FILE | head -1`), the process ends
+/// quietly with success, as other command-line tools do; any other write error ends it with
+/// a message and a failure code. Either way without a panic.
 pub fn say(line: impl std::fmt::Display) {
-    println!("{line}");
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = writeln!(out, "{line}").and_then(|()| out.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        #[allow(clippy::print_stderr)]
+        {
+            eprintln!("error: writing to stdout: {e}");
+        }
+        std::process::exit(1);
+    }
 }
