@@ -230,6 +230,71 @@ fn ros1_profile_files_decode_the_same_compressed_or_not() {
 }
 
 #[test]
+fn inspect_into_a_closed_pipe_exits_quietly() {
+    // `tracekit inspect FILE | head -1`: the reader of stdout is gone before anything is
+    // written (closed right after the start), so every line meets a broken pipe.
+    let rec = mcap_data("mcap_rs_ros1_compressed.mcap");
+    for extra in [None, Some("--json")] {
+        let mut child = common::tracekit()
+            .arg("inspect")
+            .arg(&rec)
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        drop(child.stdout.take());
+        let out = child.wait_with_output().unwrap();
+        assert!(
+            out.status.success() && out.stderr.is_empty(),
+            "{:?}: {}",
+            out.status,
+            stderr(&out)
+        );
+    }
+}
+
+#[test]
+fn inspect_reads_a_folder_without_metadata_yaml_only_when_it_holds_one_recording() {
+    let tmp = tempfile::tempdir().unwrap();
+    let folder = tmp.path().join("bag_without_metadata");
+    std::fs::create_dir(&folder).unwrap();
+    let o = common::run(&["inspect", folder.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("bag_without_metadata")
+            && e.contains("without metadata.yaml")
+            && e.contains("no recording"),
+        "{e}"
+    );
+    // One MCAP file: self-describing, read as that file.
+    std::fs::copy(
+        mcap_data("mcap_rs_ros1_compressed.mcap"),
+        folder.join("a.mcap"),
+    )
+    .unwrap();
+    let o = common::run(&["inspect", "--json", folder.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v["path"].as_str().unwrap().ends_with("a.mcap"), "{v}");
+    // Two: which one is meant (or in which order) is unknown, so the folder is named.
+    std::fs::copy(
+        mcap_data("mcap_rs_ros1_compressed.mcap"),
+        folder.join("b.mcap"),
+    )
+    .unwrap();
+    let o = common::run(&["inspect", folder.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("bag_without_metadata") && e.contains("2 recordings (a.mcap, b.mcap)"),
+        "{e}"
+    );
+    assert!(!e.contains("panicked"), "{e}");
+}
+
+#[test]
 fn corrupt_and_unsupported_files_fail_with_a_clear_message_and_no_output() {
     let tmp = tempfile::tempdir().unwrap();
     let out_dir = tmp.path().join("ds");
@@ -906,6 +971,71 @@ fn images_stream_in_whatever_order_the_file_holds_them() {
     }
 }
 
+#[test]
+fn frames_kept_from_the_first_read_give_the_bytes_of_a_second_read() {
+    // Two compressed cameras, the wrist's frames stored after everything else and at 2x the
+    // third-view rate (so most are not used): the first pass's copy of the frames (the
+    // default) and a second read of the recording must write the same dataset.
+    let tmp = tempfile::tempdir().unwrap();
+    let rec = tmp.path().join("ep.mcap");
+    let mut w = McapRecorder::new(File::create(&rec).unwrap(), &RecorderOptions::new()).unwrap();
+    let frames = 200usize;
+    for k in 0..frames {
+        let t = T0 + k as i64 * FRAME_NS;
+        let pose = PoseStamped {
+            header: header(t, "base"),
+            pose: RawPose {
+                position: [k as f64 * 1e-3, 0.0, 0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+        };
+        w.write("/ee_pose", t as u64, &pose).unwrap();
+        let jpeg = CompressedImage {
+            header: header(t, "cam"),
+            format: "jpeg".into(),
+            data: frame_jpeg(k),
+        };
+        w.write("/cam/image/compressed", t as u64, &jpeg).unwrap();
+    }
+    for n in 0..2 * frames {
+        let tw = T0 + n as i64 * FRAME_NS / 2 + 1_000;
+        let jpeg = CompressedImage {
+            header: header(tw, "wrist"),
+            format: "jpeg".into(),
+            data: frame_jpeg(1000 + n),
+        };
+        w.write("/wrist/image/compressed", tw as u64, &jpeg)
+            .unwrap();
+    }
+    w.finish().unwrap();
+    let toml = TWO_CAMERA_PROFILE.replace("/wrist/image_raw", "/wrist/image/compressed");
+    let profile = tracekit_convert::profile::Profile::from_toml(&toml, &rec).unwrap();
+    let part = |spill: bool| {
+        let out = tmp.path().join(format!("ds-{spill}"));
+        let options = tracekit_convert::pipeline::ConvertOptions::new()
+            .profile(profile.clone())
+            .spill(spill);
+        let summary =
+            tracekit_convert::pipeline::convert(std::slice::from_ref(&rec), &out, &options)
+                .unwrap();
+        assert_eq!(summary.steps_written, frames as u64, "{summary:?}");
+        let r = tracekit_schema::DatasetReader::open(&out).unwrap();
+        let steps = r
+            .read_steps(0, &tracekit_schema::StepProjection::all())
+            .unwrap();
+        for (k, s) in steps.iter().enumerate() {
+            assert_eq!(s.images[0].bytes, frame_jpeg(k), "third view of step {k}");
+            assert_eq!(
+                s.images[1].bytes,
+                frame_jpeg(1000 + 2 * k),
+                "wrist of step {k}"
+            );
+        }
+        std::fs::read(out.join("steps/part-00000.parquet")).unwrap()
+    };
+    assert!(part(true) == part(false), "the steps differ");
+}
+
 /// A recording whose second read (the images, see docs/convert.md "Memory") stops after
 /// `keep` messages, as if the file had changed between the two reads.
 struct Shrinking {
@@ -976,6 +1106,8 @@ fn a_recording_that_changes_between_its_two_reads_fails_cleanly() {
             .profile(profile.clone())
             .part_size_bytes(1) // one part per episode
             .reader(std::sync::Arc::new(ShrinkingReader { keep }))
+            // the second pass reads the recording again (not the first pass's copy of its frames)
+            .spill(false)
     };
 
     // Short: nothing of it was written yet, so it is one failed input among good ones.
