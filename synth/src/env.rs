@@ -4,9 +4,10 @@
 //! and success per task family.
 //!
 //! - **Reset**: `TabletopEnv::reset(&scenes, task, scene)` plans episode `scene` of the set's
-//!   seed for `task` exactly as the recorder would (the same scene, light and table), with the
-//!   hand at the demonstration's start. Indices past the recorded episodes give scenes nobody
-//!   recorded.
+//!   seed for `task` exactly as the recorder would (the same scene, and the set's look for that
+//!   episode number: lights, table, third-view camera after `--camera-move` and
+//!   `--camera-jitter`), with the hand at the demonstration's start. Indices past the recorded
+//!   episodes give scenes nobody recorded.
 //! - **Step**: `step(&[dx, dy, dz, rx, ry, rz, gripper])` adds the position delta (base frame),
 //!   applies the rotation `exp(r) R`, and sets the fingers to the commanded closure
 //!   (`0` open .. `1` closed). Fingers closing on an object held between them (centre within
@@ -26,7 +27,7 @@ use tracekit_schema::{Camera, Pose, PoseDelta};
 
 use crate::episode::{Episode, EpisodeSpec, receptacle_items};
 use crate::error::{Error, Result};
-use crate::generate::ScenesFile;
+use crate::generate::{ScenesFile, table_salt};
 use crate::motion::{Motion, gripper};
 use crate::render::{self, Canvas, GripperPose, Item, Light, Rays, TableTexture, View};
 use crate::rig::Rig;
@@ -91,7 +92,8 @@ pub struct TabletopEnv {
     outcome: Option<bool>,
 }
 
-/// The rig the set was recorded with (the third view before any `--camera-move`).
+/// The rig the set was recorded with (the third view before any `--camera-move` or
+/// `--camera-jitter`).
 pub fn rig_of(scenes: &ScenesFile) -> Rig {
     Rig {
         third_view: scenes.cameras.third_view,
@@ -120,9 +122,23 @@ impl TabletopEnv {
             jpeg_quality: 85,
             noise_sigma: 2.0,
         };
-        let episode = Episode::plan(&spec)?;
-        let rig = rig_of(scenes);
-        let table = TableTexture::new(scenes.seed ^ 0x7AB1E);
+        let mut episode = Episode::plan(&spec)?;
+        // The recorder's look of this episode number: its lights, its table, its camera.
+        episode.light = scenes.look.light(scenes.seed, scene, episode.light);
+        let mut rig = rig_of(scenes);
+        if let Some(moved) = &scenes.cameras.moved_third_view
+            && scene >= moved.from_episode as u64
+        {
+            rig.third_view = moved.camera;
+        }
+        let rig = scenes
+            .look
+            .jittered(&rig, scenes.seed, scene)
+            .unwrap_or(rig);
+        let table = scenes
+            .look
+            .cluttered_table(scenes.seed, scene)
+            .unwrap_or_else(|| TableTexture::new(table_salt(scenes.seed)));
         let view = View::new(&rig.third_view);
         let mut third_background = Canvas::new(
             rig.third_view.width as usize,
@@ -446,6 +462,47 @@ mod tests {
             assert!(env.steps() < 300, "{} ran out of steps", task.label());
         }
         assert!(successes * 100 >= runs * 95, "{successes}/{runs}");
+    }
+
+    #[test]
+    fn the_environment_takes_the_sets_look_of_each_episode() {
+        use crate::generate::{Background, Lighting, Look, generate};
+        let tmp = tempfile::tempdir().unwrap();
+        let look = Look {
+            background: Background::Clutter,
+            lighting: Lighting::Varied,
+            camera_jitter_m: 0.03,
+            ..Look::default()
+        };
+        let options = SynthOptions::new()
+            .seed(9)
+            .episodes(2)
+            .n_tasks(1)
+            .size(96, 72)
+            .look(look);
+        generate(tmp.path(), &options, &|_| {}).unwrap();
+        let scenes = ScenesFile::load(&tmp.path().join("scenes.json")).unwrap();
+        let task = Task::parse(&scenes.tasks[0]).unwrap();
+        let plain = ScenesFile {
+            look: Look::default(),
+            ..scenes.clone()
+        };
+        for (index, stem) in [(0u64, "episode_0000"), (1, "episode_0001")] {
+            let mut env = TabletopEnv::reset(&scenes, &task, index, 10).unwrap();
+            let ((third, cam), _) = env.render();
+            // The recorder's jittered camera of that episode.
+            assert_eq!(cam, scenes.cameras.jittered_third_view[stem], "{stem}");
+            // Its lights and table: not those of the default look.
+            let mut default = TabletopEnv::reset(&plain, &task, index, 10).unwrap();
+            let ((other, other_cam), _) = default.render();
+            assert_ne!(other_cam, cam);
+            let differ = third.iter().zip(&other).filter(|(a, b)| a != b).count();
+            assert!(
+                differ * 2 > third.len(),
+                "{stem}: {differ} of {}",
+                third.len()
+            );
+        }
     }
 
     #[test]

@@ -76,6 +76,36 @@ impl Look {
     pub fn is_default(&self) -> bool {
         *self == Look::default()
     }
+
+    /// Episode `index`'s lights: the planned ones, or with varied lighting its own draw.
+    pub fn light(&self, seed: u64, index: u64, planned: Light) -> Light {
+        match self.lighting {
+            Lighting::Standard => planned,
+            Lighting::Varied => Light::varied(&mut Rng::new(seed, index).fork(40)),
+        }
+    }
+
+    /// Episode `index`'s table, or `None` for the set's shared wooden table.
+    pub fn cluttered_table(&self, seed: u64, index: u64) -> Option<TableTexture> {
+        (self.background == Background::Clutter)
+            .then(|| TableTexture::cluttered(table_salt(seed) ^ ((index + 1) << 32)))
+    }
+
+    /// Episode `index`'s rig: `rig` with its third view moved by the camera jitter.
+    pub fn jittered(&self, rig: &Rig, seed: u64, index: u64) -> Option<Rig> {
+        let j = self.camera_jitter_m;
+        if j <= 0.0 {
+            return None;
+        }
+        let mut rng = Rng::new(seed, index).fork(41);
+        let offset = [rng.range(-j, j), rng.range(-j, j), rng.range(-j, j)];
+        Some(rig.with_third_view_moved(offset))
+    }
+}
+
+/// The seed of a set's wooden table.
+pub fn table_salt(seed: u64) -> u64 {
+    seed ^ 0x7AB1E
 }
 
 /// The table under the scene.
@@ -328,17 +358,6 @@ impl SynthOptions {
             ..Rig::new(self.width, self.height, flip)
         }
     }
-
-    /// Episode `index`'s rig: `rig` with its third view moved by the camera jitter.
-    fn jittered(&self, rig: &Rig, index: usize) -> Option<Rig> {
-        let j = self.look.camera_jitter_m;
-        if j <= 0.0 {
-            return None;
-        }
-        let mut rng = Rng::new(self.seed, index as u64).fork(41);
-        let offset = [rng.range(-j, j), rng.range(-j, j), rng.range(-j, j)];
-        Some(rig.with_third_view_moved(offset))
-    }
 }
 
 /// Calibration as `scenes.json` records it.
@@ -501,7 +520,7 @@ pub fn generate(
             *n - 1
         })
         .collect();
-    let table = TableTexture::new(options.seed ^ 0x7AB1E);
+    let table = TableTexture::new(table_salt(options.seed));
     let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Recorded>> = specs
         .par_iter()
@@ -518,19 +537,19 @@ pub fn generate(
                 _ => (spec.stem(), out.join(format!("{}.{ext}", spec.stem()))),
             };
             let mut episode = Episode::plan(spec)?;
-            if options.look.lighting == Lighting::Varied {
-                episode.light = Light::varied(&mut Rng::new(spec.seed, spec.index as u64).fork(40));
-            }
+            episode.light = options
+                .look
+                .light(spec.seed, spec.index as u64, episode.light);
             let mut sink = create_sink(options.format, out, spec, demo)?;
             let rig = match &moved {
                 Some((from, moved)) if spec.index >= *from => moved,
                 _ => &rig,
             };
-            let jittered = options.jittered(rig, spec.index);
+            let jittered = options.look.jittered(rig, options.seed, spec.index as u64);
             let rig = jittered.as_ref().unwrap_or(rig);
-            let cluttered = (options.look.background == Background::Clutter).then(|| {
-                TableTexture::cluttered(options.seed ^ 0x7AB1E ^ ((spec.index as u64 + 1) << 32))
-            });
+            let cluttered = options
+                .look
+                .cluttered_table(options.seed, spec.index as u64);
             let table = cluttered.as_ref().unwrap_or(&table);
             let (truth, record) = episode.record(rig, table, sink.as_mut())?;
             let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
