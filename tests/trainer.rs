@@ -175,6 +175,91 @@ fn variant_all_with_closed_loop_writes_the_five_rows_and_the_oracle() {
     assert!(err.contains("scenes.json"), "{err}");
 }
 
+/// The closed-loop environment is the recorder's scene: reset to a recorded episode's scene,
+/// it starts in that episode's first state, its cameras give the shards' features (through the
+/// shards' frozen encoders, up to sensor noise and JPEG), and the recorded actions replayed
+/// step by step retrace the recorded states and solve the task. A mismatch in any of these
+/// (state layout, gripper scale, action convention, images) would fail every rollout.
+#[test]
+fn the_environment_replays_the_recorded_episodes() {
+    use tracekit_synth::env::TabletopEnv;
+    use tracekit_synth::{ScenesFile, Task};
+    let shards = shards();
+    let scenes = ScenesFile::load(&shards.parent().unwrap().join("rec/scenes.json")).unwrap();
+    let data = tracekit_trainer::data::LoadOptions::new()
+        .load(shards)
+        .unwrap();
+    let ftok = data.feature_tokens * data.feature_dim;
+    let mut solved = 0;
+    for ep in &data.episodes {
+        let label = &data.tasks[&ep.task_index];
+        let task = Task::parse(label).unwrap();
+        let mut env =
+            TabletopEnv::reset(&scenes, &task, ep.episode_index as u64, 2 * ep.len).unwrap();
+        let mut state = ep.state.clone();
+        data.state_normaliser.invert(&mut state);
+        let mut action = ep.action.clone();
+        data.action_normaliser.invert(&mut action);
+        let mut feature_errors = Vec::new();
+        let mut outcome = None;
+        for f in 0..ep.len {
+            let s = env.state();
+            let recorded = &state[f * 8..(f + 1) * 8];
+            let dp = (0..3)
+                .map(|i| (s[i] - recorded[i]).powi(2))
+                .sum::<f32>()
+                .sqrt();
+            assert!(
+                dp < 2e-3,
+                "episode {} frame {f}: hand {dp} m off the recording",
+                ep.episode_index
+            );
+            assert!(
+                (s[7] - recorded[7]).abs() < 0.02,
+                "episode {} frame {f}: gripper {} vs recorded {}",
+                ep.episode_index,
+                s[7],
+                recorded[7]
+            );
+            if let Ok(slot) = ep.feature_frames.binary_search(&f) {
+                let ((t, tc), (w, wc)) = env.render();
+                let t = image::RgbImage::from_raw(tc.width, tc.height, t).unwrap();
+                let w = image::RgbImage::from_raw(wc.width, wc.height, w).unwrap();
+                let mut features = Vec::new();
+                for (role, encoder) in &data.cameras {
+                    features.extend(encoder.encode(if role == "wrist" { &w } else { &t }));
+                }
+                let rec = &ep.features[slot * ftok..(slot + 1) * ftok];
+                let num: f32 = features.iter().zip(rec).map(|(a, b)| (a - b).powi(2)).sum();
+                let den: f32 = rec.iter().map(|b| b * b).sum();
+                feature_errors.push((num / den).sqrt());
+            }
+            let mut a = [0f64; 7];
+            for (d, v) in a.iter_mut().zip(&action[f * 7..(f + 1) * 7]) {
+                *d = f64::from(*v);
+            }
+            let out = env.step(&a).unwrap();
+            if out.done {
+                outcome = Some(out.success);
+                break;
+            }
+        }
+        let worst = feature_errors.iter().copied().fold(0f32, f32::max);
+        assert!(
+            worst < 0.1,
+            "episode {}: the environment's images give features {worst:.3} (relative) away from the recording's",
+            ep.episode_index
+        );
+        solved += usize::from(outcome == Some(true));
+    }
+    // Every recorded episode succeeded (synth without --fail-rate): replaying it must too.
+    assert_eq!(
+        solved,
+        data.episodes.len(),
+        "replayed episodes that solved their task"
+    );
+}
+
 #[test]
 fn icrt_has_no_trace_error_and_to_has_one() {
     let shards = shards();
