@@ -12,12 +12,13 @@ use tracekit_schema::{DatasetMeta, DatasetReader, StepProjection};
 
 use crate::common;
 
-/// A converted synthetic dataset with the generator's true pixel of every frame.
-struct Rig {
+/// A converted synthetic dataset with the generator's true pixel of every frame (also the
+/// ground truth of `rig_pointer`).
+pub(crate) struct Rig {
     _dir: tempfile::TempDir,
-    dataset: PathBuf,
+    pub(crate) dataset: PathBuf,
     /// Per episode index: the true pixel of each frame (None: not visible).
-    truth: Vec<Vec<Option<[f64; 2]>>>,
+    pub(crate) truth: Vec<Vec<Option<[f64; 2]>>>,
     /// Per episode index: the source stem.
     stems: Vec<String>,
     width: u32,
@@ -35,10 +36,22 @@ fn tracekit_ok(args: &[&str]) -> String {
 }
 
 fn make_rig(extra: &[&str]) -> Rig {
+    make_rig_of(20, extra)
+}
+
+/// `tracekit synth --episodes EPISODES EXTRA..`, converted, with the truth of every frame.
+pub(crate) fn make_rig_of(episodes: usize, extra: &[&str]) -> Rig {
     let dir = tempfile::tempdir().unwrap();
     let rec = dir.path().join("rec");
     let dataset = dir.path().join("ds");
-    let mut synth = vec!["synth", "--out", rec.to_str().unwrap(), "--episodes", "20"];
+    let episodes = episodes.to_string();
+    let mut synth = vec![
+        "synth",
+        "--out",
+        rec.to_str().unwrap(),
+        "--episodes",
+        &episodes,
+    ];
     synth.extend_from_slice(extra);
     tracekit_ok(&synth);
     tracekit_ok(&[
@@ -107,7 +120,7 @@ fn two_days() -> &'static Rig {
 
 /// What the dataset knows of its camera.
 #[derive(Clone, Copy, Debug, PartialEq)]
-enum Known {
+pub(crate) enum Known {
     /// Intrinsics (CameraInfo) but no extrinsic, as a ROS 1 bag without `/tf_static` gives.
     Intrinsics,
     /// Nothing.
@@ -115,7 +128,7 @@ enum Known {
 }
 
 /// A copy of the dataset's files (steps shared by hard links) with its calibration reduced.
-fn variant(rig: &Rig, known: Known, into: &Path) -> PathBuf {
+pub(crate) fn variant(rig: &Rig, known: Known, into: &Path) -> PathBuf {
     let ds = into.join("ds");
     copy_tree(&rig.dataset, &ds);
     let mut meta = DatasetMeta::load(&ds).unwrap();
@@ -191,7 +204,13 @@ fn answer(rig: &Rig, truth: [f64; 2], noise: f64, outliers: f64, rng: &mut Rng) 
 }
 
 /// Answers (JSONL) for a random `fraction` of the visible frames.
-fn random_answers(rig: &Rig, fraction: f64, noise: f64, outliers: f64, seed: u64) -> String {
+pub(crate) fn random_answers(
+    rig: &Rig,
+    fraction: f64,
+    noise: f64,
+    outliers: f64,
+    seed: u64,
+) -> String {
     let mut rng = Rng(seed);
     let mut out = String::new();
     for (e, frames) in rig.truth.iter().enumerate() {
@@ -211,7 +230,7 @@ fn random_answers(rig: &Rig, fraction: f64, noise: f64, outliers: f64, seed: u64
 
 /// Errors of the annotated points against the truth over every visible frame, sorted, and the
 /// number of visible frames without a point.
-fn errors(rig: &Rig, ds: &Path) -> (Vec<f64>, usize) {
+pub(crate) fn errors(rig: &Rig, ds: &Path) -> (Vec<f64>, usize) {
     let ann = Annotations::open(ds).unwrap();
     let mut errs = Vec::new();
     let mut missing = 0;
@@ -232,7 +251,7 @@ fn errors(rig: &Rig, ds: &Path) -> (Vec<f64>, usize) {
     (errs, missing)
 }
 
-fn pct(sorted: &[f64], q: f64) -> f64 {
+pub(crate) fn pct(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
@@ -246,7 +265,12 @@ struct Outcome {
 
 /// `tracekit annotate DS --method fit --import-points FILE EXTRA..` with `answers` in FILE
 /// (`name` beside the dataset).
-fn annotate_fit(ds: &Path, name: &str, answers: &str, extra: &[&str]) -> std::process::Output {
+pub(crate) fn annotate_fit(
+    ds: &Path,
+    name: &str,
+    answers: &str,
+    extra: &[&str],
+) -> std::process::Output {
     let file = ds.parent().unwrap().join(name);
     std::fs::write(&file, answers).unwrap();
     let mut args = vec![

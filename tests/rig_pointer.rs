@@ -6,14 +6,13 @@
 // The numbers behind docs/pointer.md are printed with --nocapture.
 #![allow(clippy::print_stderr)]
 
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::path::Path;
+use std::sync::{Mutex, MutexGuard, OnceLock};
 
-use tracekit_schema::annotations::Annotations;
 use tracekit_schema::{DatasetReader, StepProjection};
 
 use crate::common;
+use crate::fit::{Known, Rig, annotate_fit, errors, make_rig_of, pct, random_answers, variant};
 
 /// The look of the rig in these tests: an orange parallel gripper on a cluttered table under
 /// varied lights.
@@ -36,84 +35,26 @@ fn tk(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// A synthetic set converted into a dataset, with the generator's truth per frame.
-struct Set {
-    _dir: tempfile::TempDir,
-    rec: PathBuf,
-    ds: PathBuf,
-    /// (episode index, frame index) -> true pixel when visible.
-    truth: HashMap<(i64, usize), Option<[f64; 2]>>,
-}
-
-fn make_set(episodes: usize, seed: u64, extra: &[&str]) -> Set {
-    let dir = tempfile::tempdir().unwrap();
-    let rec = dir.path().join("rec");
-    let ds = dir.path().join("ds");
-    let (e, s) = (episodes.to_string(), seed.to_string());
-    let mut args = vec![
-        "synth",
-        "--out",
-        rec.to_str().unwrap(),
-        "--episodes",
-        &e,
-        "--seed",
-        &s,
-    ];
+/// A synthetic set of the rig's look, converted, with the generator's truth per frame (the
+/// join of `tests/fit.rs`).
+fn make_set(episodes: usize, seed: u64, extra: &[&str]) -> Rig {
+    let seed = seed.to_string();
+    let mut args = vec!["--seed", seed.as_str()];
     args.extend_from_slice(&LOOK);
     args.extend_from_slice(extra);
-    tk(&args);
-    tk(&[
-        "convert",
-        rec.to_str().unwrap(),
-        "--out",
-        ds.to_str().unwrap(),
-    ]);
-    let rows = common::python(
-        r#"
-import json, sys, pyarrow.parquet as pq
-rows = pq.read_table(sys.argv[1]).to_pylist()
-print(json.dumps([[r["episode"], r["time_ns"], r["visible"], r["point_px"]] for r in rows]))
-"#,
-        &[&rec.join("ground_truth.parquet")],
-    );
-    let rows: Vec<(String, i64, bool, Option<[f64; 2]>)> = serde_json::from_str(&rows).unwrap();
-    let by_time: HashMap<(String, i64), Option<[f64; 2]>> = rows
-        .into_iter()
-        .map(|(e, t, v, p)| ((e, t), p.filter(|_| v)))
-        .collect();
-    let reader = DatasetReader::open(&ds).unwrap();
-    let mut truth = HashMap::new();
-    for ep in reader.episodes() {
-        let stem = Path::new(&ep.source)
-            .file_stem()
-            .unwrap()
-            .to_string_lossy()
-            .into_owned();
-        let steps = reader
-            .read_steps(ep.episode_index, &StepProjection::without_images())
-            .unwrap();
-        for (i, st) in steps.iter().enumerate() {
-            truth.insert((ep.episode_index, i), by_time[&(stem.clone(), st.time_ns)]);
-        }
-    }
-    Set {
-        _dir: dir,
-        rec,
-        ds,
-        truth,
-    }
+    make_rig_of(episodes, &args)
 }
 
 /// 12 held-out episodes: other scenes (another seed), the camera moved by up to 3 cm per
 /// episode.
-fn held_out() -> &'static Set {
-    static SET: OnceLock<Set> = OnceLock::new();
+fn held_out() -> &'static Rig {
+    static SET: OnceLock<Rig> = OnceLock::new();
     SET.get_or_init(|| make_set(12, 912, &["--camera-jitter", "0.03"]))
 }
 
 /// 5 training episodes (the 5th is the report's held-out episode), camera fixed.
-fn training() -> &'static Set {
-    static SET: OnceLock<Set> = OnceLock::new();
+fn training() -> &'static Rig {
+    static SET: OnceLock<Rig> = OnceLock::new();
     SET.get_or_init(|| make_set(5, 911, &[]))
 }
 
@@ -126,53 +67,41 @@ struct Score {
 }
 
 /// The dataset's current annotations against the truth, over every visible frame.
-fn score(set: &Set) -> Score {
-    let ann = Annotations::open(&set.ds).unwrap();
-    let mut errors = Vec::new();
-    let mut misses = 0;
-    for q in &ann.meta().episodes {
-        let pts = ann.points(q.episode_index).unwrap();
-        for (i, p) in pts.point_px.iter().enumerate() {
-            let Some(t) = set.truth[&(q.episode_index, i)] else {
-                continue;
-            };
-            match p {
-                Some(p) => errors.push((f64::from(p[0]) - t[0]).hypot(f64::from(p[1]) - t[1])),
-                None => misses += 1,
-            }
-        }
-    }
-    errors.sort_by(f64::total_cmp);
-    let pick = |q: f64| errors[((errors.len() - 1) as f64 * q).round() as usize];
+fn score(set: &Rig) -> Score {
+    let (errors, misses) = errors(set, &set.dataset);
+    let (median, p95) = if errors.is_empty() {
+        (f64::INFINITY, f64::INFINITY)
+    } else {
+        (pct(&errors, 0.5), pct(&errors, 0.95))
+    };
     Score {
-        median: if errors.is_empty() {
-            f64::INFINITY
-        } else {
-            pick(0.5)
-        },
-        p95: if errors.is_empty() {
-            f64::INFINITY
-        } else {
-            pick(0.95)
-        },
+        median,
+        p95,
         misses,
         visible: errors.len() + misses,
     }
 }
 
 /// Annotates the held-out set with `model` (replacing earlier annotations) and scores it.
-fn annotate_held_out(model: &Path) -> Score {
+///
+/// Tests run in parallel and share the held-out set: `HELD_OUT` keeps its annotations to one
+/// test at a time; the guard is held while the caller reads them.
+fn annotate_held_out(model: &Path) -> (Score, MutexGuard<'static, ()>) {
+    static HELD_OUT: Mutex<()> = Mutex::new(());
+    let guard = HELD_OUT
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let set = held_out();
-    let _ = std::fs::remove_dir_all(set.ds.join("annotations"));
+    let _ = std::fs::remove_dir_all(set.dataset.join("annotations"));
     tk(&[
         "annotate",
-        set.ds.to_str().unwrap(),
+        set.dataset.to_str().unwrap(),
         "--method",
         "model",
         "--model",
         model.to_str().unwrap(),
     ]);
-    score(set)
+    (score(set), guard)
 }
 
 fn train(ds: &Path, out: &Path) -> serde_json::Value {
@@ -212,19 +141,20 @@ fn a_pointer_trained_on_projection_labels_reads_the_other_gripper() {
     let train_set = training();
     tk(&[
         "annotate",
-        train_set.ds.to_str().unwrap(),
+        train_set.dataset.to_str().unwrap(),
         "--method",
         "projection",
     ]);
     let dir = tempfile::tempdir().unwrap();
     let model = dir.path().join("rig_pointer.onnx");
-    let report = train(&train_set.ds, &model);
+    let report = train(&train_set.dataset, &model);
     assert_eq!(report["train_episodes"], serde_json::json!([0, 1, 2, 3]));
     assert_eq!(report["label_method"], "projection");
     assert!(report["loss"].as_array().unwrap().len() >= 10);
 
-    let bundled = annotate_held_out(&common::repo().join("models/gripper_pointer.onnx"));
-    let trained = annotate_held_out(&model);
+    let (bundled, guard) = annotate_held_out(&common::repo().join("models/gripper_pointer.onnx"));
+    drop(guard);
+    let (trained, _guard) = annotate_held_out(&model);
     eprintln!("held out, bundled detector: {bundled:?}");
     eprintln!("held out, trained pointer (projection labels): {trained:?}");
     assert!(trained.visible > 1000, "{trained:?}");
@@ -238,7 +168,7 @@ fn a_pointer_trained_on_projection_labels_reads_the_other_gripper() {
     let eval = tk(&[
         "pointer",
         "eval",
-        held_out().ds.to_str().unwrap(),
+        held_out().dataset.to_str().unwrap(),
         "--model",
         model.to_str().unwrap(),
         "--json",
@@ -250,11 +180,44 @@ fn a_pointer_trained_on_projection_labels_reads_the_other_gripper() {
     onnxruntime_agrees(&model);
 }
 
+#[test]
+fn a_pointer_trained_on_fit_labels_from_noisy_points_reads_the_other_gripper() {
+    // A copy of the training set that knows its camera's intrinsics but not where it stands,
+    // pointed at 10 % of the visible frames with 3 px of noise and 20 % outliers (the answers
+    // a large pointing model gives), fitted, then learnt from.
+    let train_set = training();
+    let dir = tempfile::tempdir().unwrap();
+    let ds = variant(train_set, Known::Intrinsics, dir.path());
+    let answers = random_answers(train_set, 0.10, 3.0, 0.20, 19);
+    let out = annotate_fit(&ds, "answers.jsonl", &answers, &[]);
+    assert!(
+        out.status.success(),
+        "annotate --method fit: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (label_errors, unlabelled) = errors(train_set, &ds);
+    eprintln!(
+        "fit labels ({} answers): median {:.2} px, p95 {:.2} px, {unlabelled} visible frames without a point",
+        answers.lines().count(),
+        pct(&label_errors, 0.5),
+        pct(&label_errors, 0.95)
+    );
+    let model = dir.path().join("rig_pointer.onnx");
+    let report = train(&ds, &model);
+    assert_eq!(report["label_method"], "fit");
+    assert_eq!(report["train_episodes"], serde_json::json!([0, 1, 2, 3]));
+
+    let (trained, _guard) = annotate_held_out(&model);
+    eprintln!("held out, trained pointer (fit labels): {trained:?}");
+    assert!(trained.visible > 1000, "{trained:?}");
+    assert_rig_pointer("fit labels", &trained);
+}
+
 /// The model in plain onnxruntime (Python) gives the same heatmap peaks as through tracekit.
 fn onnxruntime_agrees(model: &Path) {
     use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
     let set = held_out();
-    let reader = DatasetReader::open(&set.ds).unwrap();
+    let reader = DatasetReader::open(&set.dataset).unwrap();
     let steps = reader
         .read_steps(0, &StepProjection::cameras(&["third_view"]))
         .unwrap();
@@ -320,7 +283,7 @@ print(json.dumps(out))
 #[test]
 fn bad_input_is_refused_before_training() {
     let set = make_set(1, 913, &["--max-pauses", "0"]);
-    let ds = set.ds.to_str().unwrap();
+    let ds = set.dataset.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("p.onnx");
     let o = out.to_str().unwrap();
@@ -335,7 +298,7 @@ fn bad_input_is_refused_before_training() {
     let pts = dir.path().join("pts.csv");
     let mut csv = String::from("episode,frame,x,y\n");
     for f in 0..10 {
-        let t = set.truth[&(0, f)].unwrap();
+        let t = set.truth[0][f].unwrap();
         csv.push_str(&format!("0,{f},{},{}\n", t[0], t[1]));
     }
     std::fs::write(&pts, csv).unwrap();
@@ -363,5 +326,4 @@ fn bad_input_is_refused_before_training() {
         &["pointer", "train", ds, "--out", o, "--episodes", "7"],
         "episode 7 does not exist",
     );
-    let _ = &set.rec;
 }

@@ -28,7 +28,6 @@
 use std::path::Path;
 
 use image::RgbImage;
-use image::imageops::FilterType;
 use serde::{Deserialize, Serialize};
 
 /// The ONNX metadata key under which a card's TOML text may be embedded in the model.
@@ -333,16 +332,20 @@ impl ModelCard {
 
     /// Write one frame, brought to the input size, into `out` (3 * w * h values in the card's
     /// layout and channel order) and return how input pixels map back to frame pixels.
+    ///
+    /// The resize is `image`'s triangle filter (the same taps, sums and rounding to 0..255 as
+    /// `imageops::resize` with `FilterType::Triangle`), fused with the normalisation and the
+    /// layout: rows are filtered straight from the frame into one row buffer and written out,
+    /// with no intermediate image.
     pub fn prepare_into(&self, frame: &RgbImage, out: &mut [f32]) -> FrameTransform {
         let (fw, fh) = frame.dimensions();
         let (w, h) = self.input_size(fw, fh);
         let i = &self.input;
-        let (transform, resized, pad) = if (w, h) == (fw, fh) {
-            (FrameTransform::identity(fw, fh), None, (0, 0))
+        let (transform, (rw, rh), (px, py)) = if (w, h) == (fw, fh) {
+            (FrameTransform::identity(fw, fh), (fw, fh), (0, 0))
         } else {
             match i.resize {
                 Resize::Stretch => {
-                    let img = image::imageops::resize(frame, w, h, FilterType::Triangle);
                     let t = FrameTransform {
                         scale_x: f64::from(w) / f64::from(fw),
                         scale_y: f64::from(h) / f64::from(fh),
@@ -351,13 +354,12 @@ impl ModelCard {
                         frame_width: fw,
                         frame_height: fh,
                     };
-                    (t, Some(img), (0, 0))
+                    (t, (w, h), (0, 0))
                 }
                 Resize::Letterbox => {
                     let s = (f64::from(w) / f64::from(fw)).min(f64::from(h) / f64::from(fh));
                     let rw = ((f64::from(fw) * s).round() as u32).clamp(1, w);
                     let rh = ((f64::from(fh) * s).round() as u32).clamp(1, h);
-                    let img = image::imageops::resize(frame, rw, rh, FilterType::Triangle);
                     let px = (w - rw) / 2;
                     let py = (h - rh) / 2;
                     let t = FrameTransform {
@@ -368,24 +370,22 @@ impl ModelCard {
                         frame_width: fw,
                         frame_height: fh,
                     };
-                    (t, Some(img), (px, py))
+                    (t, (rw, rh), (px, py))
                 }
             }
         };
-        let src = resized.as_ref().unwrap_or(frame);
-        let (sw, sh) = src.dimensions();
         let plane = (w as usize) * (h as usize);
         let chan: [usize; 3] = match i.color {
             ColorOrder::Rgb => [0, 1, 2],
             ColorOrder::Bgr => [2, 1, 0],
         };
         let norm = |c: usize, raw: f32| (raw * i.scale - i.mean[c]) / i.std[c];
-        let pad_vals = [
-            norm(0, i.pad_value),
-            norm(1, i.pad_value),
-            norm(2, i.pad_value),
-        ];
-        if sw != w || sh != h {
+        if (rw, rh) != (w, h) {
+            let pad_vals = [
+                norm(0, i.pad_value),
+                norm(1, i.pad_value),
+                norm(2, i.pad_value),
+            ];
             for (k, v) in out.iter_mut().enumerate().take(3 * plane) {
                 *v = match i.layout {
                     Layout::Nchw => pad_vals[k / plane],
@@ -393,18 +393,71 @@ impl ModelCard {
                 };
             }
         }
-        let (w, px, py) = (w as usize, pad.0 as usize, pad.1 as usize);
-        for (y, row) in src.rows().enumerate() {
-            for (x, p) in row.enumerate() {
-                let at = (y + py) * w + (x + px);
-                for c in 0..3 {
-                    let v = norm(c, f32::from(p.0[chan[c]]));
-                    match i.layout {
-                        Layout::Nchw => out[c * plane + at] = v,
-                        Layout::Nhwc => out[at * 3 + c] = v,
+        let (w, px, py) = (w as usize, px as usize, py as usize);
+        // Every input value is one of 256 per channel: look them up (the same numbers as the
+        // formula, computed once).
+        let lut: Vec<[f32; 256]> = (0..3)
+            .map(|c| std::array::from_fn(|v| norm(c, v as f32)))
+            .collect();
+        let layout = i.layout;
+        // One output row of 0..255 values (RGB interleaved) at a time.
+        let mut put_row = |y: usize, row: &[u8]| {
+            let at = (y + py) * w + px;
+            match layout {
+                Layout::Nchw => {
+                    for c in 0..3 {
+                        let (table, from) = (&lut[c], chan[c]);
+                        let dst = &mut out[c * plane + at..c * plane + at + row.len() / 3];
+                        for (d, p) in dst.iter_mut().zip(row.chunks_exact(3)) {
+                            *d = table[usize::from(p[from])];
+                        }
+                    }
+                }
+                Layout::Nhwc => {
+                    let dst = &mut out[3 * at..3 * at + row.len()];
+                    for (d, p) in dst.chunks_exact_mut(3).zip(row.chunks_exact(3)) {
+                        for c in 0..3 {
+                            d[c] = lut[c][usize::from(p[chan[c]])];
+                        }
                     }
                 }
             }
+        };
+        let raw = frame.as_raw();
+        let stride = 3 * fw as usize;
+        if (rw, rh) == (fw, fh) {
+            for y in 0..fh as usize {
+                put_row(y, &raw[y * stride..(y + 1) * stride]);
+            }
+            return transform;
+        }
+        let cols = triangle_taps(fw, rw);
+        let rows = triangle_taps(fh, rh);
+        let mut vert = vec![0.0f32; stride];
+        let mut row = vec![0u8; 3 * rw as usize];
+        for (y, (top, weights)) in rows.iter().enumerate() {
+            vert.fill(0.0);
+            for (k, wgt) in weights.iter().enumerate() {
+                let src = &raw[(top + k) * stride..(top + k + 1) * stride];
+                for (v, b) in vert.iter_mut().zip(src) {
+                    *v += f32::from(*b) * wgt;
+                }
+            }
+            for ((left, weights), o) in cols.iter().zip(row.chunks_exact_mut(3)) {
+                let mut t = [0.0f32; 3];
+                for (k, wgt) in weights.iter().enumerate() {
+                    let p = &vert[3 * (left + k)..3 * (left + k) + 3];
+                    t[0] += p[0] * wgt;
+                    t[1] += p[1] * wgt;
+                    t[2] += p[2] * wgt;
+                }
+                for c in 0..3 {
+                    // Round half up (the sums are never negative): as `f32::round`, without
+                    // the library call.
+                    o[c] = (t[c].clamp(0.0, 255.0) + 0.5) as u8;
+                }
+            }
+            put_row(y, &row);
         }
         transform
     }
@@ -669,6 +722,33 @@ impl FrameTransform {
     }
 }
 
+/// The taps of `image`'s triangle-filter resize from `src` to `dst` samples: per output
+/// sample, the first input sample and the normalised weights (the support widens with the
+/// reduction, so a downscale averages rather than skips pixels).
+fn triangle_taps(src: u32, dst: u32) -> Vec<(usize, Vec<f32>)> {
+    let ratio = src as f32 / dst as f32;
+    let sratio = ratio.max(1.0);
+    (0..dst)
+        .map(|o| {
+            let centre = (o as f32 + 0.5) * ratio;
+            let left = ((centre - sratio).floor() as i64).clamp(0, i64::from(src) - 1);
+            let right = ((centre + sratio).ceil() as i64).clamp(left + 1, i64::from(src));
+            let centre = centre - 0.5;
+            let mut weights: Vec<f32> = (left..right)
+                .map(|k| {
+                    let x = ((k as f32 - centre) / sratio).abs();
+                    if x < 1.0 { 1.0 - x } else { 0.0 }
+                })
+                .collect();
+            let sum: f32 = weights.iter().sum();
+            for w in &mut weights {
+                *w /= sum;
+            }
+            (left as usize, weights)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -707,6 +787,50 @@ layout = "NCHW"
             ModelCard::from_toml_str(kp, "t"),
             Err(CardError::Invalid { .. })
         ));
+    }
+
+    #[test]
+    fn the_fused_resize_gives_the_pixels_of_image_resize() {
+        let card = |w: u32, h: u32, layout: &str| {
+            ModelCard::from_toml_str(
+                &format!(
+                    "[input]\nname='x'\nlayout='{layout}'\nwidth={w}\nheight={h}\ncolor='bgr'\n\
+                     scale=0.5\nmean=[1.0, 2.0, 3.0]\nstd=[2.0, 4.0, 8.0]\n\
+                     [output]\nkind='heatmap'\nname='h'\nlayout='NCHW'\n"
+                ),
+                "t",
+            )
+            .unwrap()
+        };
+        let mut frame = RgbImage::new(320, 240);
+        let mut seed = 7u32;
+        for p in frame.pixels_mut() {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            *p = image::Rgb([(seed >> 24) as u8, (seed >> 16) as u8, (seed >> 8) as u8]);
+        }
+        // Down, up, one axis each way, and the frame's own size.
+        for (w, h) in [(224, 224), (401, 300), (160, 260), (320, 240)] {
+            for layout in ["NCHW", "NHWC"] {
+                let c = card(w, h, layout);
+                let mut ours = vec![0.0; 3 * (w * h) as usize];
+                c.prepare_into(&frame, &mut ours);
+                let theirs =
+                    image::imageops::resize(&frame, w, h, image::imageops::FilterType::Triangle);
+                let plane = (w * h) as usize;
+                for (k, p) in theirs.pixels().enumerate() {
+                    for (c_out, c_in) in [(0, 2), (1, 1), (2, 0)] {
+                        let want = (f32::from(p.0[c_in]) * 0.5 - [1.0, 2.0, 3.0][c_out])
+                            / [2.0, 4.0, 8.0][c_out];
+                        let got = if layout == "NCHW" {
+                            ours[c_out * plane + k]
+                        } else {
+                            ours[3 * k + c_out]
+                        };
+                        assert_eq!(got, want, "{w}x{h} {layout} pixel {k} channel {c_out}");
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 
 use image::RgbImage;
 use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 
@@ -259,6 +260,12 @@ impl PointerMethod {
         }
         builder = builder
             .with_inter_threads(1)
+            .map_err(|e| load_err(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| load_err(e.to_string()))?
+            // Idle intra-op threads block instead of spinning: the frames of the next batch
+            // are decoded on another thread meanwhile, and spinning would take its core.
+            .with_intra_op_spinning(false)
             .map_err(|e| load_err(e.to_string()))?;
         let session = builder
             .commit_from_file(model)
@@ -334,7 +341,9 @@ impl PointerMethod {
     }
 
     /// [`Self::point_images`] with the time split between decoding and inference. Frames are
-    /// decoded on a second thread, one batch ahead of the batch being inferred.
+    /// decoded and prepared on a second thread straight into the input buffer of the next
+    /// batch while ONNX Runtime runs the current one; two buffers go back and forth, so
+    /// nothing is allocated or copied per frame.
     pub fn point_images_timed<B: AsRef<[u8]> + Sync>(
         &self,
         images: &[B],
@@ -346,22 +355,26 @@ impl PointerMethod {
         };
         let mut out = Vec::with_capacity(images.len());
         std::thread::scope(|scope| -> Result<()> {
-            let (tx, rx) = sync_channel::<Result<Vec<Prepared>>>(1);
+            let (tx, rx) = sync_channel::<Result<Batch>>(1);
+            let (back, spare) = sync_channel::<Batch>(2);
             let batch = self.batch;
             scope.spawn(move || {
+                let mut pool = vec![Batch::default(), Batch::default()];
                 for (c, chunk) in images.chunks(batch).enumerate() {
                     let first = c * batch;
+                    // A buffer the inference side has finished with (or a new one at first).
+                    let mut buf = match pool.pop() {
+                        Some(b) => b,
+                        None => match spare.recv() {
+                            Ok(b) => b,
+                            Err(_) => return,
+                        },
+                    };
                     // Plain iteration, not rayon: this thread runs outside the rayon pool,
                     // and callers (the stage, the fit) may hold every pool worker waiting on
                     // this very channel, so work injected into the pool would never run.
-                    let prepared = chunk
-                        .iter()
-                        .enumerate()
-                        .map(|(k, bytes)| decode_image(bytes.as_ref(), first + k))
-                        .collect::<Result<Vec<RgbImage>>>();
-                    let prepared = prepared
-                        .map(|frames| frames.into_iter().map(|f| self.prepare_one(f)).collect());
-                    if tx.send(prepared).is_err() {
+                    let filled = self.fill(&mut buf, chunk, first).map(|()| buf);
+                    if tx.send(filled).is_err() {
                         return;
                     }
                 }
@@ -369,25 +382,55 @@ impl PointerMethod {
             let mut decode_wait = Duration::ZERO;
             loop {
                 let t = Instant::now();
-                let Ok(prepared) = rx.recv() else { break };
+                let Ok(filled) = rx.recv() else { break };
                 decode_wait += t.elapsed();
-                let prepared = prepared?;
+                let filled = filled?;
                 let t = Instant::now();
                 // Frames of different sizes (without a fixed input size) go in separate runs.
                 let mut k = 0;
-                while k < prepared.len() {
-                    let size = prepared[k].input;
-                    let end = k + prepared[k..].iter().take_while(|p| p.input == size).count();
-                    out.extend(self.infer(&prepared[k..end], out.len())?);
+                while k < filled.frames.len() {
+                    let size = filled.frames[k].0;
+                    let end = k + filled.frames[k..]
+                        .iter()
+                        .take_while(|f| f.0 == size)
+                        .count();
+                    let per = 3 * size.0 as usize * size.1 as usize;
+                    let data =
+                        &filled.data[filled.frames[k].1..filled.frames[k].1 + per * (end - k)];
+                    let transforms: Vec<FrameTransform> =
+                        filled.frames[k..end].iter().map(|f| f.2).collect();
+                    out.extend(self.infer(data, size, &transforms, out.len())?);
                     k = end;
                 }
                 timings.inference += t.elapsed();
+                // The decoding side may have finished already: then the buffer is dropped.
+                let _ = back.try_send(filled);
             }
             timings.decode = decode_wait;
             Ok(())
         })?;
         timings.wall = start.elapsed();
         Ok((out, timings))
+    }
+
+    /// Decode and prepare `chunk` (frames `first`..) into `buf`, reusing its allocation.
+    fn fill<B: AsRef<[u8]>>(&self, buf: &mut Batch, chunk: &[B], first: usize) -> Result<()> {
+        buf.frames.clear();
+        let mut len = 0;
+        for (k, bytes) in chunk.iter().enumerate() {
+            let frame = decode_image(bytes.as_ref(), first + k)?;
+            let (w, h) = self.card.input_size(frame.width(), frame.height());
+            let per = 3 * w as usize * h as usize;
+            if buf.data.len() < len + per {
+                buf.data.resize(len + per, 0.0);
+            }
+            let transform = self
+                .card
+                .prepare_into(&frame, &mut buf.data[len..len + per]);
+            buf.frames.push(((w, h), len, transform));
+            len += per;
+        }
+        Ok(())
     }
 
     /// Point at the gripper in decoded frames (no JPEG decoding).
@@ -399,7 +442,13 @@ impl PointerMethod {
             while k < chunk.len() {
                 let size = chunk[k].input;
                 let end = k + chunk[k..].iter().take_while(|p| p.input == size).count();
-                out.extend(self.infer(&chunk[k..end], out.len())?);
+                let mut data = Vec::with_capacity((end - k) * chunk[k].data.len());
+                for p in &chunk[k..end] {
+                    data.extend_from_slice(&p.data);
+                }
+                let transforms: Vec<FrameTransform> =
+                    chunk[k..end].iter().map(|p| p.transform).collect();
+                out.extend(self.infer(&data, size, &transforms, out.len())?);
                 k = end;
             }
         }
@@ -425,29 +474,30 @@ impl PointerMethod {
         }
     }
 
-    /// One ONNX Runtime call on frames of one input size; `first` numbers frames in errors.
-    fn infer(&self, frames: &[Prepared], first: usize) -> Result<Vec<Detection>> {
-        let Some(head) = frames.first() else {
+    /// One ONNX Runtime call on `transforms.len()` frames of one input size `(w, h)`, their
+    /// input tensor data back to back in `data`; `first` numbers frames in errors.
+    fn infer(
+        &self,
+        data: &[f32],
+        (w, h): (u32, u32),
+        transforms: &[FrameTransform],
+        first: usize,
+    ) -> Result<Vec<Detection>> {
+        let n = transforms.len();
+        if n == 0 {
             return Ok(Vec::new());
-        };
-        let (w, h) = head.input;
-        let n = frames.len();
-        let mut data = Vec::with_capacity(n * head.data.len());
-        for f in frames {
-            data.extend_from_slice(&f.data);
         }
         let shape: Vec<i64> = match self.card.input.layout {
             Layout::Nchw => vec![n as i64, 3, i64::from(h), i64::from(w)],
             Layout::Nhwc => vec![n as i64, i64::from(h), i64::from(w), 3],
         };
         let input_name = self.card.input.name.as_str();
-        let tensor = TensorRef::from_array_view((shape, data.as_slice())).map_err(|e| {
-            PointerError::Tensor {
+        let tensor =
+            TensorRef::from_array_view((shape, data)).map_err(|e| PointerError::Tensor {
                 model: self.model.clone(),
                 tensor: input_name.to_string(),
                 message: e.to_string(),
-            }
-        })?;
+            })?;
         let mut session = self.session.lock().map_err(|_| PointerError::Inference {
             model: self.model.clone(),
             message: "an earlier inference panicked".into(),
@@ -517,7 +567,7 @@ impl PointerMethod {
                         message,
                     })?;
                 Ok(Detection {
-                    point_px: point.map(|p| frames[k].transform.to_frame(p)),
+                    point_px: point.map(|p| transforms[k].to_frame(p)),
                     score,
                 })
             })
@@ -529,6 +579,14 @@ struct Prepared {
     data: Vec<f32>,
     input: (u32, u32),
     transform: FrameTransform,
+}
+
+/// A batch's input tensor data and, per frame, its input size, offset into `data` and
+/// transform.
+#[derive(Default)]
+struct Batch {
+    data: Vec<f32>,
+    frames: Vec<((u32, u32), usize, FrameTransform)>,
 }
 
 fn decode_image(bytes: &[u8], frame: usize) -> Result<RgbImage> {

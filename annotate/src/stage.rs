@@ -40,7 +40,7 @@ use tracekit_schema::annotations::{
     self, AnnotationMeta, Annotations, AnnotationsWriter, EpisodePoints, EpisodeQuality,
 };
 use tracekit_schema::format::ANNOTATIONS_DIR;
-use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, StepProjection};
+use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, Step, StepProjection};
 
 use crate::error::{Error, Result};
 use crate::method::{EpisodeInput, PointMethod};
@@ -345,12 +345,14 @@ pub fn annotate(
 
     let failed = AtomicBool::new(false);
     let one = |episode: &i64| {
+        let steps = read_episode(reader, method, camera, *episode)?;
         annotate_episode(
             reader,
             method,
             camera_index,
             camera,
             *episode,
+            steps,
             &settings,
             &work,
         )
@@ -359,8 +361,36 @@ pub fn annotate(
     if method.needs_images() {
         // Image methods parallelise inside an episode (decoding, batched inference) and may
         // block while they wait for that work; running them on a pool worker could starve
-        // the pool they wait for. Episodes go one after another on this thread instead.
-        todo.iter().try_for_each(one)?;
+        // the pool they wait for. Episodes go one after another on this thread instead,
+        // while a second thread reads the next episode's steps (images included).
+        std::thread::scope(|scope| -> Result<()> {
+            let (tx, rx) = std::sync::mpsc::sync_channel(1);
+            let todo = &todo;
+            scope.spawn(move || {
+                for episode in todo {
+                    if tx
+                        .send(read_episode(reader, method, camera, *episode))
+                        .is_err()
+                    {
+                        return;
+                    }
+                }
+            });
+            for (episode, steps) in todo.iter().zip(rx) {
+                annotate_episode(
+                    reader,
+                    method,
+                    camera_index,
+                    camera,
+                    *episode,
+                    steps?,
+                    &settings,
+                    &work,
+                )?;
+                progress.advance();
+            }
+            Ok(())
+        })?;
     } else {
         annotate_parallel(&todo, options.threads, &failed, &one)?;
     }
@@ -541,22 +571,33 @@ fn load_episode(
     Ok((points, quality))
 }
 
+/// The steps of `episode`, with `camera`'s images when `method` needs them.
+fn read_episode(
+    reader: &DatasetReader,
+    method: &dyn PointMethod,
+    camera: &CameraMeta,
+    episode: i64,
+) -> Result<Vec<Step>> {
+    let projection = if method.needs_images() {
+        StepProjection::cameras(&[camera.name.as_str()])
+    } else {
+        StepProjection::without_images()
+    };
+    Ok(reader.read_steps(episode, &projection)?)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn annotate_episode(
     reader: &DatasetReader,
     method: &dyn PointMethod,
     camera_index: usize,
     camera: &CameraMeta,
     episode: i64,
+    steps: Vec<Step>,
     settings: &Settings,
     work: &Path,
 ) -> Result<()> {
     let record = reader.episode(episode)?;
-    let projection = if method.needs_images() {
-        StepProjection::cameras(&[camera.name.as_str()])
-    } else {
-        StepProjection::without_images()
-    };
-    let steps = reader.read_steps(episode, &projection)?;
     if steps.is_empty() {
         return Err(Error::EmptyEpisode { episode });
     }

@@ -25,11 +25,15 @@ impl Layer {
     }
 }
 
+/// Channels after the first convolution and of every layer after it.
+pub const WIDTH: [usize; 2] = [12, 16];
+
 /// Total stride of the heatmap.
 pub const STRIDE: usize = 4;
 
-/// The architecture: 3x3 convolutions 3-16 (stride 2), 16-24 (stride 2), three 24-24 with
-/// dilations 1, 2, 4 (a receptive field of 63 input pixels), then a 1x1 head.
+/// The architecture: 3x3 convolutions 3-12 (stride 2), 12-16 (stride 2), three 16-16 with
+/// dilations 1, 2, 4 (a receptive field of 63 input pixels), then a 1x1 head: about 31 M
+/// multiply-adds per 224x224 frame.
 pub fn layers() -> Vec<Layer> {
     let c = |input, output, stride, dilation| Layer {
         input,
@@ -40,13 +44,13 @@ pub fn layers() -> Vec<Layer> {
         relu: true,
     };
     vec![
-        c(3, 16, 2, 1),
-        c(16, 24, 2, 1),
-        c(24, 24, 1, 1),
-        c(24, 24, 1, 2),
-        c(24, 24, 1, 4),
+        c(3, WIDTH[0], 2, 1),
+        c(WIDTH[0], WIDTH[1], 2, 1),
+        c(WIDTH[1], WIDTH[1], 1, 1),
+        c(WIDTH[1], WIDTH[1], 1, 2),
+        c(WIDTH[1], WIDTH[1], 1, 4),
         Layer {
-            input: 24,
+            input: WIDTH[1],
             output: 1,
             kernel: 1,
             stride: 1,
