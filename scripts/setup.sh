@@ -20,62 +20,82 @@ done
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
-# Debian packages the build or the tests need; installed only when missing.
-# xvfb, mesa-vulkan-drivers, libvulkan1: the real Rerun viewer without a GPU (an X server
-# in memory and Mesa's software Vulkan), for the screenshot check of tests/viewer.rs.
-# slurm-wlm, munge: the one-node SLURM of scripts/slurm/local-cluster.sh (tests/scale.rs).
-apt_packages=(xvfb mesa-vulkan-drivers libvulkan1 slurm-wlm munge)
-missing=()
-for pkg in "${apt_packages[@]}"; do
-    dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
-done
-if [ "${#missing[@]}" -gt 0 ]; then
-    echo "setup: installing ${missing[*]}"
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
-fi
-
-python="${PYTHON:-python3}"
-if [ ! -x .venv/bin/python ]; then
-    echo "setup: creating .venv with $($python --version)"
-    "$python" -m venv .venv
-fi
-stamp=.venv/.requirements.sha256
-want="$(sha256sum scripts/requirements.txt | cut -d' ' -f1)"
-if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
-    echo "setup: installing Python packages into .venv"
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements.txt
-    echo "$want" > "$stamp"
-fi
-
-if [ "$with_lerobot" = 1 ]; then
-    lr_python="${LEROBOT_PYTHON:-}"
-    if [ -z "$lr_python" ]; then
-        for c in "$(pyenv root 2>/dev/null || echo "$HOME/.pyenv")"/versions/3.12*/bin/python3.12 \
-                 "$(command -v python3.12 || true)"; do
-            if [ -x "$c" ]; then lr_python="$c"; break; fi
-        done
+# Everything but the build: Debian packages, .venv, and .venv-lerobot when asked for.
+provision() {
+    # Debian packages the build or the tests need; installed only when missing.
+    # xvfb, mesa-vulkan-drivers, libvulkan1: the real Rerun viewer without a GPU (an X server
+    # in memory and Mesa's software Vulkan), for the screenshot check of tests/viewer.rs.
+    # slurm-wlm, munge: the one-node SLURM of scripts/slurm/local-cluster.sh (tests/scale.rs).
+    apt_packages=(xvfb mesa-vulkan-drivers libvulkan1 slurm-wlm munge)
+    missing=()
+    for pkg in "${apt_packages[@]}"; do
+        dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
+    done
+    if [ "${#missing[@]}" -gt 0 ]; then
+        echo "setup: installing ${missing[*]}"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}"
     fi
-    if [ -z "$lr_python" ]; then
-        echo "setup: --lerobot needs Python 3.12 (pyenv install 3.12, or set LEROBOT_PYTHON)" >&2
+
+    python="${PYTHON:-python3}"
+    if [ ! -x .venv/bin/python ]; then
+        echo "setup: creating .venv with $($python --version)"
+        "$python" -m venv .venv
+    fi
+    stamp=.venv/.requirements.sha256
+    want="$(sha256sum scripts/requirements.txt | cut -d' ' -f1)"
+    if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
+        echo "setup: installing Python packages into .venv"
+        .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+        .venv/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements.txt
+        echo "$want" > "$stamp"
+    fi
+
+    if [ "$with_lerobot" = 1 ]; then
+        lr_python="${LEROBOT_PYTHON:-}"
+        if [ -z "$lr_python" ]; then
+            for c in "$(pyenv root 2>/dev/null || echo "$HOME/.pyenv")"/versions/3.12*/bin/python3.12 \
+                     "$(command -v python3.12 || true)"; do
+                if [ -x "$c" ]; then lr_python="$c"; break; fi
+            done
+        fi
+        if [ -z "$lr_python" ]; then
+            echo "setup: --lerobot needs Python 3.12 (pyenv install 3.12, or set LEROBOT_PYTHON)" >&2
+            exit 1
+        fi
+        if [ ! -x .venv-lerobot/bin/python ]; then
+            echo "setup: creating .venv-lerobot with $("$lr_python" --version)"
+            "$lr_python" -m venv .venv-lerobot
+        fi
+        lr_stamp=.venv-lerobot/.requirements.sha256
+        lr_want="$(sha256sum scripts/requirements-lerobot.txt | cut -d' ' -f1)"
+        if [ "$(cat "$lr_stamp" 2>/dev/null || true)" != "$lr_want" ]; then
+            echo "setup: installing lerobot into .venv-lerobot (several GB)"
+            .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
+            .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements-lerobot.txt
+            echo "$lr_want" > "$lr_stamp"
+        fi
+    fi
+}
+
+if [ "${TRACEKIT_SKIP_BUILD:-0}" = 1 ]; then
+    provision
+else
+    # The build needs neither the Debian packages nor .venv (pyo3 builds against the system
+    # python3), so they install beside it: the downloads overlap the compilation.
+    log="$(mktemp "${TMPDIR:-/tmp}/tracekit-setup.XXXXXX")"
+    trap 'rm -f "$log"' EXIT
+    provision >"$log" 2>&1 &
+    provisioning=$!
+    echo "setup: building tracekit (Debian and Python packages install beside the build)"
+    if ! cargo build --quiet --bin tracekit; then
+        wait "$provisioning" 2>/dev/null || true
         exit 1
     fi
-    if [ ! -x .venv-lerobot/bin/python ]; then
-        echo "setup: creating .venv-lerobot with $("$lr_python" --version)"
-        "$lr_python" -m venv .venv-lerobot
+    if ! wait "$provisioning"; then
+        cat "$log" >&2
+        echo "setup: installing the Debian or Python packages failed (output above)" >&2
+        exit 1
     fi
-    lr_stamp=.venv-lerobot/.requirements.sha256
-    lr_want="$(sha256sum scripts/requirements-lerobot.txt | cut -d' ' -f1)"
-    if [ "$(cat "$lr_stamp" 2>/dev/null || true)" != "$lr_want" ]; then
-        echo "setup: installing lerobot into .venv-lerobot (several GB)"
-        .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-        .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements-lerobot.txt
-        echo "$lr_want" > "$lr_stamp"
-    fi
-fi
-
-if [ "${TRACEKIT_SKIP_BUILD:-0}" != 1 ]; then
-    echo "setup: building tracekit"
-    cargo build --quiet --bin tracekit
+    cat "$log"
 fi
 echo "setup: done"
