@@ -490,8 +490,22 @@ mod tests {
         for (index, stem) in [(0u64, "episode_0000"), (1, "episode_0001")] {
             let mut env = TabletopEnv::reset(&scenes, &task, index, 10).unwrap();
             let ((third, cam), _) = env.render();
-            // The recorder's jittered camera of that episode.
-            assert_eq!(cam, scenes.cameras.jittered_third_view[stem], "{stem}");
+            // The recorder's jittered camera of that episode (scenes.json holds it as JSON
+            // numbers, so the rotation agrees to rounding, not bit for bit).
+            let recorded = &scenes.cameras.jittered_third_view[stem];
+            assert_eq!(
+                (cam.width, cam.height, &cam.intrinsics),
+                (recorded.width, recorded.height, &recorded.intrinsics),
+                "{stem}"
+            );
+            let (a, b) = (
+                cam.base_from_camera.as_ref().unwrap(),
+                recorded.base_from_camera.as_ref().unwrap(),
+            );
+            assert!(
+                (a.position - b.position).norm() < 1e-12 && a.rotation.angle_to(&b.rotation) < 1e-9,
+                "{stem}: {a:?} vs {b:?}"
+            );
             // Its lights and table: not those of the default look.
             let mut default = TabletopEnv::reset(&plain, &task, index, 10).unwrap();
             let ((other, other_cam), _) = default.render();
