@@ -727,16 +727,9 @@ impl McapRecording {
                 return None;
             }
             for (id, c) in &summary.channels {
-                let entry = topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
-                    topic: c.topic.clone(),
-                    message_type: c
-                        .schema
-                        .as_ref()
-                        .map(|s| s.name.clone())
-                        .unwrap_or_default(),
-                    encoding: c.message_encoding.clone(),
-                    ..TopicInfo::default()
-                });
+                let entry = topics
+                    .entry(c.topic.clone())
+                    .or_insert_with(|| channel_topic(c));
                 entry.message_count += stats.channel_message_counts.get(id).copied().unwrap_or(0);
             }
         }
@@ -817,16 +810,9 @@ impl Recording for McapRecording {
         // Channels without messages are listed too, when a summary names them.
         for summary in self.summaries() {
             for c in summary.channels.values() {
-                topics.entry(c.topic.clone()).or_insert_with(|| TopicInfo {
-                    topic: c.topic.clone(),
-                    message_type: c
-                        .schema
-                        .as_ref()
-                        .map(|s| s.name.clone())
-                        .unwrap_or_default(),
-                    encoding: c.message_encoding.clone(),
-                    ..TopicInfo::default()
-                });
+                topics
+                    .entry(c.topic.clone())
+                    .or_insert_with(|| channel_topic(c));
             }
         }
         Ok(topics.into_values().collect())
@@ -949,5 +935,19 @@ impl Iterator for DecodedMessages {
                 })
             }
         })
+    }
+}
+
+/// A channel's topic, type and encoding, with no messages counted yet.
+fn channel_topic(c: &mcap::Channel) -> TopicInfo {
+    TopicInfo {
+        topic: c.topic.clone(),
+        message_type: c
+            .schema
+            .as_ref()
+            .map(|s| s.name.clone())
+            .unwrap_or_default(),
+        encoding: c.message_encoding.clone(),
+        ..TopicInfo::default()
     }
 }
