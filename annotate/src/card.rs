@@ -435,27 +435,25 @@ impl ModelCard {
         let rows = triangle_taps(fh, rh);
         let mut vert = vec![0.0f32; stride];
         let mut row = vec![0u8; 3 * rw as usize];
-        for (y, (top, weights)) in rows.iter().enumerate() {
-            vert.fill(0.0);
-            for (k, wgt) in weights.iter().enumerate() {
+        for y in 0..rh as usize {
+            let (top, weights) = rows.of(y);
+            // The first tap sets the sums (as adding it to zero would), the others add.
+            let src = &raw[top * stride..(top + 1) * stride];
+            for (v, b) in vert.iter_mut().zip(src) {
+                *v = f32::from(*b) * weights[0];
+            }
+            for (k, wgt) in weights.iter().enumerate().skip(1) {
                 let src = &raw[(top + k) * stride..(top + k + 1) * stride];
                 for (v, b) in vert.iter_mut().zip(src) {
                     *v += f32::from(*b) * wgt;
                 }
             }
-            for ((left, weights), o) in cols.iter().zip(row.chunks_exact_mut(3)) {
-                let mut t = [0.0f32; 3];
-                for (k, wgt) in weights.iter().enumerate() {
-                    let p = &vert[3 * (left + k)..3 * (left + k) + 3];
-                    t[0] += p[0] * wgt;
-                    t[1] += p[1] * wgt;
-                    t[2] += p[2] * wgt;
-                }
-                for c in 0..3 {
-                    // Round half up (the sums are never negative): as `f32::round`, without
-                    // the library call.
-                    o[c] = (t[c].clamp(0.0, 255.0) + 0.5) as u8;
-                }
+            match cols.n {
+                3 => horizontal::<3>(&vert, &cols, &mut row),
+                4 => horizontal::<4>(&vert, &cols, &mut row),
+                5 => horizontal::<5>(&vert, &cols, &mut row),
+                6 => horizontal::<6>(&vert, &cols, &mut row),
+                _ => horizontal_any(&vert, &cols, &mut row),
             }
             put_row(y, &row);
         }
@@ -722,13 +720,29 @@ impl FrameTransform {
     }
 }
 
-/// The taps of `image`'s triangle-filter resize from `src` to `dst` samples: per output
-/// sample, the first input sample and the normalised weights (the support widens with the
-/// reduction, so a downscale averages rather than skips pixels).
-fn triangle_taps(src: u32, dst: u32) -> Vec<(usize, Vec<f32>)> {
+/// The taps of a triangle-filter resize along one axis: output sample `o` is the weighted sum
+/// of the `n` input samples from `start[o]` with `weights[o * n..(o + 1) * n]`. Every output
+/// has the same number of taps (outputs with fewer get zero weights, placed so that no tap
+/// reads past the end), so the loops over them have a fixed length; the zeros change no sum.
+struct Taps {
+    n: usize,
+    start: Vec<usize>,
+    weights: Vec<f32>,
+}
+
+impl Taps {
+    fn of(&self, o: usize) -> (usize, &[f32]) {
+        (self.start[o], &self.weights[o * self.n..(o + 1) * self.n])
+    }
+}
+
+/// The taps of `image::imageops::resize` with `FilterType::Triangle` from `src` to `dst`
+/// samples, so that the fused resize gives its pixels (the support widens with the reduction,
+/// so a downscale averages rather than skips pixels).
+fn triangle_taps(src: u32, dst: u32) -> Taps {
     let ratio = src as f32 / dst as f32;
     let sratio = ratio.max(1.0);
-    (0..dst)
+    let taps: Vec<(usize, Vec<f32>)> = (0..dst)
         .map(|o| {
             let centre = (o as f32 + 0.5) * ratio;
             let left = ((centre - sratio).floor() as i64).clamp(0, i64::from(src) - 1);
@@ -746,7 +760,59 @@ fn triangle_taps(src: u32, dst: u32) -> Vec<(usize, Vec<f32>)> {
             }
             (left as usize, weights)
         })
-        .collect()
+        .collect();
+    let n = taps.iter().map(|(_, w)| w.len()).max().unwrap_or(1);
+    let mut start = Vec::with_capacity(taps.len());
+    let mut weights = vec![0.0f32; taps.len() * n];
+    for (o, (left, w)) in taps.iter().enumerate() {
+        // Zeros after the taps, or before them where the window would pass the last sample.
+        let first = (*left).min(src as usize - n);
+        start.push(first);
+        let at = o * n + (left - first);
+        weights[at..at + w.len()].copy_from_slice(w);
+    }
+    Taps { n, start, weights }
+}
+
+/// One output row of the horizontal pass: `vert` (RGB interleaved sums of the vertical
+/// pass) filtered by `cols` into `row` (0..255, RGB interleaved), `N` taps per output.
+fn horizontal<const N: usize>(vert: &[f32], cols: &Taps, row: &mut [u8]) {
+    for ((o, &left), weights) in row
+        .chunks_exact_mut(3)
+        .zip(&cols.start)
+        .zip(cols.weights.chunks_exact(N))
+    {
+        let p = &vert[3 * left..3 * left + 3 * N];
+        let mut t = [0.0f32; 3];
+        for k in 0..N {
+            t[0] += p[3 * k] * weights[k];
+            t[1] += p[3 * k + 1] * weights[k];
+            t[2] += p[3 * k + 2] * weights[k];
+        }
+        store(o, t);
+    }
+}
+
+/// [`horizontal`] for any number of taps.
+fn horizontal_any(vert: &[f32], cols: &Taps, row: &mut [u8]) {
+    for (x, o) in row.chunks_exact_mut(3).enumerate() {
+        let (left, weights) = cols.of(x);
+        let mut t = [0.0f32; 3];
+        for (k, wgt) in weights.iter().enumerate() {
+            let p = &vert[3 * (left + k)..3 * (left + k) + 3];
+            t[0] += p[0] * wgt;
+            t[1] += p[1] * wgt;
+            t[2] += p[2] * wgt;
+        }
+        store(o, t);
+    }
+}
+
+/// Round half up (the sums are never negative): as `f32::round`, without the library call.
+fn store(o: &mut [u8], t: [f32; 3]) {
+    for c in 0..3 {
+        o[c] = (t[c].clamp(0.0, 255.0) + 0.5) as u8;
+    }
 }
 
 #[cfg(test)]
