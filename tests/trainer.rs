@@ -160,6 +160,11 @@ fn variant_all_with_closed_loop_writes_the_five_rows_and_the_oracle() {
             assert!(i[0].as_f64().unwrap() <= rate && rate <= i[1].as_f64().unwrap());
         }
     }
+    // The rows written as they finished are the table's.
+    let partial: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("closed_loop.json")).unwrap())
+            .unwrap();
+    assert_eq!(&partial, &summary["closed_loop"]);
     // The demonstrations' own plans solve the environment's scenes.
     assert_eq!(table["oracle"]["seen"], 1.0, "{table:?}");
     assert_eq!(table["oracle"]["unseen"], 1.0, "{table:?}");

@@ -495,6 +495,12 @@ pub fn run_with(
         );
     }
     std::fs::create_dir_all(&options.out).map_err(|e| Error::io(&options.out, e))?;
+    // The closed-loop rows so far, rewritten as each row finishes, so a stopped run keeps
+    // the rows it measured.
+    let rows_path = options.out.join("closed_loop.json");
+    if closed.is_some() {
+        write_json(&rows_path, &closed_rows)?;
+    }
     let trained_list = trained_variants(&options.variants);
     let several = trained_list.len() > 1;
     let mut models = Vec::new();
@@ -551,6 +557,7 @@ pub fn run_with(
                 }
                 closed_cost.2 += t0.elapsed().as_secs_f64();
                 closed_rows.insert(v.name().to_string(), Row::new(&rates[0], &rates[1]));
+                write_json(&rows_path, &closed_rows)?;
             }
         }
         let train_loss = train_loss_check(&trained.metrics);
