@@ -101,7 +101,7 @@ fn main() {
         .collect();
     let decode_1t = t.elapsed().as_secs_f64();
     println!(
-        "pointer bench: {} on {n} frames 320x240, ONNX Runtime intra-op threads {threads}; JPEG decode on one thread {:.0} frames/s",
+        "pointer bench: {} on {n} frames 320x240, {threads} inference workers (one intra-op thread each); JPEG decode on one thread {:.0} frames/s",
         model.display(),
         n as f64 / decode_1t
     );
@@ -119,7 +119,7 @@ fn main() {
         let frames_only = t.elapsed().as_secs_f64();
         rust_infer.push(n as f64 / frames_only);
         println!(
-            "batch {batch:>2}: pipeline {:.1} frames/s (wall {:.2} s; waiting on decode {:.2} s, inference {:.2} s); decoded frames in: {:.1} frames/s",
+            "batch {batch:>2}: pipeline {:.1} frames/s (wall {:.2} s; decoding {:.2} s, inference {:.2} s, summed over the workers); decoded frames in: {:.1} frames/s",
             n as f64 / timings.wall.as_secs_f64(),
             timings.wall.as_secs_f64(),
             timings.decode.as_secs_f64(),

@@ -14,7 +14,6 @@
 //! ```
 
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::sync_channel;
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -102,7 +101,7 @@ impl Default for PointerOptions {
 }
 
 impl PointerOptions {
-    /// Batch 8, threads 0 (ONNX Runtime's default: one per core), card found automatically.
+    /// Batch 8, threads 0 (one per core), card found automatically.
     pub fn new() -> PointerOptions {
         PointerOptions {
             card: None,
@@ -120,7 +119,10 @@ impl PointerOptions {
         self.batch = batch.max(1);
         self
     }
-    /// Intra-op threads of ONNX Runtime (0 = its default).
+    /// Inference workers (0 = one per core). Each worker has its own ONNX Runtime session
+    /// with one intra-op thread and decodes and runs its own batches: a small network's
+    /// operators split over two intra-op threads cost about twice the CPU time per frame
+    /// (the threads synchronise at every operator), batches side by side do not.
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = threads;
         self
@@ -134,7 +136,8 @@ pub struct Detection {
     pub score: f32,
 }
 
-/// Time spent decoding/preparing frames and in ONNX Runtime.
+/// Time spent decoding/preparing frames and in ONNX Runtime, summed over the workers, and the
+/// wall time of the call.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct PointerTimings {
     pub frames: usize,
@@ -223,7 +226,8 @@ pub struct PointerMethod {
     model: String,
     card: ModelCard,
     batch: usize,
-    session: Mutex<Session>,
+    /// One session per worker, each with one intra-op thread.
+    sessions: Vec<Mutex<Session>>,
 }
 
 impl std::fmt::Debug for PointerMethod {
@@ -252,24 +256,27 @@ impl PointerMethod {
             model: name.clone(),
             message,
         };
-        let mut builder = Session::builder(env).map_err(|e| load_err(e.to_string()))?;
-        if opts.threads > 0 {
-            builder = builder
-                .with_intra_threads(opts.threads)
-                .map_err(|e| load_err(e.to_string()))?;
-        }
-        builder = builder
-            .with_inter_threads(1)
-            .map_err(|e| load_err(e.to_string()))?
-            .with_optimization_level(GraphOptimizationLevel::Level3)
-            .map_err(|e| load_err(e.to_string()))?
-            // Idle intra-op threads block instead of spinning: the frames of the next batch
-            // are decoded on another thread meanwhile, and spinning would take its core.
-            .with_intra_op_spinning(false)
-            .map_err(|e| load_err(e.to_string()))?;
-        let session = builder
-            .commit_from_file(model)
-            .map_err(|e| load_err(e.to_string()))?;
+        let workers = if opts.threads > 0 {
+            opts.threads
+        } else {
+            std::thread::available_parallelism().map_or(1, usize::from)
+        };
+        let open = || -> Result<Session> {
+            Session::builder(env)
+                .map_err(|e| load_err(e.to_string()))?
+                .with_intra_threads(1)
+                .map_err(|e| load_err(e.to_string()))?
+                .with_inter_threads(1)
+                .map_err(|e| load_err(e.to_string()))?
+                .with_optimization_level(GraphOptimizationLevel::Level3)
+                .map_err(|e| load_err(e.to_string()))?
+                // No idle thread spins: the other workers decode meanwhile.
+                .with_intra_op_spinning(false)
+                .map_err(|e| load_err(e.to_string()))?
+                .commit_from_file(model)
+                .map_err(|e| load_err(e.to_string()))
+        };
+        let session = open()?;
 
         let beside = model.with_extension("toml");
         let card = if let Some(path) = &opts.card {
@@ -302,12 +309,16 @@ impl PointerMethod {
             card.input.width = Some(w);
             card.input.height = Some(h);
         }
-        tracing::info!(model = %name, batch, "pointer loaded");
+        let mut sessions = vec![Mutex::new(session)];
+        for _ in 1..workers {
+            sessions.push(Mutex::new(open()?));
+        }
+        tracing::info!(model = %name, batch, workers, "pointer loaded");
         Ok(PointerMethod {
             model: name,
             card,
             batch,
-            session: Mutex::new(session),
+            sessions,
         })
     }
 
@@ -340,77 +351,96 @@ impl PointerMethod {
         self.point_images_timed(images).map(|(d, _)| d)
     }
 
-    /// [`Self::point_images`] with the time split between decoding and inference. Frames are
-    /// decoded and prepared on a second thread straight into the input buffer of the next
-    /// batch while ONNX Runtime runs the current one; two buffers go back and forth, so
-    /// nothing is allocated or copied per frame.
+    /// [`Self::point_images`] with the time split between decoding and inference. Each worker
+    /// takes every n-th batch, decodes and prepares it straight into its own input buffer
+    /// (reused, so nothing is allocated or copied per frame) and runs it through its own
+    /// session; while one worker runs a batch, the others decode theirs.
     pub fn point_images_timed<B: AsRef<[u8]> + Sync>(
         &self,
         images: &[B],
     ) -> Result<(Vec<Detection>, PointerTimings)> {
         let start = Instant::now();
+        let chunks: Vec<&[B]> = images.chunks(self.batch).collect();
+        let workers = self.sessions.len().min(chunks.len()).max(1);
+        type Answer = (usize, Result<Vec<Detection>>, Duration, Duration);
+        let (tx, rx) = std::sync::mpsc::channel::<Answer>();
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            for w in 0..workers {
+                let (tx, chunks, stop) = (tx.clone(), &chunks, &stop);
+                // Plain threads, not rayon: callers (the stage, the fit) may hold every pool
+                // worker waiting for this call, so work injected into the pool would never run.
+                scope.spawn(move || {
+                    let mut buf = Batch::default();
+                    for c in (w..chunks.len()).step_by(workers) {
+                        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                            return;
+                        }
+                        let t = Instant::now();
+                        let filled = self.fill(&mut buf, chunks[c], c * self.batch);
+                        let decode = t.elapsed();
+                        let t = Instant::now();
+                        let answer = filled.and_then(|()| self.run_batch(w, &buf, c * self.batch));
+                        if answer.is_err() {
+                            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        if tx.send((c, answer, decode, t.elapsed())).is_err() {
+                            return;
+                        }
+                    }
+                });
+            }
+        });
+        drop(tx);
         let mut timings = PointerTimings {
             frames: images.len(),
             ..PointerTimings::default()
         };
-        let mut out = Vec::with_capacity(images.len());
-        std::thread::scope(|scope| -> Result<()> {
-            let (tx, rx) = sync_channel::<Result<Batch>>(1);
-            let (back, spare) = sync_channel::<Batch>(2);
-            let batch = self.batch;
-            scope.spawn(move || {
-                let mut pool = vec![Batch::default(), Batch::default()];
-                for (c, chunk) in images.chunks(batch).enumerate() {
-                    let first = c * batch;
-                    // A buffer the inference side has finished with (or a new one at first).
-                    let mut buf = match pool.pop() {
-                        Some(b) => b,
-                        None => match spare.recv() {
-                            Ok(b) => b,
-                            Err(_) => return,
-                        },
-                    };
-                    // Plain iteration, not rayon: this thread runs outside the rayon pool,
-                    // and callers (the stage, the fit) may hold every pool worker waiting on
-                    // this very channel, so work injected into the pool would never run.
-                    let filled = self.fill(&mut buf, chunk, first).map(|()| buf);
-                    if tx.send(filled).is_err() {
-                        return;
+        let mut answers: Vec<Option<Vec<Detection>>> = vec![None; chunks.len()];
+        let mut first_error: Option<(usize, PointerError)> = None;
+        for (c, answer, decode, inference) in rx {
+            timings.decode += decode;
+            timings.inference += inference;
+            match answer {
+                Ok(d) => answers[c] = Some(d),
+                // The error of the earliest batch, as a single worker would have met it.
+                Err(e) => {
+                    if first_error.as_ref().is_none_or(|(k, _)| c < *k) {
+                        first_error = Some((c, e));
                     }
                 }
-            });
-            let mut decode_wait = Duration::ZERO;
-            loop {
-                let t = Instant::now();
-                let Ok(filled) = rx.recv() else { break };
-                decode_wait += t.elapsed();
-                let filled = filled?;
-                let t = Instant::now();
-                // Frames of different sizes (without a fixed input size) go in separate runs.
-                let mut k = 0;
-                while k < filled.frames.len() {
-                    let size = filled.frames[k].0;
-                    let end = k + filled.frames[k..]
-                        .iter()
-                        .take_while(|f| f.0 == size)
-                        .count();
-                    let per = 3 * size.0 as usize * size.1 as usize;
-                    let data =
-                        &filled.data[filled.frames[k].1..filled.frames[k].1 + per * (end - k)];
-                    let transforms: Vec<FrameTransform> =
-                        filled.frames[k..end].iter().map(|f| f.2).collect();
-                    out.extend(self.infer(data, size, &transforms, out.len())?);
-                    k = end;
-                }
-                timings.inference += t.elapsed();
-                // The decoding side may have finished already: then the buffer is dropped.
-                let _ = back.try_send(filled);
             }
-            timings.decode = decode_wait;
-            Ok(())
-        })?;
+        }
+        if let Some((_, e)) = first_error {
+            return Err(e);
+        }
+        let mut out = Vec::with_capacity(images.len());
+        for a in answers {
+            out.extend(a.unwrap_or_default());
+        }
         timings.wall = start.elapsed();
         Ok((out, timings))
+    }
+
+    /// One prepared batch through worker `w`'s session; frames of different sizes (without a
+    /// fixed input size) go in separate runs.
+    fn run_batch(&self, w: usize, filled: &Batch, first: usize) -> Result<Vec<Detection>> {
+        let mut out = Vec::with_capacity(filled.frames.len());
+        let mut k = 0;
+        while k < filled.frames.len() {
+            let size = filled.frames[k].0;
+            let end = k + filled.frames[k..]
+                .iter()
+                .take_while(|f| f.0 == size)
+                .count();
+            let per = 3 * size.0 as usize * size.1 as usize;
+            let data = &filled.data[filled.frames[k].1..filled.frames[k].1 + per * (end - k)];
+            let transforms: Vec<FrameTransform> =
+                filled.frames[k..end].iter().map(|f| f.2).collect();
+            out.extend(self.infer(w, data, size, &transforms, first + k)?);
+            k = end;
+        }
+        Ok(out)
     }
 
     /// Decode and prepare `chunk` (frames `first`..) into `buf`, reusing its allocation.
@@ -448,7 +478,7 @@ impl PointerMethod {
                 }
                 let transforms: Vec<FrameTransform> =
                     chunk[k..end].iter().map(|p| p.transform).collect();
-                out.extend(self.infer(&data, size, &transforms, out.len())?);
+                out.extend(self.infer(0, &data, size, &transforms, out.len())?);
                 k = end;
             }
         }
@@ -474,10 +504,12 @@ impl PointerMethod {
         }
     }
 
-    /// One ONNX Runtime call on `transforms.len()` frames of one input size `(w, h)`, their
-    /// input tensor data back to back in `data`; `first` numbers frames in errors.
+    /// One ONNX Runtime call, in worker `worker`'s session, on `transforms.len()` frames of
+    /// one input size `(w, h)`, their input tensor data back to back in `data`; `first`
+    /// numbers frames in errors.
     fn infer(
         &self,
+        worker: usize,
         data: &[f32],
         (w, h): (u32, u32),
         transforms: &[FrameTransform],
@@ -498,10 +530,12 @@ impl PointerMethod {
                 tensor: input_name.to_string(),
                 message: e.to_string(),
             })?;
-        let mut session = self.session.lock().map_err(|_| PointerError::Inference {
-            model: self.model.clone(),
-            message: "an earlier inference panicked".into(),
-        })?;
+        let mut session = self.sessions[worker]
+            .lock()
+            .map_err(|_| PointerError::Inference {
+                model: self.model.clone(),
+                message: "an earlier inference panicked".into(),
+            })?;
         let outputs = session
             .run(ort::inputs![input_name => tensor])
             .map_err(|e| PointerError::Inference {
