@@ -10,8 +10,8 @@
 //! - A [`Reader`] says which paths it accepts and opens them as a [`Source`]: either a
 //!   [`Recording`] (message-based: MCAP, ROS bags) or an iterator of ready-made
 //!   [`RawEpisode`]s (per-step data such as LIBERO HDF5, one `RawEpisode` per demo, each with a
-//!   unique `source` like `file.hdf5#demo_3`). [`default_readers`] has the MCAP reader; other
-//!   readers are added with [`ConvertOptions::reader`].
+//!   unique `source` like `file.hdf5#demo_3`). [`default_readers`] has every reader of this
+//!   crate (ROS bags, HDF5, MCAP); others are added with [`ConvertOptions::reader`].
 //! - Files are planned in parallel (rayon) in windows of a few files; episodes are written in
 //!   input order, so the same inputs always give the same dataset bytes. Image payloads are
 //!   held only between their second read and their row group, so memory does not grow with
@@ -111,9 +111,15 @@ impl Reader for McapReader {
     }
 }
 
-/// The readers built into this crate.
+/// Every reader built into this crate, in the order they are asked: ROS bags (`.bag`, `.db3`,
+/// rosbag2 folders other than MCAP ones; through rosbags), HDF5 (LIBERO/robomimic), MCAP
+/// (files and rosbag2 folders with MCAP storage, read natively).
 pub fn default_readers() -> Vec<Arc<dyn Reader>> {
-    vec![Arc::new(McapReader)]
+    vec![
+        Arc::new(crate::rosbag::RosbagReader),
+        Arc::new(crate::hdf5::Hdf5Reader::default()),
+        Arc::new(McapReader),
+    ]
 }
 
 /// Progress reported while converting.

@@ -2,13 +2,11 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use anyhow::Context;
 use tracekit_convert::episode::ImageCodec;
-use tracekit_convert::pipeline::{ConvertOptions, Progress, Reader, convert};
+use tracekit_convert::pipeline::{ConvertOptions, Progress, convert};
 use tracekit_convert::profile::{CameraRoleName, Profile};
-use tracekit_convert::rosbag::RosbagReader;
 
 mod scale;
 
@@ -102,9 +100,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .salvage(!args.no_salvage)
         .image_codec(codec)
         .part_size_bytes(args.part_size_mb.max(1) * 1024 * 1024)
-        .command(command)
-        .reader(Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()))
-        .reader(Arc::new(RosbagReader));
+        .command(command);
     if let Some(path) = &args.profile {
         let profile = Profile::load(path)?;
         if !profile
@@ -128,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(spec) = &args.shard {
         return scale::shard(&args.recordings, &out, spec, options, args.json);
     }
-    let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, &default_and_extra())?;
+    let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, options.readers())?;
     let bar = super::progress(inputs.len() as u64, "convert", args.json);
     let ticker = bar.clone();
     options = options.on_progress(move |p| match p {
@@ -196,13 +192,4 @@ fn camera_line(cameras: &[tracekit_schema::CameraTiming]) -> String {
         })
         .collect::<Vec<_>>()
         .join(", ")
-}
-
-fn default_and_extra() -> Vec<Arc<dyn Reader>> {
-    let mut readers: Vec<Arc<dyn Reader>> = vec![
-        Arc::new(RosbagReader),
-        Arc::new(tracekit_convert::hdf5::Hdf5Reader::default()),
-    ];
-    readers.extend(tracekit_convert::pipeline::default_readers());
-    readers
 }
