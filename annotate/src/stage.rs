@@ -913,8 +913,18 @@ mod tests {
             writer.write_episode(&episode).unwrap();
         }
         writer.finish().unwrap();
-        let reader = DatasetReader::open(tmp.path()).unwrap();
-        let summary = annotate(&reader, &Blocking, &StageOptions::new(), &()).unwrap();
+        // On another thread, so that a deadlock fails the test (after a minute) instead of
+        // hanging it; the stuck thread is left behind.
+        let dir = tmp.path().to_path_buf();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let reader = DatasetReader::open(&dir).unwrap();
+            let _ = tx.send(annotate(&reader, &Blocking, &StageOptions::new(), &()));
+        });
+        let summary = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("annotate finishes within a minute (a deadlock otherwise)")
+            .unwrap();
         assert_eq!(summary.episodes, 6);
         assert_eq!(summary.camera, "third_view");
         assert_eq!(
