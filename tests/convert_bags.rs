@@ -48,20 +48,7 @@ fn topic_counts(bag: &mut BagRecording) -> BTreeMap<String, u64> {
 }
 
 /// Per-topic counts as plain-Python rosbags (low-level readers) reports them, as JSON.
-const PY_COUNTS: &str = r#"
-import json, sys
-from pathlib import Path
-p = Path(sys.argv[1])
-if p.suffix == '.bag':
-    from rosbags.rosbag1 import Reader
-else:
-    from rosbags.rosbag2 import Reader
-counts = {}
-with Reader(p) as r:
-    for c in r.connections:
-        counts[c.topic] = counts.get(c.topic, 0) + c.msgcount
-print(json.dumps(counts))
-"#;
+const PY_COUNTS: &str = include_str!("py/rosbags_topic_counts.py");
 
 fn python_counts(path: &Path) -> BTreeMap<String, u64> {
     serde_json::from_str(&common::python(PY_COUNTS, &[path])).unwrap()
@@ -77,23 +64,7 @@ fn realsense_images_with_trailing_bytes_decode() {
     // and leaves the 4 extra bytes. Python writes each payload to a file to compare bytes.
     let dir = tempfile::tempdir().unwrap();
     let py = common::python(
-        r#"
-import sys, json
-from pathlib import Path
-from rosbags.rosbag1 import Reader
-from rosbags.typesys import Stores, get_typestore
-ts = get_typestore(Stores.ROS1_NOETIC)
-md = ts.get_msgdef('sensor_msgs/msg/Image')
-out = []
-with Reader(sys.argv[1]) as r:
-    conns = [c for c in r.connections if c.msgtype == 'sensor_msgs/msg/Image']
-    for i, (c, t, raw) in enumerate(r.messages(connections=conns)):
-        m, pos = md.deserialize_ros1(raw, 0, md.cls, ts)
-        data = Path(sys.argv[2]) / f'{i}.bin'
-        data.write_bytes(m.data.tobytes())
-        out.append([c.topic, t, m.width, m.height, m.encoding, m.step, len(raw) - pos, str(data)])
-print(json.dumps(out))
-"#,
+        include_str!("py/realsense_payloads.py"),
         &[&path, dir.path()],
     );
     let expected: Vec<(String, i64, u32, u32, String, u32, usize, String)> =
@@ -145,23 +116,7 @@ fn pr2_joint_states_with_old_header_definition() {
     let path = ros1("pr2_joint_states_indexed.bag");
     let (_, msgs) = read_all(&path);
     assert_eq!(msgs.len(), 1598);
-    let py = common::python(
-        r#"
-import sys, json
-from rosbags.rosbag1 import Reader
-from rosbags.typesys import Stores, get_typestore
-ts = get_typestore(Stores.ROS1_NOETIC)
-out = []
-with Reader(sys.argv[1]) as r:
-    for i, (c, t, raw) in enumerate(r.messages()):
-        if i in (0, 799, 1597):
-            m = ts.deserialize_ros1(raw, 'sensor_msgs/msg/JointState')
-            out.append([i, t, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, list(m.name),
-                        m.position.tolist(), m.velocity.tolist()])
-print(json.dumps(out))
-"#,
-        &[&path],
-    );
+    let py = common::python(include_str!("py/pr2_joint_states.py"), &[&path]);
     let expected: Vec<(usize, i64, i64, Vec<String>, Vec<f64>, Vec<f64>)> =
         serde_json::from_str(&py).unwrap();
     for (i, t, stamp, names, pos, vel) in expected {
@@ -196,25 +151,7 @@ fn turtlesim_compressions_give_the_same_messages() {
     }
     // Every /tf transform (decoded by the Rust ROS 1 decoder: tf/tfMessage has the standard
     // tf2_msgs/TFMessage layout) against plain Python's deserialisation.
-    let py = common::python(
-        r#"
-import sys, json
-from rosbags.highlevel import AnyReader
-from pathlib import Path
-out = []
-with AnyReader([Path(sys.argv[1])]) as r:
-    conns = [c for c in r.connections if c.topic == '/tf']
-    for c, t, raw in r.messages(connections=conns):
-        m = r.deserialize(raw, c.msgtype)
-        for tr in m.transforms:
-            s = tr.header.stamp
-            p, q = tr.transform.translation, tr.transform.rotation
-            out.append([t, s.sec * 10**9 + s.nanosec, tr.header.frame_id, tr.child_frame_id,
-                        [p.x, p.y, p.z, q.x, q.y, q.z, q.w]])
-print(json.dumps(out))
-"#,
-        &[&plain],
-    );
+    let py = common::python(include_str!("py/turtlesim_tf.py"), &[&plain]);
     type Row = (i64, i64, String, String, Vec<f64>);
     let expected: Vec<Row> = serde_json::from_str(py.trim()).unwrap();
     let mut ours: Vec<Row> = Vec::new();
@@ -262,18 +199,7 @@ fn ros2_talker_sqlite3_and_mcap_storage_agree() {
     );
     // The strings, against plain Python reading the storage file directly.
     let py = common::python(
-        r#"
-import sys, json
-from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_typestore
-ts = get_typestore(Stores.LATEST)
-out = []
-with Reader(sys.argv[1]) as r:
-    conns = [c for c in r.connections if c.topic == '/topic']
-    for c, t, raw in r.messages(connections=conns):
-        out.append([t, ts.deserialize_cdr(raw, c.msgtype).data])
-print(json.dumps(out))
-"#,
+        include_str!("py/ros2_talker_strings.py"),
         &[&ros2("rosbag2_talker_sqlite3/talker.db3")],
     );
     let expected: Vec<(i64, String)> = serde_json::from_str(&py).unwrap();
@@ -319,17 +245,7 @@ fn a_bare_db3_without_metadata_reads() {
     let path = ros2("foxglove_chatter_bare.db3");
     let (bag, msgs) = read_all(&path);
     assert_eq!(bag.kind(), rosbag::BagKind::Ros2Db3);
-    let py = common::python(
-        r#"
-import sys, json
-from pathlib import Path
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
-with AnyReader([Path(sys.argv[1])], default_typestore=get_typestore(Stores.LATEST)) as r:
-    print(json.dumps([[t, r.deserialize(raw, c.msgtype).data] for c, t, raw in r.messages()]))
-"#,
-        &[&path],
-    );
+    let py = common::python(include_str!("py/bare_db3_messages.py"), &[&path]);
     let expected: Vec<(i64, String)> = serde_json::from_str(&py).unwrap();
     assert_eq!(expected.len(), 7);
     let got: Vec<(i64, String)> = msgs
@@ -481,19 +397,7 @@ fn written_ros1_bags_read_back_in_rust_and_python() {
     got.sort_by_key(|m| m.log_time_ns);
     assert_eq!(got, want);
     // Plain-Python AnyReader reads it with the types the converter expects.
-    let py = common::python(
-        r#"
-import sys, json
-from pathlib import Path
-from rosbags.highlevel import AnyReader
-with AnyReader([Path(sys.argv[1])]) as r:
-    out = {c.topic: [c.msgtype, c.msgcount] for c in r.connections}
-    for c, t, raw in r.messages():
-        r.deserialize(raw, c.msgtype)
-print(json.dumps(out))
-"#,
-        &[&path],
-    );
+    let py = common::python(include_str!("py/read_written_ros1_bag.py"), &[&path]);
     let py: BTreeMap<String, (String, u64)> = serde_json::from_str(&py).unwrap();
     assert_eq!(py["/tf_static"], ("tf2_msgs/msg/TFMessage".to_string(), 1));
     assert_eq!(
@@ -691,20 +595,7 @@ fn libero_files_convert_to_their_known_steps() {
     }
     writer.finish().unwrap();
     // h5py opens what the pure-Rust writer wrote, with LIBERO's layout.
-    let py = common::python(
-        r#"
-import sys, json, h5py
-with h5py.File(sys.argv[1], 'r') as f:
-    d = f['data']
-    info = json.loads(d.attrs['problem_info'])
-    o = d['demo_2/obs']
-    print(json.dumps([sorted(d.keys()), info['language_instruction'], list(o['agentview_rgb'].shape),
-                      str(o['agentview_rgb'].dtype), list(o['ee_ori'].shape),
-                      o['gripper_states'][9].tolist(), int(d['demo_1/dones'][...].sum()),
-                      'agentview' in d['demo_0'].attrs['model_file']]))
-"#,
-        &[&file],
-    );
+    let py = common::python(include_str!("py/read_written_libero_file.py"), &[&file]);
     let (demos, task, shape, dtype, ori, grip, failed_dones, has_camera): (
         Vec<String>,
         String,

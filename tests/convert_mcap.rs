@@ -76,25 +76,7 @@ fn conformance_files_all_read_with_the_expected_message_counts() {
     assert_eq!(v["topics"][0]["decodable"], false);
 }
 
-const PY_DECODE_RERUN: &str = r#"
-import sys, json, hashlib
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
-out = {}
-with open(sys.argv[1], "rb") as f:
-    r = make_reader(f, decoder_factories=[DecoderFactory()])
-    for schema, channel, message, m in r.iter_decoded_messages(topics=["/image", "/compressed_image", "/camera_info", "/joint_state"]):
-        t = channel.topic
-        if t == "/image":
-            out[t] = dict(w=m.width, h=m.height, enc=m.encoding, step=m.step, sha=hashlib.sha256(bytes(m.data)).hexdigest(), stamp=m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)
-        elif t == "/compressed_image":
-            out[t] = dict(fmt=m.format, n=len(m.data), sha=hashlib.sha256(bytes(m.data)).hexdigest())
-        elif t == "/camera_info":
-            out[t] = dict(w=m.width, h=m.height, model=m.distortion_model, d=list(m.d), k=list(m.k), p=list(m.p))
-        else:
-            out.setdefault(t, []).append(dict(names=list(m.name), pos=list(m.position), stamp=m.header.stamp.sec * 10**9 + m.header.stamp.nanosec))
-print(json.dumps(out))
-"#;
+const PY_DECODE_RERUN: &str = include_str!("py/decode_rerun_mcap.py");
 
 fn sha256_hex(data: &[u8]) -> String {
     let out = common::python(
@@ -521,18 +503,7 @@ fn convert(inputs: &[&Path], out: &Path, extra: &[&str]) -> std::process::Output
     common::tracekit().args(&args).output().unwrap()
 }
 
-const PY_STEPS: &str = r#"
-import sys, json, glob, pyarrow.parquet as pq
-d = sys.argv[1]
-steps = [pq.read_table(f).to_pylist() for f in sorted(glob.glob(d + "/steps/*.parquet"))]
-rows = [r for t in steps for r in t]
-eps = pq.read_table(d + "/episodes.parquet").to_pylist()
-tasks = pq.read_table(d + "/tasks.parquet").to_pylist()
-meta = json.load(open(d + "/dataset.json"))
-print(json.dumps(dict(
-    steps=[dict(e=r["episode_index"], f=r["frame_index"], t=r["time_ns"], ts=r["timestamp"], s=r["observation.state"], a=r["action"], img=len(r["observation.images.third_view"]["bytes"])) for r in rows],
-    episodes=eps, tasks=tasks, meta=meta)))
-"#;
+const PY_STEPS: &str = include_str!("py/read_steps.py");
 
 fn read_dataset(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&common::python(PY_STEPS, &[dir])).unwrap()
@@ -748,37 +719,7 @@ fn several_inputs_skip_the_bad_ones_resume_and_give_the_same_bytes() {
 
 // ---------- synthetic recordings with ground truth ----------
 
-const PY_TRUTH: &str = r#"
-import sys, json, glob, pyarrow.parquet as pq
-rec, ds = sys.argv[1], sys.argv[2]
-truth = pq.read_table(rec + "/ground_truth.parquet").to_pylist()
-scenes = json.load(open(rec + "/scenes.json"))
-rows = [r for f in sorted(glob.glob(ds + "/steps/*.parquet")) for r in pq.read_table(f).to_pylist()]
-eps = pq.read_table(ds + "/episodes.parquet").to_pylist()
-by_time = {(t["episode"], t["time_ns"]): t for t in truth}
-src = {e["episode_index"]: e["source"].rsplit("/", 1)[-1].rsplit(".", 1)[0] for e in eps}
-worst_pos = 0.0
-worst_grip = 0.0
-matched = 0
-for r in rows:
-    t = by_time.get((src[r["episode_index"]], r["time_ns"]))
-    if t is None:
-        continue
-    matched += 1
-    s = r["observation.state"]
-    worst_pos = max(worst_pos, max(abs(a - b) for a, b in zip(s[:3], t["ee_pose"][:3])))
-    dot = abs(sum(a * b for a, b in zip(s[3:7], t["ee_pose"][3:7])))
-    worst_grip = max(worst_grip, abs(s[7] - t["gripper"]))
-paused = {}
-for t in truth:
-    paused[t["episode"]] = paused.get(t["episode"], 0) + (1 if t["paused"] else 0)
-frames = {}
-for t in truth:
-    frames[t["episode"]] = frames.get(t["episode"], 0) + 1
-lengths = {src[e["episode_index"]]: e["length"] for e in eps}
-print(json.dumps(dict(rows=len(rows), matched=matched, worst_pos=worst_pos, worst_grip=worst_grip,
-    paused=paused, frames=frames, lengths=lengths, scenes=scenes)))
-"#;
+const PY_TRUTH: &str = include_str!("py/steps_against_synth_truth.py");
 
 #[test]
 fn synthetic_recordings_convert_to_their_ground_truth() {

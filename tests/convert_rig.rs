@@ -63,18 +63,7 @@ fn convert(input: &Path, out: &Path, extra: &[&str]) -> (bool, serde_json::Value
     (o.status.success(), summary, stderr)
 }
 
-const PY_STEPS: &str = r#"
-import sys, json, glob, hashlib, pyarrow.parquet as pq
-d = sys.argv[1]
-rows = [r for f in sorted(glob.glob(d + "/steps/*.parquet")) for r in pq.read_table(f).to_pylist()]
-meta = json.load(open(d + "/dataset.json"))
-cams = [c["name"] for c in meta["cameras"]]
-print(json.dumps(dict(
-    steps=[dict(t=r["time_ns"], s=r["observation.state"], a=r["action"],
-                img=[hashlib.md5(r["observation.images." + c]["bytes"]).hexdigest() for c in cams])
-           for r in rows],
-    meta=meta)))
-"#;
+const PY_STEPS: &str = include_str!("py/read_rig_steps.py");
 
 fn read_dataset(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&common::python(PY_STEPS, &[dir])).unwrap()

@@ -61,11 +61,7 @@ pub(crate) fn make_rig_of(episodes: usize, extra: &[&str]) -> Rig {
         dataset.to_str().unwrap(),
     ]);
     let truth = common::python(
-        r#"
-import json, sys, pyarrow.parquet as pq
-rows = pq.read_table(sys.argv[1]).to_pylist()
-print(json.dumps([[r["episode"], r["time_ns"], r["visible"], r["point_px"]] for r in rows]))
-"#,
+        include_str!("py/rig_truth.py"),
         &[&rec.join("ground_truth.parquet")],
     );
     let truth: Vec<(String, i64, bool, Option<[f64; 2]>)> = serde_json::from_str(&truth).unwrap();

@@ -41,8 +41,21 @@ fn synth() -> &'static Synth {
         let rec = dir.path().join("rec");
         let dataset = dir.path().join("ds");
         for args in [
-            vec!["synth", "--out", rec.to_str().unwrap(), "--episodes", "3", "--seed", "77"],
-            vec!["convert", rec.to_str().unwrap(), "--out", dataset.to_str().unwrap()],
+            vec![
+                "synth",
+                "--out",
+                rec.to_str().unwrap(),
+                "--episodes",
+                "3",
+                "--seed",
+                "77",
+            ],
+            vec![
+                "convert",
+                rec.to_str().unwrap(),
+                "--out",
+                dataset.to_str().unwrap(),
+            ],
         ] {
             let out = common::run(&args);
             assert!(
@@ -53,11 +66,7 @@ fn synth() -> &'static Synth {
         }
         // Ground truth with pyarrow: (episode stem, time_ns) -> (visible, point_px, ee xyz).
         let truth = common::python(
-            r#"
-import json, sys, pyarrow.parquet as pq
-rows = pq.read_table(sys.argv[1]).to_pylist()
-print(json.dumps([[r["episode"], r["time_ns"], r["visible"], r["point_px"], r["ee_pose"][:3]] for r in rows]))
-"#,
+            include_str!("py/pointer_truth.py"),
             &[&rec.join("ground_truth.parquet")],
         );
         let truth: Vec<(String, i64, bool, Option<[f64; 2]>, [f64; 3])> =
@@ -310,19 +319,7 @@ fn bad_models_and_cards_are_errors_naming_the_model_and_tensor() {
     );
     // A model whose heatmap is NaN: sqrt(x - 2) of pixels in 0..1.
     let nan = dir.path().join("nan.onnx");
-    common::python(
-        r#"
-import sys, numpy as np, onnx
-from onnx import helper, numpy_helper, TensorProto
-two = numpy_helper.from_array(np.array(2.0, dtype=np.float32), "two")
-g = helper.make_graph(
-    [helper.make_node("Sub", ["image", "two"], ["d"]), helper.make_node("Sqrt", ["d"], ["heatmap"])],
-    "nan", [helper.make_tensor_value_info("image", TensorProto.FLOAT, ["N", 3, "H", "W"])],
-    [helper.make_tensor_value_info("heatmap", TensorProto.FLOAT, ["N", 3, "H", "W"])], [two])
-onnx.save(helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)], ir_version=8), sys.argv[1])
-"#,
-        &[&nan],
-    );
+    common::python(include_str!("py/nan_heatmap_model.py"), &[&nan]);
     std::fs::copy(
         common::repo().join("models/gripper_pointer.toml"),
         dir.path().join("nan.toml"),

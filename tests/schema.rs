@@ -182,15 +182,7 @@ fn pyarrow_reads_every_file_with_the_documented_types() {
     let tmp = tempfile::tempdir().unwrap();
     write_dataset(tmp.path(), WriterOptions::new().part_size_bytes(20_000));
     let out = common::python(
-        r#"
-import sys, glob, os, pyarrow.parquet as pq
-root = sys.argv[1]
-for path in sorted(glob.glob(os.path.join(root, "**", "*.parquet"), recursive=True)):
-    t = pq.read_table(path)
-    print(os.path.relpath(path, root), t.num_rows)
-    for f in t.schema:
-        print("  ", f.name, f.type, f.nullable)
-"#,
+        include_str!("py/pyarrow_documented_types.py"),
         &[tmp.path()],
     );
     assert!(out.contains("episodes.parquet 3"), "{out}");

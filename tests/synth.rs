@@ -26,47 +26,10 @@ fn scenes(dir: &Path) -> serde_json::Value {
 
 /// Reads every MCAP of `dir` with `mcap` + `mcap-ros2-support`: per file, topic -> (type,
 /// count), the task and outcome strings; dumps the third-view JPEGs to `dir/frames/`.
-const READ_MCAP: &str = r#"
-import json, sys, pathlib
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
-rec = pathlib.Path(sys.argv[1])
-frames = rec / "frames"
-frames.mkdir(exist_ok=True)
-out = {}
-for path in sorted(rec.glob("*.mcap")):
-    topics, info = {}, {"stamps": []}
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, msg in reader.iter_decoded_messages():
-            t = topics.setdefault(channel.topic, [schema.name, 0])
-            t[1] += 1
-            if channel.topic == "/camera/third_view/image/compressed":
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                info["stamps"].append(stamp)
-                (frames / f"{path.stem}_{stamp}.jpg").write_bytes(bytes(msg.data))
-                info["format"] = msg.format
-            elif channel.topic in ("/task", "/episode/outcome"):
-                info[channel.topic] = msg.data
-            elif channel.topic == "/tf_static":
-                tr = msg.transforms[0]
-                info["tf"] = [tr.header.frame_id, tr.child_frame_id]
-            elif channel.topic == "/gripper/joint_states":
-                info["joint"] = list(msg.name)
-            elif channel.topic == "/ee_pose":
-                info["ee_frame"] = msg.header.frame_id
-    info["topics"] = topics
-    out[path.stem] = info
-print(json.dumps(out))
-"#;
+const READ_MCAP: &str = include_str!("py/read_synth_mcap.py");
 
 /// Ground truth rows via pyarrow: episode -> list of rows.
-const READ_TRUTH: &str = r#"
-import json, sys
-import pyarrow.parquet as pq
-t = pq.read_table(sys.argv[1])
-print(json.dumps({"schema": [f"{f.name}:{f.type}" for f in t.schema], "rows": t.to_pylist()}))
-"#;
+const READ_TRUTH: &str = include_str!("py/read_synth_truth.py");
 
 fn is_gripper_colour(p: &image::Rgb<u8>) -> bool {
     let [r, g, b] = p.0.map(i32::from);
@@ -354,20 +317,7 @@ fn ros1_bags_open_with_rosbags() {
             "ros1",
         ],
     );
-    let code = r#"
-import json, sys, pathlib
-from rosbags.highlevel import AnyReader
-out = {}
-path = pathlib.Path(sys.argv[1]) / "episode_0000.bag"
-with AnyReader([path]) as reader:
-    for conn, t, raw in reader.messages():
-        msg = reader.deserialize(raw, conn.msgtype)
-        e = out.setdefault(conn.topic, [conn.msgtype, 0])
-        e[1] += 1
-        if conn.topic == "/task":
-            out["label"] = msg.data
-print(json.dumps(out))
-"#;
+    let code = include_str!("py/read_synth_ros1_bag.py");
     let got: serde_json::Value = serde_json::from_str(&common::python(code, &[&rec])).unwrap();
     let scenes = scenes(&rec);
     let ep = &scenes["episodes"]["episode_0000"];
@@ -441,41 +391,7 @@ fn libero_files_open_with_h5py_and_ground_truth_points_at_the_stored_gripper() {
         ],
     );
     assert!(!rec.join(".libero").exists(), "staging left behind");
-    let code = r#"
-import json, sys, pathlib
-import h5py, numpy as np
-import pyarrow.parquet as pq
-rec = pathlib.Path(sys.argv[1])
-gt = pq.read_table(rec / "ground_truth.parquet").to_pylist()
-out = {"files": {}, "checked": 0, "magenta": 0}
-for path in sorted(rec.glob("*_demo.hdf5")):
-    with h5py.File(path, "r") as f:
-        data = f["data"]
-        info = json.loads(data.attrs["problem_info"])
-        demos = {}
-        for name in data:
-            g = data[name]
-            obs = g["obs"]
-            t = g["actions"].shape[0]
-            demos[name] = {
-                "shapes": {k: list(obs[k].shape) for k in obs},
-                "actions": list(g["actions"].shape),
-                "dones_last": int(g["dones"][-1]),
-                "has_camera": "agentview" in g.attrs["model_file"],
-            }
-            rows = [r for r in gt if r["episode"] == f"{path.stem}/{name}"]
-            demos[name]["gt_rows"] = len(rows)
-            img = obs["agentview_rgb"]
-            for r in rows[::7]:
-                if not r["visible"]:
-                    continue
-                x, y = (int(round(v)) for v in r["point_px"])
-                p = img[r["frame"], y, x].astype(int)
-                out["checked"] += 1
-                out["magenta"] += int(p[0] > 140 and p[2] > 120 and p[1] < 110)
-        out["files"][path.name] = {"label": info["language_instruction"], "demos": demos}
-print(json.dumps(out))
-"#;
+    let code = include_str!("py/read_synth_libero.py");
     let got: serde_json::Value = serde_json::from_str(&common::python(code, &[&rec])).unwrap();
     let scenes = scenes(&rec);
     let files = got["files"].as_object().unwrap();

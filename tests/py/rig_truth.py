@@ -1,0 +1,3 @@
+import json, sys, pyarrow.parquet as pq
+rows = pq.read_table(sys.argv[1]).to_pylist()
+print(json.dumps([[r["episode"], r["time_ns"], r["visible"], r["point_px"]] for r in rows]))
