@@ -13,6 +13,7 @@ fn allowed() -> BTreeMap<&'static str, &'static [&'static str]> {
         ("tracekit-viewer", &["tracekit-schema"][..]),
         ("tracekit-trainer", &["tracekit-schema"][..]),
         ("tracekit-pointer", &["tracekit-schema"][..]),
+        ("tracekit-export", &["tracekit-schema"][..]),
         (
             "tracekit-synth",
             &["tracekit-schema", "tracekit-convert"][..],
@@ -20,9 +21,26 @@ fn allowed() -> BTreeMap<&'static str, &'static [&'static str]> {
     ])
 }
 
+/// The workspace crates each crate's tests may use beyond its layer (dev-dependencies only,
+/// so the crate itself never links them): the trainer's fixtures are written by the real
+/// shard writer, which is a crate beside it.
+fn allowed_in_tests(name: &str) -> &'static [&'static str] {
+    match name {
+        "tracekit-trainer" => &["tracekit-export"],
+        _ => &[],
+    }
+}
+
 fn workspace_deps(manifest: &toml::Table) -> Vec<String> {
+    deps_in(
+        manifest,
+        &["dependencies", "build-dependencies", "dev-dependencies"],
+    )
+}
+
+fn deps_in(manifest: &toml::Table, sections: &[&str]) -> Vec<String> {
     let mut out = Vec::new();
-    for section in ["dependencies", "build-dependencies", "dev-dependencies"] {
+    for section in sections {
         if let Some(deps) = manifest.get(section).and_then(|d| d.as_table()) {
             out.extend(deps.keys().filter(|k| k.starts_with("tracekit")).cloned());
         }
@@ -46,10 +64,16 @@ fn crates_depend_only_on_the_layers_below() {
         let ok = allowed
             .get(name.as_str())
             .unwrap_or_else(|| panic!("{name} is not in the layer table of ARCHITECTURE.md"));
-        for dep in workspace_deps(&manifest) {
+        for dep in deps_in(&manifest, &["dependencies", "build-dependencies"]) {
             assert!(
                 ok.contains(&dep.as_str()),
                 "{name} depends on {dep}, which its layer forbids (ARCHITECTURE.md)"
+            );
+        }
+        for dep in deps_in(&manifest, &["dev-dependencies"]) {
+            assert!(
+                ok.contains(&dep.as_str()) || allowed_in_tests(&name).contains(&dep.as_str()),
+                "{name}'s tests depend on {dep}, which its layer forbids (ARCHITECTURE.md)"
             );
         }
         seen.push(name);
@@ -69,6 +93,9 @@ fn the_layer_rule_rejects_a_forbidden_dependency() {
     let deps = workspace_deps(&manifest);
     assert_eq!(deps, ["tracekit-annotate"]);
     assert!(!allowed()["tracekit-viewer"].contains(&"tracekit-annotate"));
+    // A test-only exception is not a dependency of the crate itself.
+    assert!(!allowed()["tracekit-trainer"].contains(&"tracekit-export"));
+    assert!(!allowed_in_tests("tracekit-viewer").contains(&"tracekit-export"));
 }
 
 #[test]
@@ -85,7 +112,7 @@ fn heavy_dependencies_stay_in_one_crate_each() {
     ];
     for (dep, owner) in owners {
         for member in [
-            "schema", "convert", "annotate", "viewer", "trainer", "synth", "pointer",
+            "schema", "convert", "annotate", "viewer", "trainer", "synth", "pointer", "export",
         ] {
             let manifest: toml::Table = toml::from_str(
                 &std::fs::read_to_string(root.join(member).join("Cargo.toml")).unwrap(),

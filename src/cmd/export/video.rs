@@ -1,6 +1,8 @@
 //! MP4 encoding of camera frames for `--format lerobot --video`: PyAV (whose PyPI wheel ships
 //! FFmpeg and its encoders) through the embedded interpreter, with the encoder options of
-//! LeRobot's `VideoEncoderConfig` (see `encode_video.py` beside this file). Why PyAV and not
+//! LeRobot's `VideoEncoderConfig` (see `encode_video.py` beside this file), as the export
+//! library's `VideoEncoder`. It lives in the CLI because the embedded interpreter (pyo3) is
+//! `tracekit-convert`'s, which the export library does not depend on. Why PyAV and not
 //! Debian's FFmpeg through a Rust binding, and why small cameras are stored as yuv444p:
 //! docs/export.md, "Encoder settings" and "Encoder build".
 
@@ -11,6 +13,7 @@ use anyhow::{Context, bail};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyModule};
 use tracekit_convert::python;
+use tracekit_export::{VideoEncoder, VideoError, VideoFile, VideoStream};
 
 const SOURCE: &str = include_str!("encode_video.py");
 const MODULE: &str = "tracekit_encode_video";
@@ -237,6 +240,41 @@ impl Backend {
             preset,
             extra_options,
         })
+    }
+}
+
+impl VideoEncoder for Backend {
+    fn stream(&self, width: u32, height: u32) -> Result<VideoStream, VideoError> {
+        let enc = self.camera(width, height)?;
+        Ok(VideoStream {
+            codec: self.codec.as_str().to_string(),
+            pix_fmt: enc.pix_fmt.as_str().to_string(),
+            gop: GOP,
+            crf: self.crf,
+            preset: enc.preset,
+            extra_options: enc.extra_options,
+            encoder: enc.encoder,
+        })
+    }
+
+    fn create(
+        &self,
+        path: &Path,
+        fps: f64,
+        width: u32,
+        height: u32,
+    ) -> Result<Box<dyn VideoFile + '_>, VideoError> {
+        Ok(Box::new(Mp4::create(path, self, fps, width, height)?))
+    }
+}
+
+impl VideoFile for Mp4 {
+    fn push(&mut self, rgb: &[u8], _frames: usize) -> Result<(), VideoError> {
+        Ok(Mp4::push(self, rgb)?)
+    }
+
+    fn finish(self: Box<Self>) -> Result<usize, VideoError> {
+        Ok(Mp4::finish(*self)?)
     }
 }
 

@@ -1,4 +1,4 @@
-//! `--format lerobot`: a LeRobot v3.0 dataset, laid out, typed and described like the datasets
+//! A LeRobot v3.0 dataset, laid out, typed and described like the datasets
 //! LeRobot writes (checked against a real v3.0 sample and loaded with the real `lerobot` in
 //! the tests).
 //!
@@ -9,7 +9,7 @@
 //! OUT/meta/stats.json                         per feature statistics (training episodes)
 //! OUT/meta/tracekit.json                      LeRobot episode/task index -> dataset index, split
 //! OUT/data/chunk-000/file-000.parquet         one row per step (images as `image` features)
-//! OUT/videos/<key>/chunk-000/file-000.mp4     with --video: one MP4 per camera and episode
+//! OUT/videos/<key>/chunk-000/file-000.mp4     with a video encoder: one MP4 per camera and episode
 //! ```
 //!
 //! Every LeRobot feature is described once, in [`features`]: its name, where its values come
@@ -25,31 +25,33 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use anyhow::{Context, bail};
 use arrow::array::{
     ArrayRef, BooleanArray, Float32Array, Float64Array, Float64Builder, Int64Array, Int64Builder,
     ListArray, ListBuilder, RecordBatch, StringArray, StringBuilder,
 };
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Schema};
-use parquet::arrow::ArrowWriter;
 use rayon::prelude::*;
 use serde_json::{Value, json};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::SplitName;
 
-use tracekit_schema::shards::{Moments, StatsAccumulator};
+use crate::error::{Error, ImageError, Result};
+use crate::plan::{EpisodeData, Plan};
+use crate::shards::{StagedParquet, writer_properties};
+use crate::stats::{Moments, StatsAccumulator};
+use crate::video::VideoEncoder;
 
-use super::video::{self, Backend, Mp4};
-use super::{EpisodeData, Plan, writer_properties};
-
+/// The LeRobot dataset format written (`info.json`'s `codebase_version`).
 pub const CODEBASE_VERSION: &str = "v3.0";
+/// The trace feature: `[K, 2]` pixels of the exported third-view image.
 pub const VISUAL_TRACE: &str = "observation.visual_trace";
+/// Which trace points are valid: `[K]` booleans.
 pub const VISUAL_TRACE_MASK: &str = "observation.visual_trace_mask";
 /// The recording clock of each step (the dataset's `time_ns`), since `timestamp` is
 /// `frame_index / fps`.
 pub const SOURCE_TIME_NS: &str = "observation.source_time_ns";
-/// `robot_type` unless `--robot-type` says otherwise (tracekit datasets do not record one).
+/// `robot_type` unless the options say otherwise (tracekit datasets do not record one).
 pub const DEFAULT_ROBOT_TYPE: &str = "unknown";
 const CHUNKS_SIZE: usize = 1000;
 const VIDEO_FILES_SIZE_IN_MB: u64 = 500;
@@ -66,12 +68,39 @@ const QUANTILES: [(&str, f64); 5] = [
 /// Frames decoded and encoded per call into the video encoder.
 const VIDEO_BATCH: usize = 32;
 
-/// What `--format lerobot` writes besides the plan.
-pub struct Options {
-    /// info.json's `robot_type`.
-    pub robot_type: String,
-    /// Cameras as MP4 (`--video`), with the encoder already checked.
-    pub video: Option<Backend>,
+/// What a LeRobot export writes besides the plan.
+pub struct LerobotOptions {
+    robot_type: String,
+    video: Option<Box<dyn VideoEncoder>>,
+}
+
+impl Default for LerobotOptions {
+    fn default() -> Self {
+        LerobotOptions {
+            robot_type: DEFAULT_ROBOT_TYPE.to_string(),
+            video: None,
+        }
+    }
+}
+
+impl LerobotOptions {
+    /// `robot_type` [`DEFAULT_ROBOT_TYPE`], images inside the Parquet rows.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// `info.json`'s `robot_type`.
+    pub fn robot_type(mut self, robot_type: impl Into<String>) -> Self {
+        self.robot_type = robot_type.into();
+        self
+    }
+
+    /// Store the cameras as MP4 videos encoded by `encoder` (LeRobot's default) instead of
+    /// images inside the Parquet rows.
+    pub fn video(mut self, encoder: Option<Box<dyn VideoEncoder>>) -> Self {
+        self.video = encoder;
+        self
+    }
 }
 
 /// The kind of a feature's statistics.
@@ -175,7 +204,7 @@ impl Feature {
 
 /// The features of an export, in column order (LeRobot's default features last).
 fn features(plan: &Plan, video: bool) -> Vec<Feature> {
-    let meta = plan.reader.meta();
+    let meta = plan.meta();
     let none = Value::Null;
     let mut f = vec![
         Feature::new(
@@ -193,7 +222,7 @@ fn features(plan: &Plan, video: bool) -> Vec<Feature> {
             json!({ "motors": meta.action_names }),
         ),
     ];
-    for (i, c) in plan.cameras.iter().enumerate() {
+    for (i, c) in plan.cameras().iter().enumerate() {
         let shape = [c.height as usize, c.width as usize, 3];
         let names = json!(["height", "width", "channel"]);
         f.push(Feature::new(
@@ -204,19 +233,19 @@ fn features(plan: &Plan, video: bool) -> Vec<Feature> {
             names,
         ));
     }
-    if plan.k > 0 {
+    if plan.k() > 0 {
         f.push(Feature::new(
             VISUAL_TRACE,
             Source::Trace,
             "float32",
-            &[plan.k, 2],
+            &[plan.k(), 2],
             json!(["point", "xy"]),
         ));
         f.push(Feature::new(
             VISUAL_TRACE_MASK,
             Source::TraceMask,
             "bool",
-            &[plan.k],
+            &[plan.k()],
             json!(["point"]),
         ));
     }
@@ -404,6 +433,8 @@ fn int_moments(v: &mut [i64], qs: &[f64]) -> Moments {
     }
 }
 
+/// Writes a LeRobot v3.0 dataset one episode at a time; [`LerobotWriter::finish`] writes the
+/// metadata.
 pub struct LerobotWriter {
     root: PathBuf,
     k: usize,
@@ -411,7 +442,7 @@ pub struct LerobotWriter {
     cameras: Vec<(String, u32, u32)>,
     fps: f64,
     robot_type: String,
-    video: Option<Backend>,
+    video: Option<Box<dyn VideoEncoder>>,
     bound: u64,
     schema: Arc<Schema>,
     props: parquet::file::properties::WriterProperties,
@@ -419,7 +450,7 @@ pub struct LerobotWriter {
     /// Dataset task index -> LeRobot task index (contiguous, in task-index order).
     task_map: BTreeMap<i64, i64>,
     task_labels: Vec<String>,
-    writer: Option<(ArrowWriter<std::fs::File>, PathBuf, PathBuf)>,
+    writer: Option<StagedParquet>,
     file_index: usize,
     files: Vec<PathBuf>,
     video_bytes: u64,
@@ -463,19 +494,22 @@ fn video_file(key: &str, index: usize) -> String {
 struct CameraJob<'a> {
     root: &'a Path,
     fps: f64,
-    video: Option<&'a Backend>,
+    video: Option<&'a dyn VideoEncoder>,
     cameras: &'a [(String, u32, u32)],
 }
 
 /// The size of an encoded image from its header.
-fn image_size(bytes: &[u8]) -> anyhow::Result<(u32, u32)> {
-    let reader = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?;
-    Ok(reader.into_dimensions()?)
+fn image_size(bytes: &[u8]) -> Result<(u32, u32), ImageError> {
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| ImageError::Decode(image::ImageError::IoError(e)))?;
+    reader.into_dimensions().map_err(ImageError::Decode)
 }
 
 impl LerobotWriter {
-    pub fn new(root: &Path, plan: &Plan, bound: u64, options: Options) -> anyhow::Result<Self> {
-        let meta = plan.reader.meta();
+    /// A dataset of `plan`'s episodes in the folder `root`, data files rolled at `bound` bytes.
+    pub fn new(root: &Path, plan: &Plan, bound: u64, options: LerobotOptions) -> Result<Self> {
+        let meta = plan.meta();
         let features = features(plan, options.video.is_some());
         let fields: Vec<Field> = features
             .iter()
@@ -505,16 +539,16 @@ impl LerobotWriter {
         let image_columns: Vec<String> = if options.video.is_some() {
             Vec::new()
         } else {
-            plan.cameras
+            plan.cameras()
                 .iter()
                 .map(|c| format::image_column(&c.name))
                 .collect()
         };
         Ok(LerobotWriter {
             root: root.to_path_buf(),
-            k: plan.k,
+            k: plan.k(),
             cameras: plan
-                .cameras
+                .cameras()
                 .iter()
                 .map(|c| (c.name.clone(), c.width, c.height))
                 .collect(),
@@ -547,25 +581,25 @@ impl LerobotWriter {
         let mut m = serde_json::Map::new();
         for f in &self.features {
             let mut v = json!({"dtype": f.dtype, "shape": f.shape, "names": f.names});
-            // The camera's encoding was checked by video::check_size before anything was
-            // written, so it resolves here.
+            // Every camera's stream was opened when its first MP4 was written, so it resolves
+            // here.
             let enc = match &self.video {
-                Some(b) if f.is_video() => b.camera(f.shape[1] as u32, f.shape[0] as u32).ok(),
+                Some(b) if f.is_video() => b.stream(f.shape[1] as u32, f.shape[0] as u32).ok(),
                 _ => None,
             };
-            if let (Some(b), Some(enc)) = (&self.video, enc) {
+            if let Some(enc) = enc {
                 // What LeRobot 0.7.1's get_video_info records: the stream, then the
                 // encoder settings.
                 v["info"] = json!({
                     "video.height": f.shape[0],
                     "video.width": f.shape[1],
-                    "video.codec": b.codec.as_str(),
-                    "video.pix_fmt": enc.pix_fmt.as_str(),
+                    "video.codec": enc.codec,
+                    "video.pix_fmt": enc.pix_fmt,
                     "video.fps": self.fps_json(),
                     "video.channels": 3,
                     "has_audio": false,
-                    "video.g": video::GOP,
-                    "video.crf": b.crf,
+                    "video.g": enc.gop,
+                    "video.crf": enc.crf,
                     "video.preset": enc.preset,
                     "video.fast_decode": 0,
                     "video.video_backend": "pyav",
@@ -587,45 +621,22 @@ impl LerobotWriter {
         }
     }
 
-    fn open(&mut self) -> anyhow::Result<()> {
-        let rel = data_file(self.file_index);
-        let path = self.root.join(&rel);
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent)
-                .with_context(|| format!("creating {}", parent.display()))?;
-        }
-        let tmp = tracekit_schema::write::tmp_path(&path);
-        let f =
-            std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        let writer = ArrowWriter::try_new(f, self.schema.clone(), Some(self.props.clone()))
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        self.writer = Some((writer, tmp, path));
-        Ok(())
-    }
-
-    fn close(&mut self) -> anyhow::Result<()> {
-        if let Some((writer, tmp, path)) = self.writer.take() {
-            let f = writer
-                .into_inner()
-                .with_context(|| format!("finishing {}", tmp.display()))?;
-            f.sync_all()
-                .with_context(|| format!("writing {}", tmp.display()))?;
-            std::fs::rename(&tmp, &path)
-                .with_context(|| format!("renaming to {}", path.display()))?;
-            self.files.push(path);
+    fn close(&mut self) -> Result<()> {
+        if let Some(w) = self.writer.take() {
+            self.files.push(w.close()?);
             self.file_index += 1;
         }
         Ok(())
     }
 
     /// One camera of one episode: checks that every frame has the camera's size, encodes the
-    /// MP4 when `--video`, and returns the downsampled pixels of LeRobot's statistics sample.
+    /// MP4 with a video encoder, and returns the downsampled pixels of LeRobot's statistics sample.
     fn camera_pass(
         job: &CameraJob<'_>,
         d: &EpisodeData,
         cam: usize,
         episode_index: i64,
-    ) -> anyhow::Result<(Vec<u8>, u64, u64)> {
+    ) -> Result<(Vec<u8>, u64, u64)> {
         let (name, width, height) = &job.cameras[cam];
         let column = format::image_column(name);
         let (bytes, _) = tracekit_schema::read::image_columns(
@@ -635,26 +646,29 @@ impl LerobotWriter {
         )?;
         let n = d.len();
         let (w, h) = (*width as usize, *height as usize);
-        let where_ = |row: usize| format!("episode {} frame {row}: camera {name}", d.episode_index);
-        let check = |row: usize, size: (u32, u32)| -> anyhow::Result<()> {
+        let image_error = |row: usize, source: ImageError| Error::Image {
+            path: None,
+            episode: d.episode_index,
+            frame: row,
+            camera: name.clone(),
+            source: Box::new(source),
+        };
+        let check = |row: usize, size: (u32, u32)| -> Result<()> {
             if size != (*width, *height) {
-                bail!(
-                    "{}: the image is {}x{} but the camera's frames are {width}x{height}{}",
-                    where_(row),
-                    size.0,
-                    size.1,
-                    if row > 0 {
-                        " (its size changed within the episode)"
-                    } else {
-                        ""
-                    }
-                );
+                return Err(image_error(
+                    row,
+                    ImageError::Size {
+                        found: size,
+                        expected: (*width, *height),
+                        changed: row > 0,
+                    },
+                ));
             }
             Ok(())
         };
-        let decode = |row: usize| -> anyhow::Result<Vec<u8>> {
+        let decode = |row: usize| -> Result<Vec<u8>> {
             let img = image::load_from_memory(bytes.value(row))
-                .with_context(|| format!("{}: cannot decode the image", where_(row)))?
+                .map_err(|e| image_error(row, ImageError::Decode(e)))?
                 .to_rgb8();
             check(row, img.dimensions())?;
             Ok(img.into_raw())
@@ -665,47 +679,68 @@ impl LerobotWriter {
         match job.video {
             None => {
                 (0..n).into_par_iter().try_for_each(|row| {
-                    let size = image_size(bytes.value(row))
-                        .with_context(|| format!("{}: cannot read the image", where_(row)))?;
+                    let size = image_size(bytes.value(row)).map_err(|e| image_error(row, e))?;
                     check(row, size)
                 })?;
                 let frames: Vec<Vec<u8>> = sample
                     .par_iter()
                     .map(|&row| decode(row).map(|rgb| downsample(&rgb, w, h)))
-                    .collect::<anyhow::Result<_>>()?;
+                    .collect::<Result<_>>()?;
                 for f in frames {
                     pixels.extend_from_slice(&f);
                 }
             }
-            Some(backend) => {
+            Some(encoder) => {
                 let rel = video_file(&column, episode_index as usize);
                 let path = job.root.join(&rel);
                 if let Some(parent) = path.parent() {
-                    std::fs::create_dir_all(parent)
-                        .with_context(|| format!("creating {}", parent.display()))?;
+                    std::fs::create_dir_all(parent).map_err(|source| Error::Io {
+                        path: parent.to_path_buf(),
+                        action: "creating",
+                        source,
+                    })?;
                 }
-                let mut mp4 = Mp4::create(&path, backend, job.fps, *width, *height)?;
+                let video = |action: &'static str| {
+                    let path = path.clone();
+                    move |source| Error::Video {
+                        path,
+                        action,
+                        source,
+                    }
+                };
+                let mut mp4 = encoder
+                    .create(&path, job.fps, *width, *height)
+                    .map_err(video("opening"))?;
                 let mut next_sample = 0;
                 for start in (0..n).step_by(VIDEO_BATCH) {
                     let rows: Vec<usize> = (start..(start + VIDEO_BATCH).min(n)).collect();
                     let frames: Vec<Vec<u8>> = rows
                         .par_iter()
                         .map(|&row| decode(row))
-                        .collect::<anyhow::Result<_>>()?;
+                        .collect::<Result<_>>()?;
                     for (row, rgb) in rows.iter().zip(&frames) {
                         while next_sample < sample.len() && sample[next_sample] == *row {
                             pixels.extend_from_slice(&downsample(rgb, w, h));
                             next_sample += 1;
                         }
                     }
-                    mp4.push(&frames.concat())?;
+                    mp4.push(&frames.concat(), frames.len())
+                        .map_err(video("encoding"))?;
                 }
-                let written = mp4.finish()?;
+                let written = mp4.finish().map_err(video("finishing"))?;
                 if written != n {
-                    bail!("{}: {written} frames encoded of {n}", path.display());
+                    return Err(Error::VideoFrames {
+                        path,
+                        written,
+                        expected: n,
+                    });
                 }
                 video_bytes = std::fs::metadata(&path)
-                    .with_context(|| path.display().to_string())?
+                    .map_err(|source| Error::Io {
+                        path: path.clone(),
+                        action: "reading the size of",
+                        source,
+                    })?
                     .len();
             }
         }
@@ -718,18 +753,18 @@ impl LerobotWriter {
         d: &EpisodeData,
         episode_index: i64,
         task: i64,
-    ) -> anyhow::Result<(Vec<Values>, u64)> {
+    ) -> Result<(Vec<Values>, u64)> {
         let n = d.len();
         let job = CameraJob {
             root: &self.root,
             fps: self.fps,
-            video: self.video.as_ref(),
+            video: self.video.as_deref(),
             cameras: &self.cameras,
         };
         let cameras: Vec<(Vec<u8>, u64, u64)> = (0..self.cameras.len())
             .into_par_iter()
             .map(|c| Self::camera_pass(&job, d, c, episode_index))
-            .collect::<anyhow::Result<_>>()?;
+            .collect::<Result<_>>()?;
         let video_bytes = cameras.iter().map(|c| c.2).sum();
         let mut cameras: Vec<Option<(Vec<u8>, u64)>> =
             cameras.into_iter().map(|(p, f, _)| Some((p, f))).collect();
@@ -785,7 +820,7 @@ impl LerobotWriter {
         d: &EpisodeData,
         episode_index: i64,
         task: i64,
-    ) -> anyhow::Result<ArrayRef> {
+    ) -> Result<ArrayRef> {
         let n = d.len();
         let k = self.k;
         Ok(match f.source {
@@ -794,7 +829,9 @@ impl LerobotWriter {
             Source::Camera(c) => d.images[c].clone(),
             Source::Trace | Source::TraceMask => {
                 let Some(t) = &d.traces else {
-                    bail!("episode {}: no traces", d.episode_index);
+                    return Err(Error::MissingTraces {
+                        episode: d.episode_index,
+                    });
                 };
                 if f.source == Source::TraceMask {
                     fixed_list(BooleanArray::from(t.valid.clone()), k)
@@ -828,15 +865,17 @@ impl LerobotWriter {
         })
     }
 
-    pub fn write(&mut self, d: &EpisodeData) -> anyhow::Result<()> {
+    /// Appends one episode: its rows, its videos, its statistics.
+    pub fn write(&mut self, d: &EpisodeData) -> Result<()> {
         let n = d.len();
         let episode_index = self.episodes.len() as i64;
-        let task = *self.task_map.get(&d.task_index).with_context(|| {
-            format!(
-                "episode {}: task {} not in the export",
-                d.episode_index, d.task_index
-            )
-        })?;
+        let task = *self
+            .task_map
+            .get(&d.task_index)
+            .ok_or(Error::TaskNotExported {
+                episode: d.episode_index,
+                task: d.task_index,
+            })?;
         let range = self
             .split_ranges
             .entry(d.split)
@@ -856,32 +895,32 @@ impl LerobotWriter {
         } else {
             d.approx_bytes()
         };
-        if let Some((w, _, _)) = &self.writer
+        if let Some(w) = &self.writer
             && self.rows > 0
-            && (w.bytes_written() + w.in_progress_size() + approx) as u64 > self.bound
+            && (w.size() + approx) as u64 > self.bound
         {
             self.close()?;
-        }
-        if self.writer.is_none() {
-            self.open()?;
         }
         let columns: Vec<ArrayRef> = self
             .features
             .iter()
             .filter(|f| !f.is_video())
             .map(|f| self.column(f, d, episode_index, task))
-            .collect::<anyhow::Result<_>>()?;
-        let batch = RecordBatch::try_new(self.schema.clone(), columns)
-            .with_context(|| format!("building the rows of episode {}", d.episode_index))?;
-        let Some((w, tmp, _)) = self.writer.as_mut() else {
-            bail!("no open data file");
+            .collect::<Result<_>>()?;
+        let batch =
+            RecordBatch::try_new(self.schema.clone(), columns).map_err(|source| Error::Rows {
+                episode: d.episode_index,
+                source,
+            })?;
+        let w = match &mut self.writer {
+            Some(w) => w,
+            None => self.writer.insert(StagedParquet::create(
+                self.root.join(data_file(self.file_index)),
+                self.schema.clone(),
+                self.props.clone(),
+            )?),
         };
-        w.write(&batch)
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        if w.in_progress_size() >= super::ROW_GROUP_BYTES {
-            w.flush()
-                .with_context(|| format!("writing {}", tmp.display()))?;
-        }
+        w.write(&batch)?;
         self.episodes.push(EpisodeRow {
             episode_index,
             source_episode: d.episode_index,
@@ -932,11 +971,14 @@ impl LerobotWriter {
     }
 
     /// Writes the metadata; returns the number of files and their bytes (data and videos).
-    pub fn finish(mut self) -> anyhow::Result<(usize, u64)> {
+    pub fn finish(mut self) -> Result<(usize, u64)> {
         self.close()?;
         let meta = self.root.join("meta");
-        std::fs::create_dir_all(meta.join("episodes/chunk-000"))
-            .with_context(|| format!("creating {}", meta.display()))?;
+        std::fs::create_dir_all(meta.join("episodes/chunk-000")).map_err(|source| Error::Io {
+            path: meta.clone(),
+            action: "creating",
+            source,
+        })?;
         self.write_tasks(&meta.join("tasks.parquet"))?;
         self.write_episodes(&meta.join("episodes/chunk-000/file-000.parquet"))?;
         let train = std::mem::replace(&mut self.train_stats, FeatureSet { acc: Vec::new() });
@@ -971,7 +1013,11 @@ impl LerobotWriter {
         let mut bytes = self.video_bytes;
         for f in &self.files {
             bytes += std::fs::metadata(f)
-                .with_context(|| f.display().to_string())?
+                .map_err(|source| Error::Io {
+                    path: f.clone(),
+                    action: "reading the size of",
+                    source,
+                })?
                 .len();
         }
         let videos = if self.video.is_some() {
@@ -982,7 +1028,7 @@ impl LerobotWriter {
         Ok((self.files.len() + videos, bytes))
     }
 
-    fn write_tasks(&self, path: &Path) -> anyhow::Result<()> {
+    fn write_tasks(&self, path: &Path) -> Result<()> {
         let pandas = json!({
             "index_columns": ["__index_level_0__"],
             "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}],
@@ -1012,12 +1058,16 @@ impl LerobotWriter {
                 )),
                 Arc::new(StringArray::from_iter_values(self.task_labels.iter())),
             ],
-        )?;
+        )
+        .map_err(|source| Error::Table {
+            path: path.to_path_buf(),
+            source,
+        })?;
         tracekit_schema::write::write_batch(path, &batch)?;
         Ok(())
     }
 
-    fn write_episodes(&self, path: &Path) -> anyhow::Result<()> {
+    fn write_episodes(&self, path: &Path) -> Result<()> {
         let mut fields = vec![
             Field::new("episode_index", DataType::Int64, true),
             Field::new(
@@ -1126,7 +1176,13 @@ impl LerobotWriter {
         ));
         columns.push(Arc::new(Int64Array::from_value(0, n)));
         columns.push(Arc::new(Int64Array::from_value(0, n)));
-        let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), columns)?;
+        let batch =
+            RecordBatch::try_new(Arc::new(Schema::new(fields)), columns).map_err(|source| {
+                Error::Table {
+                    path: path.to_path_buf(),
+                    source,
+                }
+            })?;
         tracekit_schema::write::write_batch(path, &batch)?;
         Ok(())
     }
@@ -1216,11 +1272,13 @@ fn nested_list(rows: &[Vec<f64>], depth: usize, int_valued: bool, kind: Kind) ->
     }
 }
 
-fn write_json(path: &Path, value: &Value) -> anyhow::Result<()> {
-    let mut text = serde_json::to_string_pretty(value)?;
+fn write_json(path: &Path, value: &Value) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value).map_err(|source| Error::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
     text.push('\n');
-    tracekit_schema::write::atomic_write(path, text.as_bytes())
-        .with_context(|| format!("writing {}", path.display()))
+    Ok(tracekit_schema::write::atomic_write(path, text.as_bytes())?)
 }
 
 #[cfg(test)]

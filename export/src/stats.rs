@@ -1,0 +1,214 @@
+//! Feature statistics: running moments with exact (or, past a million values, seeded
+//! reservoir-sampled) quantiles, and the `stats.json` of a shard export.
+
+use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
+use tracekit_schema::shards::{FeatureStats, SplitRng, Stats};
+
+use crate::plan::EpisodeData;
+
+/// Values kept per component for the exact quantiles; beyond, a seeded reservoir sample.
+pub const QUANTILE_SAMPLE: usize = 1 << 20;
+
+/// Running statistics of one feature.
+pub struct StatsAccumulator {
+    count: Vec<u64>,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+    min: Vec<f64>,
+    max: Vec<f64>,
+    sample: Vec<Vec<f32>>,
+    rng: SplitRng,
+}
+
+impl StatsAccumulator {
+    /// Statistics of a feature of `components` values per row.
+    pub fn new(components: usize) -> Self {
+        StatsAccumulator {
+            count: vec![0; components],
+            mean: vec![0.0; components],
+            m2: vec![0.0; components],
+            min: vec![f64::INFINITY; components],
+            max: vec![f64::NEG_INFINITY; components],
+            sample: vec![Vec::new(); components],
+            rng: SplitRng::new(0, components as u64),
+        }
+    }
+
+    /// Adds row-major values; `valid(i)` says whether value `i` counts.
+    pub fn push_rows(&mut self, values: &[f32], valid: impl Fn(usize) -> bool) {
+        let c = self.count.len();
+        for (i, v) in values.iter().enumerate() {
+            if valid(i) && v.is_finite() {
+                self.push(i % c, *v);
+            }
+        }
+    }
+
+    /// Pushes every `stride`-th pixel of packed RGB8 `pixels` as three components in [0, 1]
+    /// (LeRobot's image statistics).
+    pub fn push_rgb8(&mut self, pixels: &[u8], stride: usize) {
+        for p in pixels.chunks_exact(3).step_by(stride.max(1)) {
+            for (c, v) in p.iter().enumerate() {
+                self.push(c % self.count.len(), f32::from(*v) / 255.0);
+            }
+        }
+    }
+
+    fn push(&mut self, c: usize, v: f32) {
+        let x = f64::from(v);
+        self.count[c] += 1;
+        let n = self.count[c] as f64;
+        let delta = x - self.mean[c];
+        self.mean[c] += delta / n;
+        self.m2[c] += delta * (x - self.mean[c]);
+        self.min[c] = self.min[c].min(x);
+        self.max[c] = self.max[c].max(x);
+        let sample = &mut self.sample[c];
+        if sample.len() < QUANTILE_SAMPLE {
+            sample.push(v);
+        } else {
+            let j = ((u128::from(self.rng.next_u64()) * u128::from(self.count[c])) >> 64) as usize;
+            if j < QUANTILE_SAMPLE {
+                sample[j] = v;
+            }
+        }
+    }
+
+    /// Count, mean, std, min, max and the quantiles `qs` (outer index: quantile) per component.
+    pub fn moments(mut self, qs: &[f64]) -> Moments {
+        let c = self.count.len();
+        let mut quantiles = vec![Vec::with_capacity(c); qs.len()];
+        for s in &mut self.sample {
+            s.sort_unstable_by(f32::total_cmp);
+            for (out, q) in quantiles.iter_mut().zip(qs) {
+                out.push(quantile(s, *q));
+            }
+        }
+        let empty = |v: f64, n: u64| if n == 0 { f64::NAN } else { v };
+        Moments {
+            std: (0..c)
+                .map(|i| {
+                    empty(
+                        (self.m2[i] / self.count[i].max(1) as f64).sqrt(),
+                        self.count[i],
+                    )
+                })
+                .collect(),
+            mean: (0..c).map(|i| empty(self.mean[i], self.count[i])).collect(),
+            min: (0..c).map(|i| empty(self.min[i], self.count[i])).collect(),
+            max: (0..c).map(|i| empty(self.max[i], self.count[i])).collect(),
+            count: self.count,
+            quantiles,
+        }
+    }
+
+    /// The `stats.json` entry: count, mean, std, min, max, q01, q99.
+    pub fn finish(self) -> FeatureStats {
+        let mut m = self.moments(&[0.01, 0.99]);
+        let q99 = m.quantiles.pop().unwrap_or_default();
+        let q01 = m.quantiles.pop().unwrap_or_default();
+        FeatureStats {
+            count: m.count,
+            mean: m.mean,
+            std: m.std,
+            min: m.min,
+            max: m.max,
+            q01,
+            q99,
+        }
+    }
+}
+
+/// What [`StatsAccumulator::moments`] gives.
+pub struct Moments {
+    /// Values counted per component.
+    pub count: Vec<u64>,
+    /// Mean per component (NaN without values).
+    pub mean: Vec<f64>,
+    /// Population standard deviation per component.
+    pub std: Vec<f64>,
+    /// Smallest value per component.
+    pub min: Vec<f64>,
+    /// Largest value per component.
+    pub max: Vec<f64>,
+    /// Per quantile asked for, the value per component.
+    pub quantiles: Vec<Vec<f64>>,
+}
+
+/// numpy's default (linear) quantile of sorted values; NaN when empty.
+pub fn quantile(sorted: &[f32], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = q * (sorted.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    let (a, b) = (f64::from(sorted[lo]), f64::from(sorted[hi]));
+    a + (b - a) * (pos - lo as f64)
+}
+
+/// Statistics of the training episodes: state, action and (with traces) trace_px, trace_norm.
+pub struct TrainStats {
+    state: StatsAccumulator,
+    action: StatsAccumulator,
+    px: Option<StatsAccumulator>,
+    norm: Option<StatsAccumulator>,
+}
+
+impl TrainStats {
+    /// Statistics of episodes with `k` trace points per step (0: no traces).
+    pub fn new(k: usize) -> Self {
+        TrainStats {
+            state: StatsAccumulator::new(STATE_DIM),
+            action: StatsAccumulator::new(ACTION_DIM),
+            px: (k > 0).then(|| StatsAccumulator::new(2 * k)),
+            norm: (k > 0).then(|| StatsAccumulator::new(2 * k)),
+        }
+    }
+
+    /// Adds an episode's steps (trace statistics count valid points only).
+    pub fn add(&mut self, d: &EpisodeData) {
+        self.state.push_rows(&d.state, |_| true);
+        self.action.push_rows(&d.action, |_| true);
+        if let (Some(t), Some(px), Some(norm)) = (&d.traces, &mut self.px, &mut self.norm) {
+            px.push_rows(&t.px, |i| t.valid[i / 2]);
+            norm.push_rows(&t.norm, |i| t.valid[i / 2]);
+        }
+    }
+
+    /// The contents of `stats.json`.
+    pub fn finish(self) -> Stats {
+        let mut stats = Stats::default();
+        stats
+            .features
+            .insert(format::STATE.to_string(), self.state.finish());
+        stats
+            .features
+            .insert(format::ACTION.to_string(), self.action.finish());
+        if let Some(px) = self.px {
+            stats
+                .features
+                .insert(format::TRACE_PX.to_string(), px.finish());
+        }
+        if let Some(norm) = self.norm {
+            stats
+                .features
+                .insert(format::TRACE_NORM.to_string(), norm.finish());
+        }
+        stats
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_follow_numpy() {
+        let v = [1.0f32, 2.0, 3.0, 4.0, 10.0];
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 10.0);
+        assert!((quantile(&v, 0.99) - 9.76).abs() < 1e-9);
+        assert!(quantile(&[], 0.5).is_nan());
+    }
+}
