@@ -1,18 +1,18 @@
-//! Test fixture: small shard directories written the way `tracekit export` lays them out
-//! (manifest.json, stats.json, <split>/shard-00000.parquet), with rendered JPEG frames.
+//! Test fixture: small shard directories (manifest.json, stats.json,
+//! <split>/shard-00000.parquet) of rendered JPEG frames, written by the exporter's own
+//! `tracekit_export::ShardWriter`, so the trainer's tests read exactly what an export writes.
 //! Each task sends the gripper to its own goal on the table, so a prompt of the right task
 //! tells the model where the target episode goes.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::array::{
-    ArrayRef, BinaryArray, BooleanArray, FixedSizeListArray, Float32Array, Float64Array,
-    Int64Array, RecordBatch, StringArray, StructArray,
-};
-use arrow::datatypes::{DataType, Field, Fields};
+use arrow::array::{ArrayRef, BinaryArray, StringArray};
 use image::{Rgb, RgbImage};
-use parquet::arrow::ArrowWriter;
+use tracekit_export::{EpisodeData, ShardOptions, ShardWriter, ShardsSource};
+use tracekit_schema::annotations::EpisodeTraces;
+use tracekit_schema::shards::{ManifestTask, ShardCamera, SplitName};
+use tracekit_schema::write::image_array;
 
 use crate::rng::Rng;
 
@@ -156,175 +156,102 @@ pub fn trace_frames(t: usize, len: usize) -> Vec<usize> {
     (0..K).map(|k| t + k * (len - 1 - t) / (K - 1)).collect()
 }
 
-fn fsl_f32(values: Vec<f32>, width: usize) -> ArrayRef {
-    let field = Arc::new(Field::new("item", DataType::Float32, true));
-    Arc::new(FixedSizeListArray::new(
-        field,
-        width as i32,
-        Arc::new(Float32Array::from(values)),
-        None,
-    ))
-}
-
-fn images(bytes: Vec<&[u8]>, names: Vec<String>) -> ArrayRef {
-    let fields = Fields::from(vec![
-        Field::new("bytes", DataType::Binary, true),
-        Field::new("path", DataType::Utf8, true),
-    ]);
-    let b: ArrayRef = Arc::new(BinaryArray::from_vec(bytes));
-    let p: ArrayRef = Arc::new(StringArray::from(names));
-    Arc::new(StructArray::new(fields, vec![b, p], None))
-}
-
-fn stats_of(rows: &[Vec<f32>]) -> serde_json::Value {
-    let dim = rows[0].len();
-    let n = rows.len() as f64;
-    let mean: Vec<f64> = (0..dim)
-        .map(|d| rows.iter().map(|r| f64::from(r[d])).sum::<f64>() / n)
-        .collect();
-    let std: Vec<f64> = (0..dim)
-        .map(|d| {
-            (rows
-                .iter()
-                .map(|r| (f64::from(r[d]) - mean[d]).powi(2))
-                .sum::<f64>()
-                / n)
-                .sqrt()
-        })
-        .collect();
-    let min: Vec<f64> = (0..dim)
-        .map(|d| {
-            rows.iter()
-                .map(|r| f64::from(r[d]))
-                .fold(f64::INFINITY, f64::min)
-        })
-        .collect();
-    let max: Vec<f64> = (0..dim)
-        .map(|d| {
-            rows.iter()
-                .map(|r| f64::from(r[d]))
-                .fold(f64::NEG_INFINITY, f64::max)
-        })
-        .collect();
-    serde_json::json!({"count": vec![rows.len(); dim], "mean": mean, "std": std, "min": min, "max": max, "q01": min, "q99": max})
-}
-
-/// Write the episodes as a shard directory.
-pub fn write(dir: &Path, eps: &[FixtureEpisode], tasks: usize) {
-    let mut shards = Vec::new();
-    let (mut st, mut ac, mut tp, mut tn) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for split in ["train", "val", "unseen"] {
-        let chosen: Vec<&FixtureEpisode> = eps.iter().filter(|e| e.split == split).collect();
-        if chosen.is_empty() {
-            continue;
-        }
-        std::fs::create_dir_all(dir.join(split)).unwrap();
-        let file = format!("{split}/shard-00000.parquet");
-        let mut cols: [Vec<f32>; 4] = Default::default();
-        let (mut epi, mut fri, mut tai, mut ts, mut valid) =
-            (vec![], vec![], vec![], vec![], vec![]);
-        let (mut third, mut wrist, mut names) = (vec![], vec![], vec![]);
-        let mut entries = Vec::new();
-        let mut row = 0usize;
-        for ep in &chosen {
-            let len = ep.state.len();
-            entries.push(serde_json::json!({"episode_index": ep.episode_index, "task_index": ep.task_index, "row_start": row, "row_count": len}));
-            row += len;
-            for t in 0..len {
-                epi.push(ep.episode_index);
-                fri.push(t as i64);
-                tai.push(ep.task_index);
-                ts.push(t as f64 / 30.0);
-                cols[0].extend_from_slice(&ep.state[t]);
-                cols[1].extend_from_slice(&ep.action[t]);
-                let mut px = Vec::new();
-                let mut norm = Vec::new();
-                for f in trace_frames(t, len) {
-                    px.extend_from_slice(&ep.point_px[f]);
-                    norm.push(ep.point_px[f][0] / W as f32);
-                    norm.push(ep.point_px[f][1] / H as f32);
-                    valid.push(true);
-                }
-                cols[2].extend_from_slice(&px);
-                cols[3].extend_from_slice(&norm);
-                third.push(ep.third[t].as_slice());
-                wrist.push(ep.wrist[t].as_slice());
-                names.push(format!("{}_{t}.jpg", ep.episode_index));
-                if split == "train" {
-                    st.push(ep.state[t].to_vec());
-                    ac.push(ep.action[t].to_vec());
-                    tp.push(px.clone());
-                    tn.push(norm.clone());
-                }
-            }
-        }
-        let bool_field = Arc::new(Field::new("item", DataType::Boolean, true));
-        let batch = RecordBatch::try_from_iter(vec![
-            ("episode_index", Arc::new(Int64Array::from(epi)) as ArrayRef),
-            ("frame_index", Arc::new(Int64Array::from(fri)) as ArrayRef),
-            ("task_index", Arc::new(Int64Array::from(tai)) as ArrayRef),
-            ("timestamp", Arc::new(Float64Array::from(ts)) as ArrayRef),
-            (
-                "observation.images.third_view",
-                images(third, names.clone()),
-            ),
-            ("observation.images.wrist", images(wrist, names)),
-            (
-                "observation.state",
-                fsl_f32(std::mem::take(&mut cols[0]), 8),
-            ),
-            ("action", fsl_f32(std::mem::take(&mut cols[1]), 7)),
-            ("trace_px", fsl_f32(std::mem::take(&mut cols[2]), 2 * K)),
-            ("trace_norm", fsl_f32(std::mem::take(&mut cols[3]), 2 * K)),
-            (
-                "trace_valid",
-                Arc::new(FixedSizeListArray::new(
-                    bool_field,
-                    K as i32,
-                    Arc::new(BooleanArray::from(valid)),
-                    None,
-                )) as ArrayRef,
-            ),
-        ])
-        .unwrap();
-        let f = std::fs::File::create(dir.join(&file)).unwrap();
-        let mut w = ArrowWriter::try_new(f, batch.schema(), None).unwrap();
-        w.write(&batch).unwrap();
-        w.close().unwrap();
-        let bytes = std::fs::metadata(dir.join(&file)).unwrap().len();
-        shards.push(serde_json::json!({"file": file, "split": split, "rows": row, "bytes": bytes, "episodes": entries}));
+/// The split of a fixture episode.
+fn split_of(ep: &FixtureEpisode) -> SplitName {
+    match ep.split {
+        "val" => SplitName::Val,
+        "unseen" => SplitName::Unseen,
+        _ => SplitName::Train,
     }
-    let task_list: Vec<serde_json::Value> = (0..tasks)
-        .map(|t| {
-            let unseen = eps.iter().any(|e| e.task_index == t as i64 && e.split == "unseen");
-            serde_json::json!({"task_index": t, "task": format!("go to goal {t}"), "group": "table", "unseen": unseen})
+}
+
+/// One fixture episode as the exporter's episode: traces from the gripper pixels, frames as
+/// struct{bytes, path} image columns.
+fn episode_data(ep: &FixtureEpisode) -> EpisodeData {
+    let len = ep.state.len();
+    let (mut px, mut norm, mut frames, mut valid) = (vec![], vec![], vec![], vec![]);
+    for t in 0..len {
+        for f in trace_frames(t, len) {
+            px.extend_from_slice(&ep.point_px[f]);
+            norm.push(ep.point_px[f][0] / W as f32);
+            norm.push(ep.point_px[f][1] / H as f32);
+            frames.push(f as i32);
+            valid.push(true);
+        }
+    }
+    let names: Vec<String> = (0..len)
+        .map(|t| format!("{}_{t}.jpg", ep.episode_index))
+        .collect();
+    let images = |frames: &[Vec<u8>]| -> ArrayRef {
+        let bytes: ArrayRef = Arc::new(BinaryArray::from_iter_values(frames.iter()));
+        let paths: ArrayRef = Arc::new(StringArray::from(names.clone()));
+        Arc::new(image_array(bytes, paths))
+    };
+    EpisodeData {
+        split: split_of(ep),
+        episode_index: ep.episode_index,
+        task_index: ep.task_index,
+        frame_index: (0..len as i64).collect(),
+        timestamp: (0..len).map(|t| t as f64 / 30.0).collect(),
+        time_ns: (0..len as i64).map(|t| t * 33_333_333).collect(),
+        images: vec![images(&ep.third), images(&ep.wrist)],
+        state: ep.state.iter().flatten().copied().collect(),
+        action: ep.action.iter().flatten().copied().collect(),
+        traces: Some(EpisodeTraces {
+            episode_index: ep.episode_index,
+            k: K,
+            px,
+            norm,
+            frames,
+            valid,
+        }),
+        outside: 0,
+    }
+}
+
+/// Write the episodes as a shard directory, through the exporter's own shard writer.
+pub fn write(dir: &Path, eps: &[FixtureEpisode], tasks: usize) {
+    let camera = |name: &str| ShardCamera {
+        name: name.to_string(),
+        role: name.to_string(),
+        width: W,
+        height: H,
+        encoding: "jpeg".to_string(),
+        source_width: W,
+        source_height: H,
+        crop: None,
+    };
+    let cameras = [camera("third_view"), camera("wrist")];
+    let mut writer = ShardWriter::new(dir, &cameras, K, ShardOptions::new(u64::MAX));
+    for split in SplitName::ALL {
+        for ep in eps.iter().filter(|e| split_of(e) == split) {
+            writer.write(&episode_data(ep)).unwrap();
+        }
+    }
+    let task_list: Vec<ManifestTask> = (0..tasks)
+        .map(|t| ManifestTask {
+            task_index: t as i64,
+            task: format!("go to goal {t}"),
+            group: "table".to_string(),
+            unseen: eps
+                .iter()
+                .any(|e| e.task_index == t as i64 && e.split == "unseen"),
         })
         .collect();
-    let manifest = serde_json::json!({
-        "format": "tracekit-shards", "version": 1, "k": K, "trace_camera": "third_view", "fps": 30.0,
-        "cameras": [
-            {"name": "third_view", "role": "third_view", "width": W, "height": H, "encoding": "jpeg", "source_width": W, "source_height": H},
-            {"name": "wrist", "role": "wrist", "width": W, "height": H, "encoding": "jpeg", "source_width": W, "source_height": H},
-        ],
-        "state_names": ["ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw", "gripper"],
-        "action_names": ["d_x", "d_y", "d_z", "d_rx", "d_ry", "d_rz", "gripper_cmd"],
-        "source": "fixture", "split_seed": 0,
-        "tasks": task_list, "shards": shards,
-    });
-    std::fs::write(
-        dir.join("manifest.json"),
-        serde_json::to_string_pretty(&manifest).unwrap(),
-    )
-    .unwrap();
-    let stats = serde_json::json!({
-        "observation.state": stats_of(&st), "action": stats_of(&ac),
-        "trace_px": stats_of(&tp), "trace_norm": stats_of(&tn),
-    });
-    std::fs::write(
-        dir.join("stats.json"),
-        serde_json::to_string_pretty(&stats).unwrap(),
-    )
-    .unwrap();
+    let names = |n: &[&str]| n.iter().map(|s| s.to_string()).collect();
+    writer
+        .finish(ShardsSource {
+            fps: 30.0,
+            state_names: names(&[
+                "ee_x", "ee_y", "ee_z", "ee_qx", "ee_qy", "ee_qz", "ee_qw", "gripper",
+            ]),
+            action_names: names(&["d_x", "d_y", "d_z", "d_rx", "d_ry", "d_rz", "gripper_cmd"]),
+            source: "fixture".to_string(),
+            split_seed: 0,
+            tasks: task_list,
+            trace_camera: Some("third_view".to_string()),
+        })
+        .unwrap();
 }
 
 /// A whole fixture directory: 8 tasks of 4 episodes, 2 unseen, with a `val` hold-out.
