@@ -41,7 +41,7 @@ fn workspace_deps(manifest: &toml::Table) -> Vec<String> {
 fn deps_in(manifest: &toml::Table, sections: &[&str]) -> Vec<String> {
     let mut out = Vec::new();
     for section in sections {
-        if let Some(deps) = manifest.get(section).and_then(|d| d.as_table()) {
+        if let Some(deps) = manifest.get(*section).and_then(|d| d.as_table()) {
             out.extend(deps.keys().filter(|k| k.starts_with("tracekit")).cloned());
         }
     }

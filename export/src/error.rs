@@ -260,6 +260,18 @@ pub enum Error {
     },
 }
 
+/// Creates the folder `path` is in.
+pub(crate) fn create_parent(path: &std::path::Path) -> Result<()> {
+    match path.parent() {
+        Some(parent) => std::fs::create_dir_all(parent).map_err(|source| Error::Io {
+            path: parent.to_path_buf(),
+            action: "creating",
+            source,
+        }),
+        None => Ok(()),
+    }
+}
+
 fn path_prefix(path: &Option<PathBuf>) -> String {
     path.as_ref()
         .map(|p| format!("{}: ", p.display()))

@@ -36,7 +36,7 @@ use serde_json::{Value, json};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::SplitName;
 
-use crate::error::{Error, ImageError, Result};
+use crate::error::{Error, ImageError, Result, create_parent};
 use crate::plan::{EpisodeData, Plan};
 use crate::shards::{StagedParquet, writer_properties};
 use crate::stats::{Moments, StatsAccumulator};
@@ -693,13 +693,7 @@ impl LerobotWriter {
             Some(encoder) => {
                 let rel = video_file(&column, episode_index as usize);
                 let path = job.root.join(&rel);
-                if let Some(parent) = path.parent() {
-                    std::fs::create_dir_all(parent).map_err(|source| Error::Io {
-                        path: parent.to_path_buf(),
-                        action: "creating",
-                        source,
-                    })?;
-                }
+                create_parent(&path)?;
                 let video = |action: &'static str| {
                     let path = path.clone();
                     move |source| Error::Video {

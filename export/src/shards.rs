@@ -22,7 +22,7 @@ use tracekit_schema::shards::{
     ShardEpisode, ShardRecord, SplitName, shard_file, shard_schema,
 };
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, create_parent};
 use crate::plan::{EpisodeData, Plan};
 use crate::stats::TrainStats;
 
@@ -62,13 +62,7 @@ impl StagedParquet {
         schema: Arc<Schema>,
         props: WriterProperties,
     ) -> Result<Self> {
-        if let Some(parent) = path.parent() {
-            std::fs::create_dir_all(parent).map_err(|source| Error::Io {
-                path: parent.to_path_buf(),
-                action: "creating",
-                source,
-            })?;
-        }
+        create_parent(&path)?;
         let tmp = tracekit_schema::write::tmp_path(&path);
         let f = File::create(&tmp).map_err(|source| Error::Io {
             path: tmp.clone(),
@@ -387,4 +381,92 @@ fn shard_batch(
         episode: d.episode_index,
         source,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tracekit_schema::annotations::EpisodeTraces;
+
+    fn episode(split: SplitName, episode_index: i64, len: usize) -> EpisodeData {
+        let k = 2;
+        EpisodeData {
+            split,
+            episode_index,
+            task_index: episode_index % 2,
+            frame_index: (0..len as i64).collect(),
+            timestamp: (0..len).map(|t| t as f64 / 10.0).collect(),
+            time_ns: (0..len as i64).collect(),
+            images: Vec::new(),
+            state: (0..len * STATE_DIM).map(|v| v as f32).collect(),
+            action: vec![0.5; len * ACTION_DIM],
+            traces: Some(EpisodeTraces {
+                episode_index,
+                k,
+                px: vec![3.0; 2 * k * len],
+                norm: vec![0.25; 2 * k * len],
+                frames: vec![0; k * len],
+                // The first point of each episode's first step is unknown.
+                valid: (0..k * len).map(|i| i != 0).collect(),
+            }),
+            outside: 0,
+        }
+    }
+
+    #[test]
+    fn shards_roll_at_the_bound_and_the_manifest_gives_every_row_range() {
+        let dir = tempfile::tempdir().unwrap();
+        // A bound below one episode: every episode makes a shard of its own.
+        let mut w = ShardWriter::new(dir.path(), &[], 2, ShardOptions::new(1).molmoact(true));
+        for (split, e, len) in [
+            (SplitName::Train, 0, 3),
+            (SplitName::Train, 1, 4),
+            (SplitName::Unseen, 2, 5),
+        ] {
+            w.write(&episode(split, e, len)).unwrap();
+        }
+        let source = ShardsSource {
+            fps: 10.0,
+            state_names: Vec::new(),
+            action_names: Vec::new(),
+            source: "d".into(),
+            split_seed: 7,
+            tasks: Vec::new(),
+            trace_camera: None,
+        };
+        let m = w.finish(source).unwrap();
+        let files: Vec<&str> = m.shards.iter().map(|s| s.file.as_str()).collect();
+        assert_eq!(
+            files,
+            [
+                "train/shard-00000.parquet",
+                "train/shard-00001.parquet",
+                "unseen/shard-00000.parquet"
+            ]
+        );
+        assert_eq!(Manifest::load(dir.path()).unwrap(), m);
+        assert_eq!(m.rows(SplitName::Train), 7);
+        for s in &m.shards {
+            assert_eq!(
+                std::fs::metadata(dir.path().join(&s.file)).unwrap().len(),
+                s.bytes
+            );
+        }
+        // Statistics cover the training episodes only, trace points only where valid.
+        let stats = tracekit_schema::shards::Stats::load(dir.path()).unwrap();
+        assert_eq!(stats.get(format::STATE).unwrap().count[0], 7);
+        assert_eq!(stats.get(format::TRACE_PX).unwrap().count, vec![5, 5, 7, 7]);
+        // Nothing is left under a temporary name.
+        let names: Vec<String> = std::fs::read_dir(dir.path().join("train"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    }
+
+    #[test]
+    fn molmoact_traces_are_bins_of_the_normalised_points() {
+        let d = episode(SplitName::Train, 0, 1);
+        assert_eq!(d.molmoact_trace(), vec![-1, -1, 64, 64]);
+    }
 }
