@@ -272,6 +272,17 @@ pub(crate) fn create_parent(path: &std::path::Path) -> Result<()> {
     }
 }
 
+/// The size of the file at `path`, in bytes.
+pub(crate) fn file_size(path: &std::path::Path) -> Result<u64> {
+    std::fs::metadata(path)
+        .map(|m| m.len())
+        .map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            action: "reading the size of",
+            source,
+        })
+}
+
 fn path_prefix(path: &Option<PathBuf>) -> String {
     path.as_ref()
         .map(|p| format!("{}: ", p.display()))

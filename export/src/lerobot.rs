@@ -36,7 +36,7 @@ use serde_json::{Value, json};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
 use tracekit_schema::shards::SplitName;
 
-use crate::error::{Error, ImageError, Result, create_parent};
+use crate::error::{Error, ImageError, Result, create_parent, file_size};
 use crate::plan::{EpisodeData, Plan};
 use crate::shards::{StagedParquet, writer_properties};
 use crate::stats::{Moments, StatsAccumulator};
@@ -729,13 +729,7 @@ impl LerobotWriter {
                         expected: n,
                     });
                 }
-                video_bytes = std::fs::metadata(&path)
-                    .map_err(|source| Error::Io {
-                        path: path.clone(),
-                        action: "reading the size of",
-                        source,
-                    })?
-                    .len();
+                video_bytes = file_size(&path)?;
             }
         }
         Ok((pixels, sample.len() as u64, video_bytes))
@@ -1006,13 +1000,7 @@ impl LerobotWriter {
         write_json(&meta.join("tracekit.json"), &mapping)?;
         let mut bytes = self.video_bytes;
         for f in &self.files {
-            bytes += std::fs::metadata(f)
-                .map_err(|source| Error::Io {
-                    path: f.clone(),
-                    action: "reading the size of",
-                    source,
-                })?
-                .len();
+            bytes += file_size(f)?;
         }
         let videos = if self.video.is_some() {
             self.episodes.len() * self.cameras.len()

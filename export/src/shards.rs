@@ -22,7 +22,7 @@ use tracekit_schema::shards::{
     ShardEpisode, ShardRecord, SplitName, shard_file, shard_schema,
 };
 
-use crate::error::{Error, Result, create_parent};
+use crate::error::{Error, Result, create_parent, file_size};
 use crate::plan::{EpisodeData, Plan};
 use crate::stats::TrainStats;
 
@@ -300,13 +300,7 @@ impl ShardWriter {
             return Ok(());
         };
         let path = s.file.close()?;
-        s.record.bytes = std::fs::metadata(&path)
-            .map_err(|source| Error::Io {
-                path: path.clone(),
-                action: "reading the size of",
-                source,
-            })?
-            .len();
+        s.record.bytes = file_size(&path)?;
         self.done.push(s.record);
         Ok(())
     }
