@@ -508,25 +508,7 @@ fn export_writes_whole_episodes_with_their_traces_and_training_stats() {
         .map(|s| out.join(&s.file))
         .collect();
     let args: Vec<&Path> = files.iter().map(|p| p.as_path()).collect();
-    let py = common::python(
-        r#"
-import sys, json, numpy as np, pyarrow.parquet as pq, pyarrow as pa
-t = pa.concat_tables([pq.read_table(p) for p in sys.argv[1:]])
-out = {}
-for name in ["observation.state", "action", "trace_px", "trace_norm"]:
-    a = np.array(t.column(name).to_pylist(), dtype=np.float64)
-    if name.startswith("trace"):
-        m = np.repeat(np.array(t.column("trace_valid").to_pylist()), 2, axis=1)
-        a[~m] = np.nan
-    cols = []
-    for c in range(a.shape[1]):
-        v = a[:, c][~np.isnan(a[:, c])]
-        cols.append([len(v), v.mean(), v.std(), v.min(), v.max(), np.quantile(v, 0.01), np.quantile(v, 0.99)])
-    out[name] = cols
-print(json.dumps(out))
-"#,
-        &args,
-    );
+    let py = common::python(include_str!("py/read_shards_with_pyarrow.py"), &args);
     let numpy: BTreeMap<String, Vec<Vec<f64>>> = serde_json::from_str(py.trim()).unwrap();
     assert_eq!(stats.features.len(), 4);
     for (name, cols) in &numpy {
@@ -737,80 +719,7 @@ fn lerobot_export_matches_the_real_v30_layout() {
     ]);
     let sample = common::shared_data().join("lerobot/so101_v30_example");
     let report = common::python(
-        r#"
-import sys, json, pyarrow.parquet as pq
-ours, real, dataset = sys.argv[1], sys.argv[2], sys.argv[3]
-problems = []
-def load(p): return json.load(open(p))
-oi, ri = load(ours + "/meta/info.json"), load(real + "/meta/info.json")
-if set(oi) != set(ri): problems.append(f"info keys {sorted(set(oi) ^ set(ri))}")
-for k in ri:
-    if k in oi and k != "video_path" and type(oi[k]) != type(ri[k]): problems.append(f"info {k}: {type(oi[k])} vs {type(ri[k])}")
-for name, f in ri["features"].items():
-    if name in oi["features"] and f["dtype"] != "video":
-        o = oi["features"][name]
-        if o["dtype"] != f["dtype"] or len(o["shape"]) != len(f["shape"]): problems.append(f"feature {name}: {o} vs {f}")
-def norm_type(t):
-    s = str(t)
-    import re
-    return re.sub(r"\[\d+\]", "[n]", s)
-for rel in ["data/chunk-000/file-000.parquet", "meta/episodes/chunk-000/file-000.parquet", "meta/tasks.parquet"]:
-    o, r = pq.read_schema(ours + "/" + rel), pq.read_schema(real + "/" + rel)
-    for f in r:
-        if f.name.startswith("videos/") or "observation.images" in f.name: continue
-        if f.name not in o.names: problems.append(f"{rel}: missing column {f.name}"); continue
-        if norm_type(o.field(f.name).type) != norm_type(f.type): problems.append(f"{rel}: {f.name} {o.field(f.name).type} vs {f.type}")
-    if set(r.metadata or {}) != set(o.metadata or {}): problems.append(f"{rel}: schema metadata keys differ")
-od = pq.read_table(ours + "/data/chunk-000/file-000.parquet")
-img = od.schema.field("observation.images.third_view").type
-if str(img) != "struct<bytes: binary, path: string>": problems.append(f"image type {img}")
-vt = od.column("observation.visual_trace").to_pylist()[0]
-if len(vt) != oi["features"]["observation.visual_trace"]["shape"][0] or len(vt[0]) != 2: problems.append("visual_trace shape")
-hf = json.loads(od.schema.metadata[b"huggingface"])["info"]["features"]
-if set(hf) != set(oi["features"]): problems.append("huggingface features differ from info.json")
-if hf["observation.images.third_view"]["_type"] != "Image": problems.append("image feature type")
-os_, rs = load(ours + "/meta/stats.json"), load(real + "/meta/stats.json")
-for name in ["observation.state", "action", "timestamp", "frame_index", "index"]:
-    if set(os_[name]) != set(rs[name]): problems.append(f"stats keys {name}")
-ep = pq.read_table(ours + "/meta/episodes/chunk-000/file-000.parquet").to_pylist()
-if [e["episode_index"] for e in ep] != list(range(len(ep))): problems.append("episode indices")
-if sum(e["length"] for e in ep) != oi["total_frames"] or ep[-1]["dataset_to_index"] != oi["total_frames"]: problems.append("row ranges")
-if od.num_rows != oi["total_frames"]: problems.append("rows")
-idx = od.column("episode_index").to_pylist()
-for e in ep:
-    if set(idx[e["dataset_from_index"]:e["dataset_to_index"]]) != {e["episode_index"]}: problems.append(f"range of episode {e['episode_index']}")
-tasks = pq.read_table(ours + "/meta/tasks.parquet").to_pandas() if False else pq.read_table(ours + "/meta/tasks.parquet").to_pylist()
-if [t["task_index"] for t in tasks] != list(range(oi["total_tasks"])): problems.append("task indices")
-# LeRobot's timestamps: frame_index / fps exactly; the recording clock in source_time_ns.
-fps = oi["fps"]
-import numpy as np
-ts = od.column("timestamp").to_numpy()
-fi = od.column("frame_index").to_numpy()
-if not np.array_equal(ts, (fi / fps).astype(np.float32)): problems.append("timestamp != frame_index / fps")
-import glob
-steps = [r for f in sorted(glob.glob(dataset + "/steps/*.parquet")) for r in pq.read_table(f, columns=["episode_index", "frame_index", "time_ns"]).to_pylist()]
-clock = {(r["episode_index"], r["frame_index"]): r["time_ns"] for r in steps}
-src = {e["episode_index"]: e["dataset_episode_index"] for e in load(ours + "/meta/tracekit.json")["episodes"]}
-got = od.select(["episode_index", "frame_index", "observation.source_time_ns"]).to_pylist()
-if any(clock[(src[r["episode_index"]], r["frame_index"])] != r["observation.source_time_ns"] for r in got): problems.append("source_time_ns != time_ns")
-if oi["features"]["observation.source_time_ns"] != {"dtype": "int64", "shape": [1], "names": None}: problems.append("source_time_ns feature")
-# Names as the real sample writes them; robot_type from the flag.
-for name in ["observation.state", "action"]:
-    if set(oi["features"][name]["names"]) != set(ri["features"][name]["names"]): problems.append(f"names of {name}")
-if oi["robot_type"] != "synthetic_arm": problems.append("robot_type")
-# Image statistics as LeRobot's compute_stats: count = frames sampled (sample_indices).
-def n_sampled(n):
-    lo = min(100, n)
-    return max(lo, min(int(n ** 0.75), 10000))
-lengths = {e["episode_index"]: e["length"] for e in ep}
-for e in ep:
-    if e["stats/observation.images.third_view/count"] != [n_sampled(e["length"])]: problems.append(f"image count of episode {e['episode_index']}")
-    if e["stats/observation.state/count"] != [e["length"]]: problems.append("state count")
-train = range(*map(int, oi["splits"]["train"].split(":")))
-if os_["observation.images.third_view"]["count"] != [sum(n_sampled(lengths[i]) for i in train)]: problems.append("image count in stats.json")
-if os_["timestamp"]["count"] != [sum(lengths[i] for i in train)]: problems.append("frame count in stats.json")
-print(json.dumps({"problems": problems, "splits": oi["splits"], "episodes": len(ep)}))
-"#,
+        include_str!("py/lerobot_layout_against_reference.py"),
         &[&out, &sample, &dir],
     );
     let v: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
@@ -970,43 +879,7 @@ fn lerobot_video_export_writes_the_v30_video_layout() {
         "--crf",
         "20",
     ]);
-    let report = common::python(
-        r#"
-import sys, json, av, pyarrow.parquet as pq
-out, images = sys.argv[1], sys.argv[2]
-problems = []
-info = json.load(open(out + "/meta/info.json"))
-if info["video_path"] != "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4": problems.append("video_path")
-data = pq.read_table(out + "/data/chunk-000/file-000.parquet")
-if any(n.startswith("observation.images.") for n in data.column_names): problems.append("images in the data files")
-ep = pq.read_table(out + "/meta/episodes/chunk-000/file-000.parquet").to_pylist()
-# Everything but the cameras equals the image export.
-ref = pq.read_table(images + "/data/chunk-000/file-000.parquet")
-for name in data.column_names:
-    if data.column(name).to_pylist() != ref.column(name).to_pylist() and name != "observation.visual_trace": problems.append(f"column {name} differs")
-for key in ["observation.images.third_view", "observation.images.wrist"]:
-    f = info["features"][key]
-    if f["dtype"] != "video": problems.append(f"{key} dtype")
-    i = f["info"]
-    # 40x30 cameras: --pix-fmt auto stores cameras smaller than 640x480 as yuv444p.
-    if (i["video.codec"], i["video.pix_fmt"], i["video.g"], i["video.crf"]) != ("h264", "yuv444p", 2, 20): problems.append(f"{key} info {i}")
-    for e in ep:
-        path = out + "/" + info["video_path"].format(video_key=key, chunk_index=e[f"videos/{key}/chunk_index"], file_index=e[f"videos/{key}/file_index"])
-        if e[f"videos/{key}/from_timestamp"] != 0.0 or abs(e[f"videos/{key}/to_timestamp"] - e["length"] / info["fps"]) > 1e-9: problems.append("video time range")
-        with av.open(path) as c:
-            s = c.streams.video[0]
-            if (s.width, s.height) != (f["shape"][1], f["shape"][0]): problems.append(f"{path} size")
-            if s.format.name != i["video.pix_fmt"]: problems.append(f"{path}: {s.format.name}, info.json {i['video.pix_fmt']}")
-            frames = list(c.decode(video=0))
-            if len(frames) != e["length"]: problems.append(f"{path}: {len(frames)} frames, episode {e['length']}")
-            times = [float(fr.pts * fr.time_base) for fr in frames]
-            if any(abs(t - k / info["fps"]) > 1e-6 for k, t in enumerate(times)): problems.append(f"{path}: frame times {times[:4]}")
-            keys = [k for k, fr in enumerate(frames) if fr.key_frame]
-            if keys[:3] != [0, 2, 4]: problems.append(f"{path}: keyframes {keys[:6]}")
-print(json.dumps({"problems": problems}))
-"#,
-        &[&out, &images],
-    );
+    let report = common::python(include_str!("py/lerobot_video_layout.py"), &[&out, &images]);
     let v: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
     assert_eq!(v["problems"], serde_json::json!([]), "{report}");
 }
