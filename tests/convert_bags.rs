@@ -6,11 +6,10 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use tracekit_convert::messages::{Message, TimedMessage};
 use tracekit_convert::pipeline::{ConvertOptions, convert};
-use tracekit_convert::rosbag::{self, BagRecording, RosbagReader};
+use tracekit_convert::rosbag::{self, BagRecording};
 use tracekit_schema::{DatasetReader, ImageFlip, StepProjection};
 
 use crate::common;
@@ -526,7 +525,7 @@ fn synthetic_ros1_bags_convert_like_their_mcap_twins() {
     let (mcap, bags) = (dir.path().join("mcap"), dir.path().join("ros1"));
     synth(&mcap, "mcap");
     synth(&bags, "ros1");
-    let options = ConvertOptions::new().reader(Arc::new(RosbagReader));
+    let options = ConvertOptions::new();
     let a = dir.path().join("a");
     let b = dir.path().join("b");
     let sa = convert(&[mcap], &a, &options).unwrap();
@@ -548,9 +547,7 @@ fn synthetic_ros1_bags_convert_like_their_mcap_twins() {
 
 #[test]
 fn libero_files_convert_to_their_known_steps() {
-    use tracekit_convert::hdf5::{
-        Hdf5Reader, LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter,
-    };
+    use tracekit_convert::hdf5::{LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter};
     use tracekit_schema::{Camera, Pose};
     let dir = tempfile::tempdir().unwrap();
     let file = dir
@@ -615,7 +612,7 @@ fn libero_files_convert_to_their_known_steps() {
     assert!(has_camera);
 
     let out = dir.path().join("ds");
-    let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
+    let options = ConvertOptions::new();
     let summary = convert(std::slice::from_ref(&file), &out, &options).unwrap();
     assert_eq!(
         summary.episodes_written, 2,
@@ -704,7 +701,6 @@ fn pixels(bytes: &[u8], flip: ImageFlip) -> image::RgbImage {
 
 #[test]
 fn synthetic_libero_files_convert_like_their_mcap_twins() {
-    use tracekit_convert::hdf5::Hdf5Reader;
     // The same seed as MCAP recordings (JPEG cameras, 100 Hz pose and 50 Hz gripper streams
     // aligned to the frames) and as LIBERO files (raw upside-down frames, per-step poses and
     // finger widths, the camera in a MuJoCo model): the steps must agree.
@@ -712,7 +708,7 @@ fn synthetic_libero_files_convert_like_their_mcap_twins() {
     let (mcap, libero) = (dir.path().join("mcap"), dir.path().join("libero"));
     synth(&mcap, "mcap");
     synth(&libero, "libero");
-    let options = ConvertOptions::new().reader(Arc::new(Hdf5Reader::default()));
+    let options = ConvertOptions::new();
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     let sa = convert(&[mcap], &a, &options).unwrap();
     let sb = convert(&[libero], &b, &options).unwrap();

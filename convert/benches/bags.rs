@@ -13,12 +13,11 @@
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::Arc;
 use std::time::Instant;
 
 use tracekit_convert::messages::*;
 use tracekit_convert::pipeline::{ConvertOptions, convert};
-use tracekit_convert::rosbag::{self, BagRecording, RosbagReader};
+use tracekit_convert::rosbag::{self, BagRecording};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -202,7 +201,7 @@ fn write_mcap(path: &Path, messages: &[TimedMessage]) {
 /// Child mode: convert `bag` into `out` twice and print frames, seconds (the second run, with
 /// the embedded interpreter up and rosbags imported), seconds_cold (the first), peak RSS.
 fn child_convert(bag: &Path, out: &Path) {
-    let options = ConvertOptions::new().reader(Arc::new(RosbagReader));
+    let options = ConvertOptions::new();
     let start = Instant::now();
     convert(&[bag.to_path_buf()], &out.join("cold"), &options).unwrap();
     let cold = start.elapsed().as_secs_f64();
