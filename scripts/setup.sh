@@ -6,27 +6,54 @@
 #   - the build of the tracekit binary (dev profile, see Cargo.toml).
 # Quick when already done: pip is skipped when the requirements have not changed.
 #
+# `setup.sh --sim` also creates .venv-sim: robosuite 1.5.2 and MuJoCo 3.3.7
+# (scripts/sim/requirements.txt, about 1.3 GB and 2 minutes) for the simulator benchmark of
+# scripts/sim and tests/sim.rs, which skip without it; rendering uses EGL (libegl1,
+# libgl1-mesa-dri, Mesa's llvmpipe on the CPU).
+#
 # `setup.sh --lerobot` also creates .venv-lerobot: the real LeRobot (Python 3.12,
 # scripts/requirements-lerobot.txt; torch with CUDA libraries, about 5.7 GB and 7 minutes)
 # for scripts/check_lerobot.py and tests/lerobot.rs, which skip without it.
 set -euo pipefail
 with_lerobot=0
+with_sim=0
 for arg in "$@"; do
     case "$arg" in
         --lerobot) with_lerobot=1 ;;
-        *) echo "setup: unknown option $arg (known: --lerobot)" >&2; exit 2 ;;
+        --sim) with_sim=1 ;;
+        *) echo "setup: unknown option $arg (known: --lerobot, --sim)" >&2; exit 2 ;;
     esac
 done
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
-# Everything but the build: Debian packages, .venv, and .venv-lerobot when asked for.
+# A venv DIR made by PYTHON with the pinned REQUIREMENTS; pip runs only when they changed.
+make_venv() {
+    local dir="$1" py="$2" requirements="$3" what="$4"
+    if [ ! -x "$dir/bin/python" ]; then
+        echo "setup: creating $dir with $("$py" --version)"
+        "$py" -m venv "$dir"
+    fi
+    local stamp="$dir/.requirements.sha256" want
+    want="$(sha256sum "$requirements" | cut -d' ' -f1)"
+    if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
+        echo "setup: installing $what into $dir"
+        "$dir/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+        "$dir/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
+        echo "$want" > "$stamp"
+    fi
+}
+
+# Everything but the build: Debian packages, .venv, and .venv-sim / .venv-lerobot when asked for.
 provision() {
     # Debian packages the build or the tests need; installed only when missing.
     # xvfb, mesa-vulkan-drivers, libvulkan1: the real Rerun viewer without a GPU (an X server
     # in memory and Mesa's software Vulkan), for the screenshot check of tests/viewer.rs.
     # slurm-wlm, munge: the one-node SLURM of scripts/slurm/local-cluster.sh (tests/scale.rs).
     apt_packages=(xvfb mesa-vulkan-drivers libvulkan1 slurm-wlm munge)
+    if [ "$with_sim" = 1 ]; then
+        apt_packages+=(libegl1 libgl1-mesa-dri)
+    fi
     missing=()
     for pkg in "${apt_packages[@]}"; do
         dpkg -s "$pkg" >/dev/null 2>&1 || missing+=("$pkg")
@@ -37,17 +64,9 @@ provision() {
     fi
 
     python="${PYTHON:-python3}"
-    if [ ! -x .venv/bin/python ]; then
-        echo "setup: creating .venv with $($python --version)"
-        "$python" -m venv .venv
-    fi
-    stamp=.venv/.requirements.sha256
-    want="$(sha256sum scripts/requirements.txt | cut -d' ' -f1)"
-    if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
-        echo "setup: installing Python packages into .venv"
-        .venv/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-        .venv/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements.txt
-        echo "$want" > "$stamp"
+    make_venv .venv "$python" scripts/requirements.txt "Python packages"
+    if [ "$with_sim" = 1 ]; then
+        make_venv .venv-sim "$python" scripts/sim/requirements.txt "robosuite and MuJoCo"
     fi
 
     if [ "$with_lerobot" = 1 ]; then
@@ -62,18 +81,7 @@ provision() {
             echo "setup: --lerobot needs Python 3.12 (pyenv install 3.12, or set LEROBOT_PYTHON)" >&2
             exit 1
         fi
-        if [ ! -x .venv-lerobot/bin/python ]; then
-            echo "setup: creating .venv-lerobot with $("$lr_python" --version)"
-            "$lr_python" -m venv .venv-lerobot
-        fi
-        lr_stamp=.venv-lerobot/.requirements.sha256
-        lr_want="$(sha256sum scripts/requirements-lerobot.txt | cut -d' ' -f1)"
-        if [ "$(cat "$lr_stamp" 2>/dev/null || true)" != "$lr_want" ]; then
-            echo "setup: installing lerobot into .venv-lerobot (several GB)"
-            .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip
-            .venv-lerobot/bin/python -m pip install --quiet --disable-pip-version-check -r scripts/requirements-lerobot.txt
-            echo "$lr_want" > "$lr_stamp"
-        fi
+        make_venv .venv-lerobot "$lr_python" scripts/requirements-lerobot.txt "lerobot (several GB)"
     fi
 }
 

@@ -6,7 +6,8 @@ cd "$(dirname "${BASH_SOURCE[0]}")/.."
 # The Debian and Python packages are needed only when the tests run, so they install while
 # formatting is checked and the tests build.
 log="$(mktemp "${TMPDIR:-/tmp}/tracekit-test-setup.XXXXXX")"
-TRACEKIT_SKIP_BUILD=1 bash scripts/setup.sh >"$log" 2>&1 &
+# --sim: the robosuite venv for tests/sim.rs (about 2 minutes of pip, hidden behind the build).
+TRACEKIT_SKIP_BUILD=1 bash scripts/setup.sh --sim >"$log" 2>&1 &
 provisioning=$!
 finish() {
     wait "$provisioning" 2>/dev/null || true

@@ -17,6 +17,7 @@ mod pointer;
 mod rig_pointer;
 mod scale;
 mod schema;
+mod sim;
 mod split_export;
 mod synth;
 mod trainer;

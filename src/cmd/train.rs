@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+mod robosuite;
 use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
 use tracekit_synth::{ScenesFile, Task};
 use tracekit_trainer::closed_loop::Row;
@@ -60,15 +61,16 @@ pub struct Args {
     /// unseen tasks are predicted better with a prompt of the right task than of another.
     #[arg(long)]
     pub check: bool,
-    /// Also evaluate every row in closed loop in the synthetic tabletop of these recordings
-    /// (the `tracekit synth` output whose scenes.json describes the scenes).
+    /// Also evaluate every row in closed loop in the simulator of these recordings: the
+    /// synthetic tabletop of a `tracekit synth` output (scenes.json), or robosuite for a
+    /// `scripts/sim/record.py` output (sim.json).
     #[arg(long, value_name = "RECORDINGS")]
     pub closed_loop: Option<PathBuf>,
     /// Closed-loop rollouts per row on seen and on unseen tasks.
     #[arg(long, default_value_t = 30)]
     pub rollouts: usize,
     /// Environment steps before a closed-loop episode counts as failed (default: 1.5 times
-    /// the longest recorded episode).
+    /// the longest recorded episode; robosuite: sim.json's `max_steps`).
     #[arg(long)]
     pub step_budget: Option<usize>,
     /// Environment steps per policy step in closed loop (default: the training spacing of
@@ -214,16 +216,18 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .layers(args.layers)
         .patch_dropout(args.patch_dropout)
         .target_stride(args.target_stride);
-    let tabletop = args
-        .closed_loop
-        .as_deref()
-        .map(|rec| Tabletop::load(rec, args.step_budget))
-        .transpose()?;
+    let simulator: Option<Box<dyn Environments>> = match args.closed_loop.as_deref() {
+        Some(rec) if robosuite::is_sim_recordings(rec) => Some(Box::new(
+            robosuite::Robosuite::start(rec, args.step_budget)?,
+        )),
+        Some(rec) => Some(Box::new(Tabletop::load(rec, args.step_budget)?)),
+        None => None,
+    };
     let options = RunOptions::new(&args.shards, &out)
         .variants(variants.clone())
         .train_options(train)
         .check(args.check)
-        .closed_loop(tabletop.as_ref().map(|_| ClosedLoopOptions {
+        .closed_loop(simulator.as_ref().map(|_| ClosedLoopOptions {
             rollouts: args.rollouts,
             query_every: args.query_every,
             seed: args.seed,
@@ -238,13 +242,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             acc
         })
         .len();
-    let rollouts = if tabletop.is_some() {
+    let rollouts = if simulator.is_some() {
         2 * args.rollouts * variants.len()
     } else {
         0
     };
     let bar = super::progress((args.steps * trained + rollouts) as u64, "train", args.json);
-    let envs = tabletop.as_ref().map(|t| t as &dyn Environments);
+    let envs = simulator.as_deref();
     let summary = tracekit_trainer::run_with(
         &options,
         envs,

@@ -15,6 +15,17 @@ pub fn run(args: &[&str]) -> Output {
     tracekit().args(args).output().expect("tracekit runs")
 }
 
+/// Run `tracekit ARGS...`, panic with its stderr unless it succeeds, return its stdout.
+pub fn ok(args: &[&str]) -> String {
+    let out = run(args);
+    assert!(
+        out.status.success(),
+        "tracekit {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
 /// The repository root.
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# The robosuite benchmark, end to end, timed stage by stage (docs/sim.md reports its figures):
+#   record (scripts/sim/record.py: robosuite's collection, robomimic's observation rendering),
+#   convert, annotate --method projection, the projection check against robosuite's own
+#   projection and segmentation mask, split (the cereal task held out), export, the five
+#   variants trained and evaluated in closed loop in robosuite, and the rig pointer trained on
+#   a few of the rendered episodes and evaluated on the others.
+#
+#   bash scripts/sim/benchmark.sh [OUT] [DEMOS] [ROLLOUTS] [STEPS]
+#
+# Defaults: OUT=/tmp/tracekit-sim, 10 demonstrations per task, 10 rollouts per row and split,
+# 1200 training steps. RECORDINGS=DIR reuses a record.py output instead of recording. Needs
+# `bash scripts/setup.sh --sim` (.venv-sim) and the built binary. The trainer runs with one
+# candle thread (CANDLE_NUM_THREADS=1): its pool spin-waits, which starves the simulator
+# process it alternates with on 2 cores.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+out="${1:-/tmp/tracekit-sim}"
+demos="${2:-10}"
+rollouts="${3:-10}"
+steps="${4:-1200}"
+tk="${TRACEKIT:-$root/target/debug/tracekit}"
+sim_py="$root/.venv-sim/bin/python"
+py="$root/.venv/bin/python"
+[ -x "$sim_py" ] || { echo "benchmark: $sim_py is missing (bash scripts/setup.sh --sim)" >&2; exit 1; }
+[ -x "$tk" ] || { echo "benchmark: $tk is missing (cargo build --bin tracekit)" >&2; exit 1; }
+rm -rf "$out"
+mkdir -p "$out"
+export CANDLE_NUM_THREADS="${CANDLE_NUM_THREADS:-1}"
+started=$(date +%s)
+stage() {
+    local name="$1"
+    shift
+    local t0
+    t0=$(date +%s.%N)
+    "$@"
+    printf 'benchmark: %-10s %7.1f s\n' "$name" "$(echo "$(date +%s.%N) - $t0" | bc)" | tee -a "$out/times.txt"
+}
+if [ -n "${RECORDINGS:-}" ]; then
+    ln -s "$(cd "$RECORDINGS" && pwd)" "$out/rec"
+else
+    stage record "$sim_py" "$root/scripts/sim/record.py" --out "$out/rec" --demos "$demos" --size 128 --seed 0 --mask-demos 2
+fi
+stage convert "$tk" convert "$out/rec" --out "$out/dataset"
+stage annotate "$tk" annotate "$out/dataset" --method projection
+stage check "$py" "$root/scripts/sim/check_projection.py" "$out/rec" "$out/dataset" | tee "$out/projection.json"
+stage split "$tk" split "$out/dataset" --unseen-tasks "put the cereal in its bin" --val-episodes 1 --seed 0
+stage export "$tk" export "$out/dataset" --out "$out/shards"
+stage train "$tk" train "$out/shards" --variant all --steps "$steps" --closed-loop "$out/rec" \
+    --rollouts "$rollouts" --out "$out/runs"
+# The rig pointer on the real Panda gripper: trained on the first 4 episodes, evaluated on the
+# others against the projection's points.
+n=$("$py" -c "import pyarrow.parquet as pq, sys; print(pq.read_metadata(sys.argv[1]).num_rows)" "$out/dataset/episodes.parquet")
+stage pointer "$tk" pointer train "$out/dataset" --out "$out/rig_pointer.onnx" --episodes 0..4 --size 128
+stage eval "$tk" pointer eval "$out/dataset" --model "$out/rig_pointer.onnx" --episodes "4..$n"
+printf 'benchmark: whole run %d s\n' "$(( $(date +%s) - started ))" | tee -a "$out/times.txt"
