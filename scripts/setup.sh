@@ -38,9 +38,11 @@ make_venv() {
     want="$(sha256sum "$requirements" | cut -d' ' -f1)"
     if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
         echo "setup: installing $what into $dir"
+        local t0=$SECONDS
         "$dir/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
         "$dir/bin/python" -m pip install --quiet --disable-pip-version-check -r "$requirements"
         echo "$want" > "$stamp"
+        echo "setup: $dir installed in $((SECONDS - t0)) s"
     fi
 }
 

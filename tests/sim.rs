@@ -1,8 +1,8 @@
 //! Tests: robosuite end to end, the tiny scene. Demonstrations recorded by robosuite's own
 //! code (scripts/sim/record.py in `.venv-sim`, made by `bash scripts/setup.sh --sim`), read by
 //! convert's robomimic reader, annotated by projection and checked against robosuite's own
-//! projection and segmentation mask, then a policy trained on the exported shards driving
-//! robosuite in closed loop. Skipped, saying so, when `.venv-sim` is missing.
+//! projection and segmentation mask, the action interface checked by an open-loop replay, then
+//! a policy trained on the exported shards driving robosuite in closed loop. Skipped, saying so, when `.venv-sim` is missing.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -91,6 +91,26 @@ fn robosuite_demos_convert_project_and_drive_the_simulator() {
         report["vs_fingertip_mask_px"]["median"].as_f64().unwrap() < 2.0,
         "{report}"
     );
+
+    // The action interface of the closed loop: the can demonstrations, replayed open loop as
+    // tracekit's actions (delta poses and next closures), still put the can in its bin.
+    let replay = Command::new(&py)
+        .arg(common::repo().join("scripts/sim/replay.py"))
+        .arg(&rec)
+        .output()
+        .unwrap();
+    let lines = String::from_utf8_lossy(&replay.stdout).into_owned();
+    assert!(
+        replay.status.success(),
+        "replay.py failed: {lines}\n{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let can: serde_json::Value = lines
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|v| v["task"] == "put the can in its bin")
+        .unwrap();
+    assert!(can["replayed"].as_u64().unwrap() >= 1, "{lines}");
 
     // Train a few steps on the shards and drive robosuite: the oracle (the scripted
     // demonstrator) succeeds, the policy's rollouts run to the end through the protocol.

@@ -206,13 +206,15 @@ def pad_centre(seg, geoms):
 
 
 def controller_response(out_dir, stems):
-    """The motion one unit of OSC_POSE command gives in one step, per axis (position in m,
-    rotation in rad), fitted by least squares on the recorded demonstrations: the achieved
-    change of the end-effector pose from each step to the next against the command."""
+    """The motion one unit of OSC_POSE command gives in one step (m for position, rad for
+    rotation), measured on the recorded demonstrations: the median ratio of the end effector's
+    achieved change from a step to the next to the command, over the steps whose command is
+    clearly non-zero and where the arm moved (not blocked by an object or the bin). The
+    controller is isotropic (one stiffness for all axes), so one gain for position and one for
+    rotation, pooled over the axes."""
     from robosuite.utils import transform_utils as T
 
-    xs = [[] for _ in range(6)]
-    ys = [[] for _ in range(6)]
+    position, rotation = [], []
     for stem in stems:
         with h5py.File(os.path.join(out_dir, stem + ".hdf5"), "r") as f:
             for name in f["data"]:
@@ -224,17 +226,13 @@ def controller_response(out_dir, stems):
                     d = pos[t + 1] - pos[t]
                     r = T.quat2axisangle(T.quat_multiply(quat[t + 1], T.quat_inverse(quat[t])))
                     for k in range(3):
-                        xs[k].append(act[t, k])
-                        ys[k].append(d[k])
-                        xs[3 + k].append(act[t, 3 + k])
-                        ys[3 + k].append(r[k])
-    response = []
-    for x, y in zip(xs, ys):
-        x, y = np.array(x), np.array(y)
-        denom = float(x @ x)
-        response.append(float(x @ y / denom) if denom > 1e-9 else 0.5)
-    # Rotation commands are rare in the demonstrations; a fit on too few is noise.
-    return [round(v, 6) if v > 1e-4 else 0.05 for v in response]
+                        if abs(act[t, k]) > 0.2 and d[k] / act[t, k] > 0.002:
+                            position.append(d[k] / act[t, k])
+                        if abs(act[t, 3 + k]) > 0.05 and r[k] / act[t, 3 + k] > 0.01:
+                            rotation.append(r[k] / act[t, 3 + k])
+    gain = float(np.median(position)) if position else 0.0125
+    turn = float(np.median(rotation)) if rotation else 0.1
+    return [round(gain, 6)] * 3 + [round(turn, 6)] * 3
 
 
 def main():

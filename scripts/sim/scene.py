@@ -113,6 +113,41 @@ def fast_rendering(env):
     env.sim.model.vis.quality.offsamples = 0
 
 
+# Closure change (0..1) a gripper command must ask for before the fingers move.
+GRIP_DEADBAND = 0.02
+
+
+def closure(env):
+    """The gripper closure as tracekit's state holds it: 1 - finger width / 0.08 m."""
+    q = np.array(env.sim.data.qpos[env.robots[0]._ref_gripper_joint_pos_indexes["right"]])
+    return float(np.clip(1.0 - (q[0] - q[1]) / 0.08, 0.0, 1.0))
+
+
+class ActionInterface:
+    """tracekit's action (delta pose to the next step in the world frame, rotation as a
+    rotation vector; the next step's gripper closure) as a command of robosuite's OSC_POSE
+    controller: the motion divided by the controller's response (sim.json `response`), and
+    the gripper closed when asked to close further than it is, opened when asked to open
+    further, else left as it was (fingers stop on a grasped object: a held can keeps the
+    closure at 0.375, so a fixed threshold would never say "open" in time)."""
+
+    def __init__(self, env, response):
+        self.env = env
+        self.response = np.asarray(response, dtype=np.float64)
+        self.grip = -1.0
+
+    def command(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (7,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"an action is 7 finite numbers, got {list(action)!r}")
+        now = closure(self.env)
+        if a[6] > now + GRIP_DEADBAND:
+            self.grip = 1.0
+        elif a[6] < now - GRIP_DEADBAND:
+            self.grip = -1.0
+        return np.concatenate([np.clip(a[:6] / self.response, -1.0, 1.0), [self.grip]])
+
+
 def render(env, camera, size):
     """One camera's RGB image as robosuite stores it in observations (OpenGL rows, upside
     down), uint8 (size, size, 3)."""

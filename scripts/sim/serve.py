@@ -22,9 +22,8 @@ ROLLOUT_SEED_BASE + N (disjoint from the seeds record.py draws demonstrations fr
 is tracekit's: end-effector position and xyzw quaternion (robot0_eef_pos, robot0_eef_quat) and
 the gripper closure 1 - finger width / 0.08 m. An action is tracekit's delta pose (the
 end-effector motion to the next step, in the world frame, rotation as a rotation vector) and
-gripper command (the closure of the next step, 0 open .. 1 closed); it is turned into a command of robosuite's OSC_POSE
-controller by the inverse of the controller's measured response (sim.json `response`: the
-motion one unit of command gives in one step, fitted on the recorded demonstrations). An
+gripper command (the closure of the next step, 0 open .. 1 closed); scene.ActionInterface
+turns it into a command of robosuite's OSC_POSE controller. An
 episode is done on robosuite's `_check_success` or after its budget of steps.
 """
 
@@ -49,8 +48,6 @@ import scene  # noqa: E402
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
 
 ROLLOUT_SEED_BASE = 1_000_000
-# Closure change (0..1) the gripper command must ask for before the fingers move.
-GRIP_DEADBAND = 0.02
 
 
 def reply(obj, payload=b""):
@@ -84,12 +81,9 @@ class Server:
         scene.reseed(env, ROLLOUT_SEED_BASE + int(scene_number))
         env.reset()
         scene.fast_rendering(env)
-        self.env, self.obj, self.steps, self.grip = env, obj, 0, -1.0
+        self.env, self.obj, self.steps = env, obj, 0
+        self.actions = scene.ActionInterface(env, self.response)
         return env
-
-    def closure(self):
-        q = np.array(self.env.sim.data.qpos[self.env.robots[0]._ref_gripper_joint_pos_indexes["right"]])
-        return float(np.clip(1.0 - (q[0] - q[1]) / 0.08, 0.0, 1.0))
 
     def observe(self):
         env = self.env
@@ -97,7 +91,7 @@ class Server:
         state = list(np.array(obs["robot0_eef_pos"], dtype=np.float64)) + list(
             np.array(obs["robot0_eef_quat"], dtype=np.float64)
         )
-        state.append(self.closure())
+        state.append(scene.closure(env))
         third = scene.render(env, scene.THIRD_VIEW, self.size)
         wrist = scene.render(env, scene.WRIST, self.size)
         reply(
@@ -106,19 +100,7 @@ class Server:
         )
 
     def step(self, action):
-        a = np.array(action, dtype=np.float64)
-        if a.shape != (7,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"an action is 7 finite numbers, got {action!r}")
-        command = np.clip(a[:6] / self.response, -1.0, 1.0)
-        # The gripper command of a step is the closure of the next one, and fingers stop on a
-        # grasped object (the can holds them at 0.375): close when asked to close further than
-        # now, open when asked to open, keep the last command otherwise.
-        closure = self.closure()
-        if a[6] > closure + GRIP_DEADBAND:
-            self.grip = 1.0
-        elif a[6] < closure - GRIP_DEADBAND:
-            self.grip = -1.0
-        self.env.step(np.concatenate([command, [self.grip]]))
+        self.env.step(self.actions.command(action))
         self.steps += 1
         success = bool(self.env._check_success())
         return {"ok": True, "done": success or self.steps >= self.budget, "success": success}
