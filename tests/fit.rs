@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use tracekit_schema::annotations::{AnnotationMeta, Annotations};
+use tracekit_schema::rng::Rng;
 use tracekit_schema::{DatasetMeta, DatasetReader, StepProjection};
 
 use crate::common;
@@ -160,37 +161,20 @@ fn copy_tree(from: &Path, to: &Path) {
     }
 }
 
-/// splitmix64 with a Gaussian.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
+/// Box-Muller on `1 - u` (never 0), the draw these fixtures were made with.
+fn gauss(rng: &mut Rng) -> f64 {
+    let u1 = 1.0 - rng.f64();
+    let u2 = rng.f64();
+    (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
 }
 
 /// A Molmo2 answer for a frame: the truth with noise, or (outliers) anywhere in the image.
 fn answer(rig: &Rig, truth: [f64; 2], noise: f64, outliers: f64, rng: &mut Rng) -> String {
     let (w, h) = (f64::from(rig.width), f64::from(rig.height));
-    let [x, y] = if rng.uniform() < outliers {
-        [rng.uniform() * w, rng.uniform() * h]
+    let [x, y] = if rng.f64() < outliers {
+        [rng.f64() * w, rng.f64() * h]
     } else {
-        [
-            truth[0] + noise * rng.gauss(),
-            truth[1] + noise * rng.gauss(),
-        ]
+        [truth[0] + noise * gauss(rng), truth[1] + noise * gauss(rng)]
     };
     let (x, y) = (
         (1000.0 * x / w).clamp(0.0, 1000.0),
@@ -207,12 +191,12 @@ pub(crate) fn random_answers(
     outliers: f64,
     seed: u64,
 ) -> String {
-    let mut rng = Rng(seed);
+    let mut rng = Rng::from_state(seed);
     let mut out = String::new();
     for (e, frames) in rig.truth.iter().enumerate() {
         for (f, t) in frames.iter().enumerate() {
             let Some(t) = t else { continue };
-            if rng.uniform() >= fraction {
+            if rng.f64() >= fraction {
                 continue;
             }
             let a = answer(rig, *t, noise, outliers, &mut rng);
@@ -418,7 +402,7 @@ fn a_camera_that_moved_between_days_gets_two_cameras() {
         "--per-episode",
         "4",
     ]);
-    let mut rng = Rng(21);
+    let mut rng = Rng::from_state(21);
     let mut answers = String::new();
     for row in frame_rows(&out) {
         let (e, f) = (

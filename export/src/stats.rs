@@ -2,7 +2,8 @@
 //! reservoir-sampled) quantiles, and the `stats.json` of a shard export.
 
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
-use tracekit_schema::shards::{FeatureStats, SplitRng, Stats};
+use tracekit_schema::rng::Rng;
+use tracekit_schema::shards::{FeatureStats, Stats};
 
 use crate::plan::EpisodeData;
 
@@ -17,7 +18,7 @@ pub struct StatsAccumulator {
     min: Vec<f64>,
     max: Vec<f64>,
     sample: Vec<Vec<f32>>,
-    rng: SplitRng,
+    rng: Rng,
 }
 
 impl StatsAccumulator {
@@ -30,7 +31,7 @@ impl StatsAccumulator {
             min: vec![f64::INFINITY; components],
             max: vec![f64::NEG_INFINITY; components],
             sample: vec![Vec::new(); components],
-            rng: SplitRng::new(0, components as u64),
+            rng: Rng::with_stream(0, components as u64),
         }
     }
 
@@ -67,7 +68,7 @@ impl StatsAccumulator {
         if sample.len() < QUANTILE_SAMPLE {
             sample.push(v);
         } else {
-            let j = ((u128::from(self.rng.next_u64()) * u128::from(self.count[c])) >> 64) as usize;
+            let j = self.rng.below(self.count[c] as usize);
             if j < QUANTILE_SAMPLE {
                 sample[j] = v;
             }

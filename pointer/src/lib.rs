@@ -14,7 +14,6 @@ pub mod data;
 pub mod error;
 pub mod net;
 pub mod onnx;
-pub mod rng;
 pub mod train;
 
 pub use data::{Labelled, Selection, load};

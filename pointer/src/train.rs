@@ -12,7 +12,7 @@ use crate::augment;
 use crate::data::Labelled;
 use crate::error::{Error, Result};
 use crate::net::{self, Net, STRIDE};
-use crate::rng::Rng;
+use tracekit_schema::rng::Rng;
 
 /// Settings of a training run.
 #[derive(Debug, Clone)]

@@ -11,6 +11,7 @@
 //! - [`shards`]: splits, training-shard manifests and statistics;
 //! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
 //!   a sharded convert's datasets into one, byte-identical to a one-process convert;
+//! - [`rng`]: the one seeded random number generator every crate draws from;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
 
 pub mod annotations;
@@ -22,6 +23,7 @@ pub mod geometry;
 pub mod merge;
 pub mod meta;
 pub mod read;
+pub mod rng;
 pub mod sharding;
 pub mod shards;
 pub mod validate;

@@ -41,8 +41,7 @@ pub use manifest::{
     shard_file, shard_schema,
 };
 pub use splits::{
-    ExcludedTask, SPLITS_FORMAT, SplitName, SplitOptions, SplitRng, SplitTask, Splits, UnseenRule,
-    ValRule,
+    ExcludedTask, SPLITS_FORMAT, SplitName, SplitOptions, SplitTask, Splits, UnseenRule, ValRule,
 };
 pub use stats::{FeatureStats, STATS_JSON, Stats};
 

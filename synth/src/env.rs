@@ -25,13 +25,13 @@
 use nalgebra::Vector3;
 use tracekit_schema::{Camera, Pose, PoseDelta};
 
+use crate::Rng;
 use crate::episode::{Episode, EpisodeSpec, receptacle_items};
 use crate::error::{Error, Result};
 use crate::generate::{ScenesFile, table_salt};
 use crate::motion::{Motion, gripper};
 use crate::render::{self, Canvas, GripperPose, Item, Light, Rays, TableTexture, View};
 use crate::rig::Rig;
-use crate::rng::Rng;
 use crate::scene::{Scene, Task};
 
 /// How far (horizontally and vertically) an object's centre may be from the middle of the
@@ -164,7 +164,7 @@ impl TabletopEnv {
             .collect();
         Ok(Self {
             wrist_rays: Rays::new(&rig.wrist),
-            noise: Rng::new(scenes.seed, scene).fork(7),
+            noise: Rng::pcg32(scenes.seed, scene).derive(7),
             noise_sigma: spec.noise_sigma,
             scene: episode.scene,
             light: episode.light,
@@ -447,7 +447,7 @@ mod tests {
     #[allow(clippy::print_stderr)]
     fn the_oracle_solves_every_task_family() {
         let scenes = scenes(3);
-        let tasks = choose_tasks(12, &mut Rng::new(8, 0));
+        let tasks = choose_tasks(12, &mut Rng::pcg32(8, 0));
         let mut successes = 0;
         let mut runs = 0;
         for (i, task) in tasks.iter().cycle().take(48).enumerate() {
@@ -522,7 +522,7 @@ mod tests {
     #[test]
     fn standing_still_fails_and_the_budget_ends_the_episode() {
         let scenes = scenes(4);
-        for task in choose_tasks(4, &mut Rng::new(2, 0)) {
+        for task in choose_tasks(4, &mut Rng::pcg32(2, 0)) {
             let mut env = TabletopEnv::reset(&scenes, &task, 7, 20).unwrap();
             let mut last = None;
             for _ in 0..20 {

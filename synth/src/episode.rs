@@ -5,11 +5,11 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tracekit_schema::{Camera, Pose};
 
+use crate::Rng;
 use crate::error::Result;
 use crate::motion::{HandState, Motion, Timeline};
 use crate::render::{self, Canvas, GripperPose, Item, Light, Rays, TableTexture, View};
 use crate::rig::Rig;
-use crate::rng::Rng;
 use crate::scene::{Scene, Shape, Task};
 
 /// End-effector pose rate of the recordings.
@@ -129,12 +129,12 @@ impl Episode {
     /// Plans the scene, the motion and the pauses; lengths fall within about 80 to 200 steps
     /// at 30 Hz.
     pub fn plan(spec: &EpisodeSpec) -> Result<Episode> {
-        let root = Rng::new(spec.seed, spec.index as u64);
-        let mut scene_rng = root.fork(1);
+        let root = Rng::pcg32(spec.seed, spec.index as u64);
+        let mut scene_rng = root.derive(1);
         let scene = Scene::random(&spec.task, &mut scene_rng)?;
-        let mut motion_rng = root.fork(2);
+        let mut motion_rng = root.derive(2);
         let mut motion = Motion::plan(&scene, spec.fail, &mut motion_rng);
-        let pause_rng = root.fork(3);
+        let pause_rng = root.derive(3);
         let plan_pauses = |m: &Motion| {
             Timeline::new(
                 m.duration(),
@@ -157,10 +157,10 @@ impl Episode {
             motion.scale_time(((target - pauses) / motion.duration()).max(0.2));
             timeline = plan_pauses(&motion);
         }
-        let light = Light::random(&mut root.fork(4));
+        let light = Light::random(&mut root.derive(4));
         let start_ns = CLOCK_ORIGIN_NS
             + spec.index as i64 * 120_000_000_000
-            + (root.fork(5).f64() * 1e9) as i64;
+            + (root.derive(5).f64() * 1e9) as i64;
         Ok(Episode {
             spec: spec.clone(),
             scene,
@@ -168,7 +168,7 @@ impl Episode {
             timeline,
             light,
             start_ns,
-            rng: root.fork(6),
+            rng: root.derive(6),
         })
     }
 
@@ -266,7 +266,7 @@ impl Episode {
         let end_ns = last_frame_ns + pose_period + 1;
         let mut truths = Vec::with_capacity(frames);
         let mut frame = 0usize;
-        let mut noise = self.rng.fork(7);
+        let mut noise = self.rng.derive(7);
         while frame < frames || next_pose <= end_ns || next_grip <= end_ns {
             let frame_ns = if frame < frames {
                 self.start_ns + self.timeline.frame_ns(frame)

@@ -7,12 +7,12 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use tracekit_schema::{Camera, ImageFlip, Pose};
 
+use crate::Rng;
 use crate::episode::{Episode, EpisodeRecord, EpisodeSpec, FrameTruth, Sink};
 use crate::error::{Error, Result};
 use crate::mcap_sink::McapSink;
 use crate::render::{GripperLook, Light, TableTexture};
 use crate::rig::Rig;
-use crate::rng::Rng;
 use crate::scene::{Task, choose_tasks, unseen_combinations};
 
 /// File formats of the recordings.
@@ -81,7 +81,7 @@ impl Look {
     pub fn light(&self, seed: u64, index: u64, planned: Light) -> Light {
         match self.lighting {
             Lighting::Standard => planned,
-            Lighting::Varied => Light::varied(&mut Rng::new(seed, index).fork(40)),
+            Lighting::Varied => Light::varied(&mut Rng::pcg32(seed, index).derive(40)),
         }
     }
 
@@ -97,7 +97,7 @@ impl Look {
         if j <= 0.0 {
             return None;
         }
-        let mut rng = Rng::new(seed, index).fork(41);
+        let mut rng = Rng::pcg32(seed, index).derive(41);
         let offset = [rng.range(-j, j), rng.range(-j, j), rng.range(-j, j)];
         Some(rig.with_third_view_moved(offset))
     }
@@ -298,7 +298,7 @@ impl SynthOptions {
     pub fn specs(&self) -> Result<Vec<EpisodeSpec>> {
         self.check()?;
         let tasks = self.task_list();
-        let mut rng = Rng::new(self.seed, u64::MAX);
+        let mut rng = Rng::pcg32(self.seed, u64::MAX);
         let mut order: Vec<usize> = (0..self.episodes).collect();
         rng.shuffle(&mut order);
         let n_fail = (self.fail_rate * self.episodes as f64).round() as usize;
@@ -329,7 +329,7 @@ impl SynthOptions {
 
     fn base_tasks(&self) -> Vec<Task> {
         if self.tasks.is_empty() {
-            choose_tasks(self.n_tasks, &mut Rng::new(self.seed, u64::MAX - 1))
+            choose_tasks(self.n_tasks, &mut Rng::pcg32(self.seed, u64::MAX - 1))
         } else {
             self.tasks.clone()
         }
@@ -343,7 +343,7 @@ impl SynthOptions {
         unseen_combinations(
             &self.base_tasks(),
             self.held_out_combinations,
-            &mut Rng::new(self.seed, u64::MAX - 2),
+            &mut Rng::pcg32(self.seed, u64::MAX - 2),
         )
     }
 

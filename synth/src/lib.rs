@@ -30,10 +30,13 @@ pub mod mcap_sink;
 pub mod motion;
 pub mod render;
 pub mod rig;
-pub mod rng;
 pub mod ros1;
 pub mod scene;
 pub mod truth;
+
+/// The generator of every synthetic draw: PCG32, seeded per set and episode and derived per
+/// purpose, so files are byte-identical per seed.
+pub type Rng = tracekit_schema::rng::Rng<tracekit_schema::rng::Pcg32>;
 
 pub use env::{StepOutcome, TabletopEnv};
 pub use error::{Error, Result};

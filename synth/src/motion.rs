@@ -10,7 +10,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use tracekit_schema::Pose;
 
-use crate::rng::Rng;
+use crate::Rng;
 use crate::scene::{Placed, Scene, Shape};
 
 /// Gripper geometry in the tool frame (z along the approach direction, x across the fingers).
@@ -622,7 +622,7 @@ mod tests {
 
     #[test]
     fn paused_frames_see_exactly_the_same_active_time() {
-        let mut rng = Rng::new(4, 0);
+        let mut rng = Rng::pcg32(4, 0);
         let t = Timeline::new(4.0, 30.0, &mut rng, 3);
         assert!(!t.pauses.is_empty());
         for &(a, n) in &t.pauses {
@@ -642,7 +642,7 @@ mod tests {
 
     #[test]
     fn every_unpaused_step_moves_and_grasps_hold_the_object() {
-        let mut rng = Rng::new(9, 1);
+        let mut rng = Rng::pcg32(9, 1);
         for task in choose_tasks(6, &mut rng) {
             let scene = Scene::random(&task, &mut rng).unwrap();
             let motion = Motion::plan(&scene, false, &mut rng);

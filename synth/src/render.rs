@@ -6,8 +6,8 @@
 use nalgebra::{Isometry3, Point2, Vector3};
 use tracekit_schema::{Camera, ImageFlip, Pose};
 
+use crate::Rng;
 use crate::motion::gripper;
-use crate::rng::Rng;
 use crate::scene::{Pattern, Placed, Shape};
 
 /// The gripper's colour (sRGB): a saturated magenta no other item has.
@@ -408,7 +408,7 @@ impl TableTexture {
     /// printed patterns in any colour, magenta and dark ones included), different per salt.
     pub fn cluttered(salt: u64) -> TableTexture {
         let mut t = TableTexture::new(salt);
-        let mut rng = Rng::new(salt, 0xC1_0773);
+        let mut rng = Rng::pcg32(salt, 0xC1_0773);
         let n = 40 + rng.below(30);
         for _ in 0..n {
             let colour = [

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::Rng;
 use crate::error::{Error, Result};
-use crate::rng::Rng;
 
 /// How an item is drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -465,7 +465,7 @@ mod tests {
 
     #[test]
     fn labels_parse_back() {
-        for t in choose_tasks(40, &mut Rng::new(3, 0)) {
+        for t in choose_tasks(40, &mut Rng::pcg32(3, 0)) {
             assert_eq!(Task::parse(&t.label()).unwrap(), t);
         }
         assert!(Task::parse("put the hippo in the fridge").is_err());
@@ -474,7 +474,7 @@ mod tests {
 
     #[test]
     fn scenes_hold_the_task_and_more_than_one_option() {
-        let mut rng = Rng::new(11, 0);
+        let mut rng = Rng::pcg32(11, 0);
         for t in choose_tasks(12, &mut rng) {
             let s = Scene::random(&t, &mut rng).unwrap();
             assert!(s.task_is_feasible());
@@ -496,8 +496,8 @@ mod tests {
 
     #[test]
     fn unseen_combinations_reuse_seen_parts_only() {
-        let tasks = choose_tasks(6, &mut Rng::new(22, 0));
-        let held = unseen_combinations(&tasks, 2, &mut Rng::new(1, 0));
+        let tasks = choose_tasks(6, &mut Rng::pcg32(22, 0));
+        let held = unseen_combinations(&tasks, 2, &mut Rng::pcg32(1, 0));
         assert_eq!(held.len(), 2);
         for t in &held {
             assert!(!tasks.contains(t), "{} is a training task", t.label());
@@ -509,12 +509,12 @@ mod tests {
         let pokes = vec![Task::Poke {
             object: "hippo".into(),
         }];
-        assert!(unseen_combinations(&pokes, 3, &mut Rng::new(1, 0)).is_empty());
+        assert!(unseen_combinations(&pokes, 3, &mut Rng::pcg32(1, 0)).is_empty());
     }
 
     #[test]
     fn chosen_tasks_are_distinct_and_mixed() {
-        let tasks = choose_tasks(9, &mut Rng::new(5, 0));
+        let tasks = choose_tasks(9, &mut Rng::pcg32(5, 0));
         let mut sorted = tasks.clone();
         sorted.sort();
         sorted.dedup();

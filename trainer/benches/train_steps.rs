@@ -7,10 +7,10 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+use tracekit_schema::rng::Rng;
 use tracekit_trainer::batch::SequencePlan;
 use tracekit_trainer::data::{EpisodeData, TrainingData};
 use tracekit_trainer::manifest::{Normaliser, Split};
-use tracekit_trainer::rng::Rng;
 use tracekit_trainer::{TrainOptions, Variant, eval, train};
 
 fn data(episodes: usize, len: usize, k: usize) -> TrainingData {

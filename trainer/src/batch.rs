@@ -7,7 +7,7 @@ use candle_core::{Device, Tensor};
 use crate::Result;
 use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
 use crate::model::{Inputs, Variant, reasoning_input};
-use crate::rng::Rng;
+use tracekit_schema::rng::Rng;
 
 /// Episodes of one training or evaluation sequence (indices into `TrainingData::episodes`).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -88,7 +88,7 @@ pub fn pick_frames(feature_frames: &[usize], count: usize, rng: Option<&mut Rng>
     (0..count)
         .map(|i| {
             let u = match rng.as_deref_mut() {
-                Some(r) => r.uniform(),
+                Some(r) => r.f64(),
                 None => 0.5,
             };
             let pos = (((i as f64 + u) * m as f64 / count as f64) as usize).min(m - 1);
@@ -159,7 +159,7 @@ pub fn build_batch(
             TargetTraceInput::GroundTruth => {}
             TargetTraceInput::Zero => keep_target.fill(false),
             TargetTraceInput::RandomMask => {
-                let ratio = rng.as_deref_mut().map_or(0.5, |r| r.uniform());
+                let ratio = rng.as_deref_mut().map_or(0.5, |r| r.f64());
                 let masked = (ratio * per_episode as f64).round() as usize;
                 mask_ratio[bi] = ratio;
                 let mut local = Rng::new(0);
@@ -196,7 +196,7 @@ pub fn build_batch(
                     && let Some(r) = rng.as_deref_mut()
                 {
                     for patch in features[start..].chunks_exact_mut(data.feature_dim) {
-                        if r.uniform() < patch_dropout {
+                        if r.f64() < patch_dropout {
                             patch.fill(0.0);
                         }
                     }

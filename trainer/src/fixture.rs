@@ -14,7 +14,7 @@ use tracekit_schema::annotations::EpisodeTraces;
 use tracekit_schema::shards::{ManifestTask, ShardCamera, SplitName};
 use tracekit_schema::write::image_array;
 
-use crate::rng::Rng;
+use tracekit_schema::rng::Rng;
 
 pub const K: usize = 5;
 pub const W: u32 = 64;
@@ -82,15 +82,15 @@ pub fn episodes(
             };
             let len = 40 + rng.below(20);
             let start = [
-                (rng.uniform() as f32 - 0.5) * 0.2,
-                (rng.uniform() as f32 - 0.5) * 0.2,
+                (rng.f64() as f32 - 0.5) * 0.2,
+                (rng.f64() as f32 - 0.5) * 0.2,
             ];
             let objects: Vec<([f32; 2], [u8; 3])> = (0..2)
                 .map(|i| {
                     (
                         px_of(
-                            (rng.uniform() as f32 - 0.5) * 0.8,
-                            (rng.uniform() as f32 - 0.5) * 0.8,
+                            (rng.f64() as f32 - 0.5) * 0.8,
+                            (rng.f64() as f32 - 0.5) * 0.8,
                         ),
                         colours[(t + i) % colours.len()],
                     )

@@ -25,7 +25,8 @@ pub(crate) mod fixture;
 pub mod manifest;
 pub mod model;
 pub mod nn;
-pub mod rng;
+// The path `crate::rng` that `closed_loop` uses: the generator is the schema crate's.
+use tracekit_schema::rng;
 pub mod run;
 pub mod train;
 

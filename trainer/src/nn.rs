@@ -5,7 +5,7 @@
 use candle_core::{D, DType, Device, Tensor, Var};
 
 use crate::Result;
-use crate::rng::Rng;
+use tracekit_schema::rng::Rng;
 
 /// The trainable parameters of a model, in creation order, with their checkpoint names.
 pub struct Params {
@@ -31,7 +31,7 @@ impl Params {
     pub fn uniform(&mut self, name: &str, shape: &[usize], bound: f64) -> Result<Tensor> {
         let n: usize = shape.iter().product();
         let values: Vec<f32> = (0..n)
-            .map(|_| ((self.rng.uniform() * 2.0 - 1.0) * bound) as f32)
+            .map(|_| ((self.rng.f64() * 2.0 - 1.0) * bound) as f32)
             .collect();
         self.add(name, Tensor::from_vec(values, shape, &self.device)?)
     }

@@ -17,9 +17,9 @@ use crate::data::{LoadOptions, TrainingData};
 use crate::eval::{Errors, evaluate};
 use crate::manifest::Split;
 use crate::model::Variant;
-use crate::rng::Rng;
 use crate::train::{StepMetrics, TrainOptions, Trained, train};
 use crate::{Error, Result};
+use tracekit_schema::rng::Rng;
 
 /// The training loss must end below this fraction of the mean predictor's.
 pub const TRAIN_LOSS_RATIO: f64 = 0.5;

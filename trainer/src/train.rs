@@ -13,8 +13,8 @@ use crate::batch::{Batch, SequencePlan, SequenceShape, TargetTraceInput, build_b
 use crate::data::TrainingData;
 use crate::model::{ModelConfig, Outputs, Policy, Variant};
 use crate::nn::masked_l1;
-use crate::rng::Rng;
 use crate::{Error, Result};
+use tracekit_schema::rng::Rng;
 
 /// Weight of the trace (reasoning) loss, as in the paper.
 pub const TRACE_LOSS_WEIGHT: f64 = 0.3;

@@ -1,5 +1,5 @@
 //! `splits.json`: which tasks are seen and unseen, which episodes train and validate, and the
-//! deterministic rules and generator that made the choice.
+//! deterministic rules that made the choice (drawn from [`crate::rng::Rng`]).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::{SHARDS_VERSION, check_format, load_json, save_json};
 use crate::data::{EpisodeRecord, TaskRecord};
 use crate::format;
+use crate::rng::Rng;
 use crate::{Error, Result};
 
 /// `splits.json`'s `format` value.
@@ -267,41 +268,6 @@ impl Splits {
     }
 }
 
-/// SplitMix64: a small deterministic generator, so a seed gives the same split on every
-/// platform and release (no dependency on an external RNG's stream stability).
-#[derive(Debug, Clone)]
-pub struct SplitRng(u64);
-
-impl SplitRng {
-    /// A stream for `seed`, separated by `stream` (so independent choices do not interfere).
-    pub fn new(seed: u64, stream: u64) -> Self {
-        let mut rng = SplitRng(seed ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
-        rng.next_u64();
-        rng
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `0..n` (`n > 0`).
-    pub fn below(&mut self, n: usize) -> usize {
-        ((u128::from(self.next_u64()) * n as u128) >> 64) as usize
-    }
-
-    /// Fisher-Yates shuffle.
-    pub fn shuffle<T>(&mut self, items: &mut [T]) {
-        for i in (1..items.len()).rev() {
-            let j = self.below(i + 1);
-            items.swap(i, j);
-        }
-    }
-}
-
 mod split {
     use super::*;
 
@@ -423,7 +389,7 @@ mod split {
                         eligible.len()
                     )));
                 }
-                let mut rng = SplitRng::new(options.seed, UNSEEN_STREAM);
+                let mut rng = Rng::with_stream(options.seed, UNSEEN_STREAM);
                 let mut chosen = BTreeSet::new();
                 if options.by_group {
                     let mut groups: BTreeMap<&str, Vec<i64>> = BTreeMap::new();
@@ -469,7 +435,7 @@ mod split {
                 };
                 let hold = want.min(spare);
                 if hold > 0 {
-                    let mut rng = SplitRng::new(options.seed ^ VAL_STREAM, t.task_index as u64);
+                    let mut rng = Rng::with_stream(options.seed ^ VAL_STREAM, t.task_index as u64);
                     let mut order = eps.clone();
                     rng.shuffle(&mut order);
                     val = order[..hold].to_vec();
