@@ -104,10 +104,22 @@ impl StatsAccumulator {
     }
 
     /// The `stats.json` entry: count, mean, std, min, max, q01, q99.
+    ///
+    /// A component without a single value (a trace point that is invalid in every training
+    /// episode) gets `count` 0, `mean` 0, `std` 1 and `min`, `max`, `q01`, `q99` 0: JSON has
+    /// no NaN (it would be written as `null`, which no reader takes for a number), and
+    /// normalising with mean 0 and std 1 leaves the component as it is.
     pub fn finish(self) -> FeatureStats {
         let mut m = self.moments(&[0.01, 0.99]);
-        let q99 = m.quantiles.pop().unwrap_or_default();
-        let q01 = m.quantiles.pop().unwrap_or_default();
+        let mut q99 = m.quantiles.pop().unwrap_or_default();
+        let mut q01 = m.quantiles.pop().unwrap_or_default();
+        for (i, _) in m.count.iter().enumerate().filter(|(_, n)| **n == 0) {
+            m.mean[i] = 0.0;
+            m.std[i] = 1.0;
+            for v in [&mut m.min, &mut m.max, &mut q01, &mut q99] {
+                v[i] = 0.0;
+            }
+        }
         FeatureStats {
             count: m.count,
             mean: m.mean,
@@ -211,5 +223,31 @@ mod tests {
         assert_eq!(quantile(&v, 1.0), 10.0);
         assert!((quantile(&v, 0.99) - 9.76).abs() < 1e-9);
         assert!(quantile(&[], 0.5).is_nan());
+    }
+
+    /// A trace point never valid in a training episode: before, its NaN moments became
+    /// `null` in stats.json and `Stats::load` refused the file.
+    #[test]
+    fn a_component_without_values_is_finite_and_round_trips() {
+        let mut acc = StatsAccumulator::new(2);
+        acc.push_rows(&[1.0, f32::NAN, 3.0, 7.0], |i| i % 2 == 0);
+        let f = acc.finish();
+        assert_eq!(f.count, [2, 0]);
+        assert_eq!(
+            (f.mean[0], f.std[0], f.min[0], f.max[0]),
+            (2.0, 1.0, 1.0, 3.0)
+        );
+        assert_eq!(
+            (f.mean[1], f.std[1], f.min[1], f.max[1]),
+            (0.0, 1.0, 0.0, 0.0)
+        );
+        assert_eq!((f.q01[1], f.q99[1]), (0.0, 0.0));
+        let mut stats = Stats::default();
+        stats.features.insert(format::TRACE_PX.to_string(), f);
+        let dir = tempfile::tempdir().unwrap();
+        stats.save(dir.path()).unwrap();
+        let text = std::fs::read_to_string(dir.path().join("stats.json")).unwrap();
+        assert!(!text.contains("null"), "{text}");
+        assert_eq!(Stats::load(dir.path()).unwrap(), stats);
     }
 }
