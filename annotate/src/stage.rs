@@ -489,20 +489,11 @@ pub(crate) fn select(reader: &DatasetReader, episodes: Option<&[i64]>) -> Result
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value).map_err(|e| Error::Mismatch {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    text.push('\n');
-    Ok(tracekit_schema::write::atomic_write(path, text.as_bytes())?)
+    Ok(tracekit_schema::fsio::save_json(path, value)?)
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text = io(path, std::fs::read_to_string(path))?;
-    serde_json::from_str(&text).map_err(|e| Error::Mismatch {
-        path: path.to_path_buf(),
-        message: format!("unreadable: {e}"),
-    })
+    Ok(tracekit_schema::fsio::load_json(path)?)
 }
 
 /// Opens the work folder for `settings`, clearing it when it holds another run's work.

@@ -1255,12 +1255,7 @@ fn nested_list(rows: &[Vec<f64>], depth: usize, int_valued: bool, kind: Kind) ->
 }
 
 fn write_json(path: &Path, value: &Value) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value).map_err(|source| Error::Json {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    text.push('\n');
-    Ok(tracekit_schema::write::atomic_write(path, text.as_bytes())?)
+    Ok(tracekit_schema::fsio::save_json(path, value)?)
 }
 
 #[cfg(test)]

@@ -63,7 +63,7 @@ impl StagedParquet {
         props: WriterProperties,
     ) -> Result<Self> {
         create_parent(&path)?;
-        let tmp = tracekit_schema::write::tmp_path(&path);
+        let tmp = tracekit_schema::fsio::temp_path(&path);
         let f = File::create(&tmp).map_err(|source| Error::Io {
             path: tmp.clone(),
             action: "creating",
@@ -110,11 +110,7 @@ impl StagedParquet {
             action: "writing",
             source,
         })?;
-        std::fs::rename(&tmp, &path).map_err(|source| Error::Io {
-            path: path.clone(),
-            action: "renaming into place",
-            source,
-        })?;
+        tracekit_schema::fsio::commit(&tmp, &path)?;
         Ok(path)
     }
 }

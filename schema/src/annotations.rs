@@ -49,8 +49,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::format::{self, ANNOTATIONS_DIR};
+use crate::fsio::{commit, save_json, temp_path};
 use crate::read::DatasetReader;
-use crate::write::{atomic_write, tmp_path};
 use crate::{Error, Result};
 
 /// `annotation.json`'s `format` value.
@@ -224,13 +224,7 @@ impl AnnotationMeta {
 
     /// Saves `annotation.json` into an annotations folder, atomically.
     pub fn save(&self, annotations_dir: &Path) -> Result<()> {
-        let path = annotations_dir.join(META_NAME);
-        let mut text = serde_json::to_string_pretty(self).map_err(|e| Error::Json {
-            path: path.clone(),
-            source: e,
-        })?;
-        text.push('\n');
-        atomic_write(&path, text.as_bytes())
+        save_json(&annotations_dir.join(META_NAME), self)
     }
 }
 
@@ -410,7 +404,7 @@ struct PendingFile {
 
 impl PendingFile {
     fn create(path: PathBuf, schema: SchemaRef, kv: Vec<KeyValue>) -> Result<Self> {
-        let tmp = tmp_path(&path);
+        let tmp = temp_path(&path);
         let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
         let writer = ArrowWriter::try_new(file, schema, Some(writer_properties(kv)))
             .map_err(|e| Error::parquet(&tmp, e))?;
@@ -534,7 +528,7 @@ impl AnnotationsWriter {
             let bytes = std::fs::metadata(&tmp)
                 .map_err(|e| Error::io(&tmp, e))?
                 .len();
-            std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))?;
+            commit(&tmp, &path)?;
             self.meta.files.push(FileRecord {
                 name: path
                     .file_name()
@@ -581,9 +575,9 @@ pub fn write_episode_points(
         .write(&points_batch(camera, method, points)?)
         .and_then(|()| file.close());
     match result {
-        Ok((path, tmp, _)) => std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e)),
+        Ok((path, tmp, _)) => commit(&tmp, &path),
         Err(e) => {
-            let _ = std::fs::remove_file(tmp_path(path));
+            let _ = std::fs::remove_file(temp_path(path));
             Err(e)
         }
     }

@@ -11,6 +11,7 @@
 //! - [`shards`]: splits, training-shard manifests and statistics;
 //! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
 //!   a sharded convert's datasets into one, byte-identical to a one-process convert;
+//! - [`fsio`]: atomic files and JSON load/save, the one way every crate writes a file;
 //! - [`rng`]: the one seeded random number generator every crate draws from;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
 
@@ -19,6 +20,7 @@ pub mod camera;
 pub mod data;
 pub mod error;
 pub mod format;
+pub mod fsio;
 pub mod geometry;
 pub mod merge;
 pub mod meta;

@@ -294,7 +294,7 @@ impl Merge {
                 return Err(e);
             }
         };
-        crate::write::atomic_write(&staging.join(COMMITTING), b"")?;
+        crate::fsio::write_bytes_atomic(&staging.join(COMMITTING), b"")?;
         commit(&self.dataset, &staging)?;
         let failures = self
             .shards
@@ -951,7 +951,7 @@ mod tests {
         )
         .unwrap();
         writer.finish().unwrap();
-        crate::write::atomic_write(&staging.join(COMMITTING), b"").unwrap();
+        crate::fsio::write_bytes_atomic(&staging.join(COMMITTING), b"").unwrap();
         // Stopped after the tables moved, before dataset.json did.
         for name in [TASKS_FILE, EPISODES_FILE] {
             std::fs::rename(staging.join(name), dataset.join(name)).unwrap();

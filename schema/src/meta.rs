@@ -7,7 +7,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
 use crate::format::{DATASET_JSON, FORMAT_NAME, FORMAT_VERSION};
-use crate::write::atomic_write;
 use crate::{Error, Result};
 
 /// The names of `observation.state`'s components.
@@ -192,12 +191,7 @@ impl DatasetMeta {
 
     /// Writes `DIR/dataset.json` atomically.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        let path = dir.join(DATASET_JSON);
-        let text = serde_json::to_string_pretty(self).map_err(|source| Error::Json {
-            path: path.clone(),
-            source,
-        })?;
-        atomic_write(&path, text.as_bytes())
+        crate::fsio::save_json_without_newline(&dir.join(DATASET_JSON), self)
     }
 
     fn check(&self, path: &Path) -> Result<()> {

@@ -16,7 +16,6 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::write::atomic_write;
 use crate::{Error, Result};
 
 /// One of N parts of a run (0-based).
@@ -176,12 +175,7 @@ impl ShardPlan {
 
     /// Writes `DIR/shard.json` atomically.
     pub fn save(&self, dir: &Path) -> Result<()> {
-        let path = dir.join(SHARD_JSON);
-        let text = serde_json::to_string_pretty(self).map_err(|source| Error::Json {
-            path: path.clone(),
-            source,
-        })?;
-        atomic_write(&path, text.as_bytes())
+        crate::fsio::save_json_without_newline(&dir.join(SHARD_JSON), self)
     }
 
     /// `None` when `other` is a shard of the same run (same shard count, inputs, settings

@@ -27,9 +27,6 @@
 
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
-
-use crate::write::atomic_write;
 use crate::{Error, Result};
 
 mod manifest;
@@ -47,23 +44,6 @@ pub use stats::{FeatureStats, STATS_JSON, Stats};
 
 /// The version of `splits.json`, `manifest.json` and `stats.json` this crate reads and writes.
 pub const SHARDS_VERSION: u32 = 1;
-
-fn load_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| Error::Json {
-        path: path.to_path_buf(),
-        source: e,
-    })
-}
-
-fn save_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value).map_err(|e| Error::Json {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
-    text.push('\n');
-    atomic_write(path, text.as_bytes())
-}
 
 fn check_format(path: &Path, found: &str, version: u32, expected: &'static str) -> Result<()> {
     if found != expected || version != SHARDS_VERSION {

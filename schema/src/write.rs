@@ -26,7 +26,7 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -545,9 +545,9 @@ impl DatasetWriter {
         let rel = format::part_file(number);
         let target = self.dir.join(&rel);
         if std::fs::hard_link(file, &target).is_err() {
-            let tmp = tmp_path(&target);
+            let tmp = crate::fsio::temp_path(&target);
             std::fs::copy(file, &tmp).map_err(|e| Error::io(file, e))?;
-            std::fs::rename(&tmp, &target).map_err(|e| Error::io(&target, e))?;
+            crate::fsio::commit(&tmp, &target)?;
         }
         for (info, length) in episodes {
             let task_index = self.task_index(&info.task, &info.group);
@@ -612,10 +612,7 @@ impl DatasetWriter {
         let number = self.next_part;
         self.next_part += 1;
         let final_rel = format::part_file(number);
-        let tmp_path = self
-            .dir
-            .join(format::STEPS_DIR)
-            .join(format!(".part-{number:05}.parquet.tmp"));
+        let tmp_path = crate::fsio::temp_path(&self.dir.join(&final_rel));
         // Image row groups are megabytes: hand them to the kernel in large pieces, not in the
         // Parquet writer's own 8 KiB (tens of thousands of system calls per part).
         let file = BufWriter::with_capacity(
@@ -665,7 +662,7 @@ impl DatasetWriter {
             .map_err(|e| Error::io(&part.tmp_path, e.into_error()))?;
         file.sync_all().map_err(|e| Error::io(&part.tmp_path, e))?;
         drop(file);
-        std::fs::rename(&part.tmp_path, &final_path).map_err(|e| Error::io(&final_path, e))?;
+        crate::fsio::commit(&part.tmp_path, &final_path)?;
         for e in &part.episodes {
             self.sources.insert(e.source.clone());
         }
@@ -856,51 +853,20 @@ pub fn write_batch(path: &Path, batch: &RecordBatch) -> Result<()> {
     write_batches(path, batch.schema(), std::slice::from_ref(batch))
 }
 
-/// Writes record batches as one Parquet file (zstd), atomically: a temporary name beside the
-/// target, then a rename.
+/// Writes `batches` to the Parquet file `path` (zstd) atomically: a temporary name beside the
+/// target, then a rename ([`crate::fsio::write_atomic`]).
 pub fn write_batches(path: &Path, schema: SchemaRef, batches: &[RecordBatch]) -> Result<()> {
-    let tmp = tmp_path(path);
-    let result = (|| {
-        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    crate::fsio::write_atomic(path, |file, tmp| {
         let props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
             .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")))
             .build();
         let mut writer =
-            ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| Error::parquet(&tmp, e))?;
+            ArrowWriter::try_new(file, schema, Some(props)).map_err(|e| Error::parquet(tmp, e))?;
         for b in batches {
-            writer.write(b).map_err(|e| Error::parquet(&tmp, e))?;
+            writer.write(b).map_err(|e| Error::parquet(tmp, e))?;
         }
-        let file = writer.into_inner().map_err(|e| Error::parquet(&tmp, e))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}
-
-/// Writes bytes to `path` atomically (a temporary name beside it, then a rename).
-pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = tmp_path(path);
-    let result = (|| {
-        let mut file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        file.write_all(bytes).map_err(|e| Error::io(&tmp, e))?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
-    })();
-    if result.is_err() {
-        let _ = std::fs::remove_file(&tmp);
-    }
-    result
-}
-
-/// `dir/.name.tmp`: hidden, so readers that list a folder skip it.
-pub fn tmp_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+        writer.close().map_err(|e| Error::parquet(tmp, e))?;
+        Ok(())
+    })
 }

@@ -98,15 +98,9 @@ fn episodes(list: &Option<String>) -> anyhow::Result<Vec<i64>> {
     })
 }
 
-/// Writes `bytes` to `path` through a hidden temporary file in the same folder.
+/// Writes `bytes` to `path` atomically (`tracekit_schema::fsio`).
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?;
-    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    Ok(tracekit_schema::fsio::write_bytes_atomic(path, bytes)?)
 }
 
 fn line(what: &str, e: &ErrorStats) -> String {

@@ -31,6 +31,8 @@ pub enum Error {
     },
     #[error("building the ground-truth table: {0}")]
     Arrow(#[from] arrow::error::ArrowError),
+    #[error(transparent)]
+    File(#[from] tracekit_schema::Error),
     #[error("encoding a frame: {0}")]
     Image(#[from] image::ImageError),
     #[error("{path}: {source}")]

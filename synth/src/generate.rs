@@ -580,13 +580,7 @@ pub fn generate(
     });
     scenes.cameras.jittered_third_view = jittered_third_view;
     let tasks = scenes.tasks.clone();
-    let json = serde_json::to_string_pretty(&scenes).map_err(|source| Error::Json {
-        path: scenes_path.clone(),
-        source,
-    })?;
-    let tmp = scenes_path.with_extension("json.partial");
-    std::fs::write(&tmp, json).map_err(Error::io(&tmp))?;
-    std::fs::rename(&tmp, &scenes_path).map_err(Error::io(&scenes_path))?;
+    tracekit_schema::fsio::save_json_without_newline(&scenes_path, &scenes)?;
     if options.format == Format::Libero {
         files.sort();
         files.dedup();

@@ -189,7 +189,7 @@ pub type McapSink = RosSink<McapOut>;
 
 impl McapSink {
     pub fn create(path: &Path) -> Result<McapSink> {
-        let tmp = path.with_extension("mcap.partial");
+        let tmp = tracekit_schema::fsio::temp_path(path);
         let file = File::create(&tmp).map_err(Error::io(&tmp))?;
         let rec =
             McapRecorder::new(BufWriter::new(file), &RecorderOptions::new()).map_err(|source| {
@@ -242,7 +242,7 @@ impl MessageOut for McapOut {
         })?;
         file.sync_all().map_err(Error::io(&tmp))?;
         drop(file);
-        std::fs::rename(&tmp, &self.path).map_err(Error::io(&self.path))
+        Ok(tracekit_schema::fsio::commit(&tmp, &self.path)?)
     }
 }
 

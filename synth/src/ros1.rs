@@ -38,7 +38,7 @@ impl MessageOut for BagOut {
     }
 
     fn close(&mut self) -> Result<()> {
-        let tmp = self.path.with_extension("bag.partial");
+        let tmp = tracekit_schema::fsio::temp_path(&self.path);
         let _ = std::fs::remove_file(&tmp);
         let result = tracekit_convert::rosbag::write_ros1_bag(&tmp, &self.messages);
         if let Err(source) = result {
@@ -49,6 +49,6 @@ impl MessageOut for BagOut {
             });
         }
         self.messages.clear();
-        std::fs::rename(&tmp, &self.path).map_err(Error::io(&self.path))
+        Ok(tracekit_schema::fsio::commit(&tmp, &self.path)?)
     }
 }

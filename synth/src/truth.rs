@@ -100,7 +100,7 @@ pub fn batch(episode: &str, frames: &[FrameTruth]) -> Result<RecordBatch> {
 
 /// Writes `ground_truth.parquet` atomically: one row group per episode.
 pub fn write(path: &Path, episodes: &[(String, Vec<FrameTruth>)]) -> Result<()> {
-    let tmp = path.with_extension("parquet.partial");
+    let tmp = tracekit_schema::fsio::temp_path(path);
     let parquet_err = |source| Error::Parquet {
         path: tmp.clone(),
         source,
@@ -117,5 +117,5 @@ pub fn write(path: &Path, episodes: &[(String, Vec<FrameTruth>)]) -> Result<()> 
     let file = writer.into_inner().map_err(parquet_err)?;
     file.sync_all().map_err(Error::io(&tmp))?;
     drop(file);
-    std::fs::rename(&tmp, path).map_err(Error::io(path))
+    Ok(tracekit_schema::fsio::commit(&tmp, path)?)
 }

@@ -30,18 +30,9 @@ impl View for F32View {
     }
 }
 
-/// Write `bytes` to `path` through a temporary file in the same directory.
+/// Writes `bytes` to `path` atomically (`tracekit_schema::fsio`).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    std::fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
+    Ok(tracekit_schema::fsio::write_bytes_atomic(path, bytes)?)
 }
 
 /// Save the policy's parameters.

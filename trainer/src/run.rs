@@ -408,12 +408,11 @@ fn write_metrics(path: &Path, metrics: &[StepMetrics]) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
+/// The trainer's JSON files have no trailing newline (as they always had).
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| Error::Checkpoint {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    write_atomic(path, text.as_bytes())
+    Ok(tracekit_schema::fsio::save_json_without_newline(
+        path, value,
+    )?)
 }
 
 /// Which models to train for the requested variants.

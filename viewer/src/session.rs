@@ -252,7 +252,7 @@ impl Sink {
                         ),
                     ));
                 }
-                let tmp = tracekit_schema::write::tmp_path(path);
+                let tmp = tracekit_schema::fsio::temp_path(path);
                 let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
                 let encoder = Encoder::new_eager(
                     CrateVersion::LOCAL,
@@ -361,8 +361,7 @@ impl Sink {
                     let _ = std::fs::remove_file(tmp.as_path());
                     return Err(err);
                 }
-                std::fs::rename(tmp.as_path(), path.as_path())
-                    .map_err(|e| Error::io(path.as_path(), e))?;
+                tracekit_schema::fsio::commit(tmp.as_path(), path.as_path())?;
                 let size = std::fs::metadata(path.as_path())
                     .map_err(|e| Error::io(path.as_path(), e))?
                     .len();

@@ -8,8 +8,9 @@ use std::sync::Arc;
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use serde::{Deserialize, Serialize};
 
-use super::{SplitName, check_format, load_json, save_json};
+use super::{SplitName, check_format};
 use crate::format::{self, ACTION_DIM, STATE_DIM};
+use crate::fsio::{load_json, save_json};
 use crate::{Error, Result};
 
 /// `manifest.json`'s `format` value.

@@ -6,9 +6,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{SHARDS_VERSION, check_format, load_json, save_json};
+use super::{SHARDS_VERSION, check_format};
 use crate::data::{EpisodeRecord, TaskRecord};
 use crate::format;
+use crate::fsio::{load_json, save_json};
 use crate::rng::Rng;
 use crate::{Error, Result};
 

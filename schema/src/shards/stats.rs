@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{load_json, save_json};
+use crate::fsio::{load_json, save_json};
 use crate::{Error, Result};
 
 /// The statistics' file name inside a shards folder.
