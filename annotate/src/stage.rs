@@ -56,33 +56,6 @@ const QUALITY_KEY: &str = "tracekit.quality";
 pub use tracekit_schema::sharding::Shard;
 const SHARD_PREFIX: &str = "shard";
 
-/// Parses an episode list: comma-separated `N`, `A..B` (B excluded) and `A..=B`.
-pub fn parse_episodes(text: &str) -> Result<Vec<i64>> {
-    let bad = |message: String| Error::Option {
-        option: "--episodes",
-        message,
-    };
-    let number = |s: &str| {
-        s.trim()
-            .parse::<i64>()
-            .map_err(|_| bad(format!("`{text}`: `{s}` is not an episode index")))
-    };
-    let mut out = BTreeSet::new();
-    for part in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
-        if let Some((a, b)) = part.split_once("..=") {
-            out.extend(number(a)?..=number(b)?);
-        } else if let Some((a, b)) = part.split_once("..") {
-            out.extend(number(a)?..number(b)?);
-        } else {
-            out.insert(number(part)?);
-        }
-    }
-    if out.is_empty() {
-        return Err(bad(format!("`{text}` selects no episode")));
-    }
-    Ok(out.into_iter().collect())
-}
-
 /// Settings of a run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageOptions {
@@ -922,13 +895,5 @@ mod tests {
             summary.valid_frames, 60,
             "every frame got its third-view image"
         );
-    }
-
-    #[test]
-    fn episode_lists() {
-        assert_eq!(parse_episodes("0..3").unwrap(), [0, 1, 2]);
-        assert_eq!(parse_episodes("5, 0..=2,1").unwrap(), [0, 1, 2, 5]);
-        assert!(parse_episodes("x").is_err());
-        assert!(parse_episodes("3..3").is_err());
     }
 }

@@ -61,6 +61,10 @@ pub enum Error {
     InvalidPose(String),
     #[error("invalid camera: {0}")]
     InvalidCamera(String),
+    #[error("episode selection `{spec}`: {message}")]
+    EpisodeSpec { spec: String, message: String },
+    #[error("no episode {episode} (the dataset has {count} episodes: 0..{count})")]
+    EpisodeOutOfRange { episode: i64, count: u64 },
     #[error("shard `{spec}`: {message}")]
     ShardSpec { spec: String, message: String },
     #[error("{}: cannot merge the shards: {message}", dir.display())]

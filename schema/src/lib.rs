@@ -7,6 +7,7 @@
 //!   plumb-bob distortion and projection (nalgebra);
 //! - [`write`] and [`read`]: a streaming, atomic [`DatasetWriter`] and a projecting
 //!   [`DatasetReader`] that never loads a whole dataset;
+//! - [`episodes`]: the episode selections of every `--episodes` (`3`, `0..4`, `0..=3`, `5..`);
 //! - [`annotations`]: the `annotations/` sidecar (gripper points and traces);
 //! - [`shards`]: splits, training-shard manifests and statistics;
 //! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
@@ -18,6 +19,7 @@
 pub mod annotations;
 pub mod camera;
 pub mod data;
+pub mod episodes;
 pub mod error;
 pub mod format;
 pub mod fsio;

@@ -134,7 +134,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         options = options.camera(camera.clone());
     }
     if let Some(list) = &args.episodes {
-        options = options.episodes(stage::parse_episodes(list)?);
+        options = options.episodes(super::episode_list(&args.dataset, list)?);
     }
     if let Some(shard) = &args.shard {
         options = options.shard(Shard::parse(shard)?);

@@ -7,7 +7,6 @@ use std::time::Instant;
 
 use anyhow::Context;
 use tracekit_annotate::frames::{FrameChoice, FramesOptions, write_frames};
-use tracekit_annotate::stage;
 use tracekit_schema::DatasetReader;
 
 /// Arguments of `tracekit frames`.
@@ -47,7 +46,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let episodes = args
         .episodes
         .as_deref()
-        .map(stage::parse_episodes)
+        .map(|spec| super::episode_list(&args.dataset, spec))
         .transpose()?;
     let total = episodes
         .as_ref()

@@ -13,7 +13,11 @@ pub mod train;
 pub mod validate;
 pub mod view;
 
+use std::path::Path;
+
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
+use tracekit_schema::episodes::EpisodeRanges;
 
 /// Log to stderr; `-v` raises the level, `RUST_LOG` overrides it.
 pub fn init_logging(verbose: u8) {
@@ -65,4 +69,14 @@ pub fn say(line: impl std::fmt::Display) {
         }
         std::process::exit(1);
     }
+}
+
+/// The episodes `--episodes SPEC` selects in `dataset` (README: "Choosing episodes").
+pub fn episode_list(dataset: &Path, spec: &str) -> anyhow::Result<Vec<i64>> {
+    let ranges: EpisodeRanges = spec.parse().context("--episodes")?;
+    let reader = tracekit_schema::DatasetReader::open(dataset)
+        .with_context(|| format!("opening dataset {}", dataset.display()))?;
+    ranges
+        .resolve(reader.episodes().len())
+        .with_context(|| format!("--episodes {spec} in {}", dataset.display()))
 }

@@ -91,9 +91,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn episodes(list: &Option<String>) -> anyhow::Result<Vec<i64>> {
+fn episodes(dataset: &Path, list: &Option<String>) -> anyhow::Result<Vec<i64>> {
     Ok(match list {
-        Some(l) => tracekit_annotate::stage::parse_episodes(l)?,
+        Some(l) => super::episode_list(dataset, l)?,
         None => Vec::new(),
     })
 }
@@ -122,7 +122,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         args.size
     );
     let sel = Selection {
-        episodes: episodes(&args.episodes)?,
+        episodes: episodes(&args.dataset, &args.episodes)?,
         camera: args.camera.clone(),
     };
     // Every check on the dataset (annotations, camera, episodes, enough frames) runs here,
@@ -195,7 +195,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
 
 fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let sel = Selection {
-        episodes: episodes(&args.episodes)?,
+        episodes: episodes(&args.dataset, &args.episodes)?,
         camera: None,
     };
     let (reader, ann, camera) = tracekit_pointer::data::check_camera(&args.dataset, &sel)?;

@@ -52,7 +52,7 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let mut selection = Selection::new().flagged(args.flagged);
     if let Some(spec) = &args.episodes {
-        let ranges: EpisodeRanges = spec.parse()?;
+        let ranges: EpisodeRanges = spec.parse().context("--episodes")?;
         selection = selection.episodes(ranges);
     }
     if let Some(task) = &args.task {

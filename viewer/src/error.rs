@@ -24,11 +24,6 @@ pub enum Error {
         column: String,
         message: String,
     },
-    /// `--episodes` could not be parsed.
-    #[error(
-        "invalid episode selection {spec:?}: {message} (expected e.g. `0..20`, `3`, `1,4,9..12`)"
-    )]
-    EpisodeSpec { spec: String, message: String },
     /// The selection names an episode the dataset does not have.
     #[error("{path}: no episode {episode} (the dataset has {count} episodes)")]
     NoSuchEpisode {

@@ -5,90 +5,11 @@
 
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::str::FromStr;
 
+pub use tracekit_schema::episodes::EpisodeRanges;
 use tracekit_schema::{EpisodeRecord, TaskRecord};
 
 use crate::error::{Error, Result};
-
-/// A set of episode indices written as ranges: `3`, `0..20` (end excluded), `5..=7`, `40..`
-/// (to the last episode), or several of these separated by commas.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct EpisodeRanges {
-    /// `[start, end)`; `end` `None` means open to the last episode.
-    ranges: Vec<(i64, Option<i64>)>,
-    /// Indices given one by one: these must exist.
-    singles: Vec<i64>,
-}
-
-impl EpisodeRanges {
-    /// Whether `episode` lies in one of the ranges.
-    pub fn contains(&self, episode: i64) -> bool {
-        self.singles.contains(&episode)
-            || self
-                .ranges
-                .iter()
-                .any(|&(start, end)| episode >= start && end.is_none_or(|end| episode < end))
-    }
-
-    /// The indices named one by one (`3` in `3,10..12`), which must exist in the dataset.
-    pub fn singles(&self) -> &[i64] {
-        &self.singles
-    }
-}
-
-impl FromStr for EpisodeRanges {
-    type Err = Error;
-
-    fn from_str(spec: &str) -> Result<Self> {
-        let bad = |message: &str| Error::EpisodeSpec {
-            spec: spec.to_string(),
-            message: message.to_string(),
-        };
-        let number = |text: &str| -> Result<i64> {
-            let text = text.trim();
-            let n: i64 = text
-                .parse()
-                .map_err(|_| bad(&format!("{text:?} is not an episode index")))?;
-            if n < 0 {
-                return Err(bad("episode indices start at 0"));
-            }
-            Ok(n)
-        };
-        let mut ranges = Vec::new();
-        let mut singles = Vec::new();
-        for part in spec.split(',') {
-            let part = part.trim();
-            if part.is_empty() {
-                return Err(bad("empty item"));
-            }
-            if let Some((start, end)) = part.split_once("..") {
-                let start = if start.trim().is_empty() {
-                    0
-                } else {
-                    number(start)?
-                };
-                let end = end.trim();
-                let end = if let Some(inclusive) = end.strip_prefix('=') {
-                    Some(number(inclusive)? + 1)
-                } else if end.is_empty() {
-                    None
-                } else {
-                    Some(number(end)?)
-                };
-                if let Some(end) = end
-                    && end <= start
-                {
-                    return Err(bad(&format!("range {part:?} is empty")));
-                }
-                ranges.push((start, end));
-            } else {
-                singles.push(number(part)?);
-            }
-        }
-        Ok(EpisodeRanges { ranges, singles })
-    }
-}
 
 /// What `tracekit view` shows: every filter given must hold; `limit` caps how many of the
 /// matching episodes are logged (in index order).
@@ -136,15 +57,15 @@ impl Selection {
         flagged_episodes: Option<&BTreeSet<i64>>,
     ) -> Result<Vec<i64>> {
         if let Some(ranges) = &self.episodes {
-            for &single in ranges.singles() {
-                if !episodes.iter().any(|e| e.episode_index == single) {
-                    return Err(Error::NoSuchEpisode {
-                        path: dataset.to_path_buf(),
-                        episode: single,
-                        count: episodes.len(),
-                    });
-                }
-            }
+            // Indices are 0..count without gaps (format v1), so the count decides.
+            ranges.resolve(episodes.len()).map_err(|e| match e {
+                tracekit_schema::Error::EpisodeOutOfRange { episode, .. } => Error::NoSuchEpisode {
+                    path: dataset.to_path_buf(),
+                    episode,
+                    count: episodes.len(),
+                },
+                other => Error::Dataset(other),
+            })?;
         }
         let task_index = match &self.task {
             None => None,
@@ -212,7 +133,7 @@ impl Selection {
     pub fn describe(&self) -> String {
         let mut parts = Vec::new();
         if let Some(r) = &self.episodes {
-            parts.push(format!("episodes {}", r.describe()));
+            parts.push(format!("episodes {}", r));
         }
         if let Some(t) = &self.task {
             parts.push(format!("task {t:?}"));
@@ -225,17 +146,6 @@ impl Selection {
         } else {
             parts.join(", ")
         }
-    }
-}
-
-impl EpisodeRanges {
-    fn describe(&self) -> String {
-        let mut items: Vec<String> = self.singles.iter().map(|s| s.to_string()).collect();
-        items.extend(self.ranges.iter().map(|&(start, end)| match end {
-            Some(end) => format!("{start}..{end}"),
-            None => format!("{start}.."),
-        }));
-        items.join(",")
     }
 }
 
@@ -268,7 +178,6 @@ mod tests {
         let r: EpisodeRanges = "0..3, 7, 10..=11, 20..".parse().unwrap();
         let picked: Vec<i64> = (0..25).filter(|&i| r.contains(i)).collect();
         assert_eq!(picked, [0, 1, 2, 7, 10, 11, 20, 21, 22, 23, 24]);
-        assert_eq!(r.singles(), [7]);
         let open: EpisodeRanges = "..2".parse().unwrap();
         assert!(open.contains(1) && !open.contains(2));
     }
