@@ -91,22 +91,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn episodes(list: &Option<String>) -> anyhow::Result<Vec<i64>> {
+fn episodes(dataset: &Path, list: &Option<String>) -> anyhow::Result<Vec<i64>> {
     Ok(match list {
-        Some(l) => tracekit_annotate::stage::parse_episodes(l)?,
+        Some(l) => super::episode_list(dataset, l)?,
         None => Vec::new(),
     })
 }
 
-/// Writes `bytes` to `path` through a hidden temporary file in the same folder.
+/// Writes `bytes` to `path` atomically (`tracekit_schema::fsio`).
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let name = path
-        .file_name()
-        .with_context(|| format!("{} is not a file path", path.display()))?;
-    let tmp = path.with_file_name(format!(".{}.tmp", name.to_string_lossy()));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+    Ok(tracekit_schema::fsio::write_bytes_atomic(path, bytes)?)
 }
 
 fn line(what: &str, e: &ErrorStats) -> String {
@@ -128,7 +122,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         args.size
     );
     let sel = Selection {
-        episodes: episodes(&args.episodes)?,
+        episodes: episodes(&args.dataset, &args.episodes)?,
         camera: args.camera.clone(),
     };
     // Every check on the dataset (annotations, camera, episodes, enough frames) runs here,
@@ -201,7 +195,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
 
 fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
     let sel = Selection {
-        episodes: episodes(&args.episodes)?,
+        episodes: episodes(&args.dataset, &args.episodes)?,
         camera: None,
     };
     let (reader, ann, camera) = tracekit_pointer::data::check_camera(&args.dataset, &sel)?;
