@@ -305,6 +305,6 @@ fn bad_input_is_refused_before_training() {
     );
     fails(
         &["pointer", "train", ds, "--out", o, "--episodes", "7"],
-        "episode 7 does not exist",
+        "no episode 7 (the dataset has 1 episodes",
     );
 }

@@ -48,9 +48,22 @@ stage split "$tk" split "$out/dataset" --unseen-tasks "put the cereal in its bin
 stage export "$tk" export "$out/dataset" --out "$out/shards"
 stage train "$tk" train "$out/shards" --variant all --steps "$steps" --closed-loop "$out/rec" \
     --rollouts "$rollouts" --out "$out/runs"
-# The rig pointer on the real Panda gripper: trained on the first 4 episodes, evaluated on the
-# others against the projection's points.
-n=$("$py" -c "import pyarrow.parquet as pq, sys; print(pq.read_metadata(sys.argv[1]).num_rows)" "$out/dataset/episodes.parquet")
-stage pointer "$tk" pointer train "$out/dataset" --out "$out/rig_pointer.onnx" --episodes 0..4 --size 128
-stage eval "$tk" pointer eval "$out/dataset" --model "$out/rig_pointer.onnx" --episodes "4..$n"
+# The rig pointer on the real Panda gripper: trained on the first episode of each task (labels:
+# the projection's points), evaluated on all the others, beside the bundled detector (drawn for
+# the synthetic magenta gripper).
+read -r train_eps eval_eps < <("$py" - "$out/dataset/episodes.parquet" <<'PY'
+import sys
+import pyarrow.parquet as pq
+rows = pq.read_table(sys.argv[1], columns=["episode_index", "task_index"]).to_pylist()
+first = {}
+for r in rows:
+    first.setdefault(r["task_index"], r["episode_index"])
+train = sorted(first.values())
+rest = [r["episode_index"] for r in rows if r["episode_index"] not in train]
+print(",".join(map(str, train)), ",".join(map(str, rest)))
+PY
+)
+stage pointer "$tk" pointer train "$out/dataset" --out "$out/rig_pointer.onnx" --episodes "$train_eps" --size 128
+stage eval "$tk" pointer eval "$out/dataset" --model "$out/rig_pointer.onnx" --episodes "$eval_eps"
+stage bundled "$tk" pointer eval "$out/dataset" --model "$root/models/gripper_pointer.onnx" --episodes "$eval_eps"
 printf 'benchmark: whole run %d s\n' "$(( $(date +%s) - started ))" | tee -a "$out/times.txt"
