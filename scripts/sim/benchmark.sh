@@ -31,10 +31,9 @@ started=$(date +%s)
 stage() {
     local name="$1"
     shift
-    local t0
-    t0=$(date +%s.%N)
+    local t0=$EPOCHREALTIME
     "$@"
-    printf 'benchmark: %-10s %7.1f s\n' "$name" "$(echo "$(date +%s.%N) - $t0" | bc)" | tee -a "$out/times.txt"
+    awk -v n="$name" -v a="$t0" -v b="$EPOCHREALTIME" 'BEGIN { printf "benchmark: %-10s %7.1f s\n", n, b - a }' | tee -a "$out/times.txt"
 }
 if [ -n "${RECORDINGS:-}" ]; then
     ln -s "$(cd "$RECORDINGS" && pwd)" "$out/rec"

@@ -163,11 +163,9 @@ def eef(env):
     return pos, quat
 
 
-def object_pose(env, obj):
+def object_position(env, obj):
     body = env.obj_body_id[env.obj_names[OBJECT_ID[obj]]]
-    pos = np.array(env.sim.data.body_xpos[body])
-    quat = T.convert_quat(np.array(env.sim.data.body_xquat[body]), to="xyzw")
-    return pos, quat
+    return np.array(env.sim.data.body_xpos[body])
 
 
 def object_vertices(env, obj):
@@ -216,11 +214,6 @@ def finger_axis_angle(env):
     return float(np.arctan2(b[1] - a[1], b[0] - a[0]))
 
 
-def yaw_of(quat):
-    m = T.quat2mat(quat)
-    return float(np.arctan2(m[1, 0], m[0, 0]))
-
-
 def command(env, goal_pos, goal_quat, grip):
     """One controller command towards a goal pose: P-control, clipped to the input range."""
     pos, quat = eef(env)
@@ -246,7 +239,7 @@ class Demonstrator:
         """The waypoints from the object's pose now (objects settle, tip over or get pushed
         until the grasp closes)."""
         env, obj, down, goal = self.env, self.obj, self.down, self.goal
-        opos, _ = object_pose(env, obj)
+        opos = object_position(env, obj)
         # Turn about z so the fingers close across the object's narrow side (modulo a half
         # turn; the milk carton is square, modulo a quarter turn; the can is round).
         turn = narrow_axis_angle(env, obj) - finger_axis_angle(env)

@@ -63,7 +63,7 @@ class Server:
             self.sim = json.load(f)
         self.size = int(self.sim["size"])
         self.max_steps = int(self.sim["max_steps"])
-        self.response = np.array(self.sim.get("response", [0.5] * 6), dtype=np.float64)
+        self.response = np.array(self.sim["response"], dtype=np.float64)
         self.envs = {}
         self.env = None
         self.steps = 0
