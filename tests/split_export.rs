@@ -375,7 +375,11 @@ fn split_keeps_tasks_apart_is_seeded_and_reports_small_tasks() {
     let names: BTreeSet<&str> = sp.unseen_tasks.iter().map(|t| t.task.as_str()).collect();
     assert_eq!(names, BTreeSet::from(["poke the lion", "close the laptop"]));
     assert!(fails(&["split", d, "--unseen-tasks", "fly to the moon"]).contains("fly to the moon"));
-    assert!(fails(&["split", d, "--unseen-tasks", "water the plant"]).contains("min-demos"));
+    let err = fails(&["split", d, "--unseen-tasks", "water the plant"]);
+    assert!(
+        err.contains("fewer than the minimum of") && err.contains("--min-demos is"),
+        "{err}"
+    );
     assert!(fails(&["split", d, "--unseen", "6"]).contains("at least one must stay seen"));
 }
 

@@ -59,7 +59,9 @@ pub const ANNOTATIONS_FORMAT: &str = "tracekit-annotations";
 pub const ANNOTATIONS_VERSION: u32 = 1;
 /// File names inside an annotations folder.
 pub const POINTS_NAME: &str = "points.parquet";
+/// The traces file inside an annotations folder.
 pub const TRACES_NAME: &str = "traces.parquet";
+/// The metadata file inside an annotations folder.
 pub const META_NAME: &str = "annotation.json";
 /// `annotations/annotation.json`, relative to the dataset.
 pub const ANNOTATION_JSON: &str = "annotations/annotation.json";
@@ -69,6 +71,7 @@ const ROW_GROUP_ROWS: usize = 32 * 1024;
 /// Quality of one episode's points (see `tracekit_annotate::quality` for the checks).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct EpisodeQuality {
+    /// The episode.
     pub episode_index: i64,
     /// Frames annotated (the episode's length).
     pub frames: i64,
@@ -134,15 +137,20 @@ impl EpisodeQuality {
 /// Size of a file the metadata vouches for.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FileRecord {
+    /// The file's name inside the annotations folder.
     pub name: String,
+    /// Rows it holds.
     pub rows: u64,
+    /// Its size in bytes.
     pub bytes: u64,
 }
 
 /// The contents of `annotation.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AnnotationMeta {
+    /// [`ANNOTATIONS_FORMAT`].
     pub format: String,
+    /// [`ANNOTATIONS_VERSION`].
     pub version: u32,
     /// The method's name (`projection`, `model`, `fit`, `import`).
     pub method: String,
@@ -153,7 +161,9 @@ pub struct AnnotationMeta {
     pub k: usize,
     /// The annotated camera and its stored image size.
     pub camera: String,
+    /// Width of the camera's stored images, in pixels.
     pub image_width: u32,
+    /// Height of the camera's stored images, in pixels.
     pub image_height: u32,
     /// A camera estimated by the method (camera fit).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -231,17 +241,22 @@ impl AnnotationMeta {
 /// One episode's points, frame `i` at index `i`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct EpisodePoints {
+    /// The episode.
     pub episode_index: i64,
     /// Stored-image pixels; `None` where the frame has no gripper pixel.
     pub point_px: Vec<Option<[f32; 2]>>,
+    /// Confidence of each point, 0..1.
     pub confidence: Vec<f32>,
+    /// Whether each point was filled in from its neighbours.
     pub filled: Vec<bool>,
 }
 
 impl EpisodePoints {
+    /// Number of frames.
     pub fn len(&self) -> usize {
         self.point_px.len()
     }
+    /// Whether the episode has no frames.
     pub fn is_empty(&self) -> bool {
         self.point_px.is_empty()
     }
@@ -251,6 +266,7 @@ impl EpisodePoints {
 /// `px[2tK..2(t+1)K]` (x0, y0, x1, y1, ..), `valid[t*K..(t+1)*K]`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct EpisodeTraces {
+    /// The episode.
     pub episode_index: i64,
     /// Points per trace (K).
     pub k: usize,
@@ -269,6 +285,7 @@ impl EpisodeTraces {
     pub fn len(&self) -> usize {
         self.frames.len() / self.k.max(1)
     }
+    /// Whether the episode has no steps.
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
@@ -1032,10 +1049,15 @@ fn append_traces(
 /// where it helps the episode, frame and column.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AnnotationProblem {
+    /// The file, relative to the dataset.
     pub file: String,
+    /// The episode, where the problem is in one.
     pub episode: Option<i64>,
+    /// The frame, where the problem is in one.
     pub frame: Option<i64>,
+    /// The column, where the problem is in one.
     pub column: Option<String>,
+    /// What is wrong.
     pub message: String,
 }
 

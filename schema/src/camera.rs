@@ -23,19 +23,28 @@ use crate::{Error, Result};
 /// Focal lengths and principal point, in pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Intrinsics {
+    /// Focal length along x.
     pub fx: f64,
+    /// Focal length along y.
     pub fy: f64,
+    /// Principal point x (integer coordinates at pixel centres).
     pub cx: f64,
+    /// Principal point y.
     pub cy: f64,
 }
 
 /// Plumb-bob (Brown-Conrady) distortion as ROS CameraInfo and OpenCV store it: k1 k2 p1 p2 k3.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Distortion {
+    /// First radial coefficient.
     pub k1: f64,
+    /// Second radial coefficient.
     pub k2: f64,
+    /// First tangential coefficient.
     pub p1: f64,
+    /// Second tangential coefficient.
     pub p2: f64,
+    /// Third radial coefficient.
     pub k3: f64,
 }
 
@@ -58,13 +67,19 @@ pub enum ImageFlip {
 /// frame; without it the camera frame is taken as the base frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Camera {
+    /// Width of the image, in pixels.
     pub width: u32,
+    /// Height of the image, in pixels.
     pub height: u32,
+    /// The pinhole.
     pub intrinsics: Intrinsics,
+    /// The lens distortion (`None`: none).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub distortion: Option<Distortion>,
+    /// The optical frame (x right, y down, z forward) in the robot base frame.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub base_from_camera: Option<Pose>,
+    /// How the stored image is flipped relative to the pinhole's.
     #[serde(default)]
     pub flip: ImageFlip,
 }
@@ -72,6 +87,7 @@ pub struct Camera {
 /// A ray in the base frame: all points `origin + s * direction`, `s > 0`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Ray {
+    /// The camera centre, metres.
     pub origin: Vector3<f64>,
     /// Unit length.
     pub direction: Vector3<f64>,
@@ -114,16 +130,19 @@ impl Camera {
         )
     }
 
+    /// Places the camera in the base frame.
     pub fn with_base_from_camera(mut self, base_from_camera: Pose) -> Camera {
         self.base_from_camera = Some(base_from_camera);
         self
     }
 
+    /// Sets the lens distortion.
     pub fn with_distortion(mut self, distortion: Distortion) -> Camera {
         self.distortion = Some(distortion);
         self
     }
 
+    /// Sets how the stored image is flipped.
     pub fn with_flip(mut self, flip: ImageFlip) -> Camera {
         self.flip = flip;
         self

@@ -5,7 +5,9 @@ use crate::format::{ACTION_DIM, STATE_DIM};
 /// An encoded image (JPEG or PNG bytes, stored as they are), with an optional source path.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct EncodedImage {
+    /// The JPEG or PNG bytes (empty: no image).
     pub bytes: Vec<u8>,
+    /// The file the image came from, if any.
     pub path: Option<String>,
 }
 
@@ -22,6 +24,7 @@ pub struct Step {
     pub state: [f32; STATE_DIM],
     /// delta position xyz (m), delta rotation axis-angle (rad), gripper command.
     pub action: [f32; ACTION_DIM],
+    /// Joint positions, when recorded (`observation.joints`).
     pub joints: Option<Vec<f32>>,
 }
 
@@ -32,29 +35,42 @@ pub struct Episode {
     pub task: String,
     /// The task's group (e.g. the scene); empty when unknown.
     pub group: String,
+    /// Whether the demonstration succeeded.
     pub success: bool,
     /// The recording it came from (used to resume a conversion).
     pub source: String,
+    /// The first step's time on the recording clock, nanoseconds.
     pub start_time_ns: i64,
+    /// The steps, in order.
     pub steps: Vec<Step>,
 }
 
 /// A row of `episodes.parquet`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeRecord {
+    /// The episode index, `0..episodes` in order.
     pub episode_index: i64,
+    /// Its task, into `tasks.parquet`.
     pub task_index: i64,
+    /// Its number of steps.
     pub length: i64,
+    /// Whether the demonstration succeeded.
     pub success: bool,
+    /// The recording it came from.
     pub source: String,
+    /// The first step's time on the recording clock, nanoseconds.
     pub start_time_ns: i64,
+    /// The part file of its steps, relative to the dataset.
     pub steps_file: String,
 }
 
 /// A row of `tasks.parquet`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TaskRecord {
+    /// The task index, `0..tasks` in order.
     pub task_index: i64,
+    /// The language label.
     pub task: String,
+    /// The task's group (e.g. the scene); empty when unknown.
     pub group: String,
 }

@@ -12,13 +12,21 @@ pub const FORMAT_NAME: &str = "tracekit-dataset";
 /// The dataset format version this crate reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
 
+/// The dataset description (format, fps, cameras, names, provenance).
 pub const DATASET_JSON: &str = "dataset.json";
+/// The task table.
 pub const TASKS_FILE: &str = "tasks.parquet";
+/// The episode table.
 pub const EPISODES_FILE: &str = "episodes.parquet";
+/// The folder of step part files.
 pub const STEPS_DIR: &str = "steps";
+/// The annotation sidecar folder.
 pub const ANNOTATIONS_DIR: &str = "annotations";
+/// Gripper points, one row per frame (relative to the dataset).
 pub const POINTS_FILE: &str = "annotations/points.parquet";
+/// Traces, one row per step (relative to the dataset).
 pub const TRACES_FILE: &str = "annotations/traces.parquet";
+/// Task subsets, seen and unseen tasks.
 pub const SPLITS_JSON: &str = "splits.json";
 
 /// The name of step part `n`: `steps/part-NNNNN.parquet`.
@@ -33,35 +41,65 @@ pub const ACTION_DIM: usize = 7;
 /// Trace points per step unless `--points` says otherwise.
 pub const DEFAULT_TRACE_POINTS: usize = 5;
 
+/// Column names of the tables (docs/format.md gives each one's type, unit and frame).
+///
+/// Episode index (int64), in every table but `tasks.parquet`.
 pub const EPISODE_INDEX: &str = "episode_index";
+/// Step index within its episode (int64, from 0).
 pub const FRAME_INDEX: &str = "frame_index";
+/// Seconds from the episode's first step (float64).
 pub const TIMESTAMP: &str = "timestamp";
+/// The step's time on the recording clock, nanoseconds (int64).
 pub const TIME_NS: &str = "time_ns";
+/// The robot state (fixed-size list of [`STATE_DIM`] float32).
 pub const STATE: &str = "observation.state";
+/// The action (fixed-size list of [`ACTION_DIM`] float32).
 pub const ACTION: &str = "action";
+/// Task index (int64), into `tasks.parquet`.
 pub const TASK_INDEX: &str = "task_index";
+/// Global step index over the whole dataset (int64).
 pub const INDEX: &str = "index";
+/// Optional joint positions (fixed-size list of float32).
 pub const JOINTS: &str = "observation.joints";
+/// Prefix of the image columns: `observation.images.<camera>`.
 pub const IMAGE_PREFIX: &str = "observation.images.";
+/// Field of an image column: the encoded bytes (binary).
 pub const IMAGE_BYTES: &str = "bytes";
+/// Field of an image column: the source path (string, may be null).
 pub const IMAGE_PATH: &str = "path";
 
+/// The task's language label (string).
 pub const TASK: &str = "task";
+/// The task's group, e.g. the scene (string, empty when unknown).
 pub const GROUP: &str = "group";
+/// Steps of the episode (int64).
 pub const LENGTH: &str = "length";
+/// Whether the demonstration succeeded (bool).
 pub const SUCCESS: &str = "success";
+/// The recording an episode came from (string).
 pub const SOURCE: &str = "source";
+/// The episode's first step on the recording clock, nanoseconds (int64).
 pub const START_TIME_NS: &str = "start_time_ns";
+/// The part file holding the episode's steps, relative to the dataset (string).
 pub const STEPS_FILE: &str = "steps_file";
 
+/// The camera a point refers to (string).
 pub const CAMERA: &str = "camera";
+/// A gripper pixel in the stored image (fixed-size list of 2 float32, null when unknown).
 pub const POINT_PX: &str = "point_px";
+/// Confidence of a point, 0..1 (float32).
 pub const CONFIDENCE: &str = "confidence";
+/// The method that found a point (string).
 pub const METHOD: &str = "method";
+/// Whether a point was filled in from its neighbours (bool).
 pub const FILLED: &str = "filled";
+/// A trace's points in stored-image pixels (fixed-size list of 2K float32).
 pub const TRACE_PX: &str = "trace_px";
+/// A trace's points divided by image width and height (fixed-size list of 2K float32).
 pub const TRACE_NORM: &str = "trace_norm";
+/// The frames a trace's points come from (fixed-size list of K int32).
 pub const TRACE_FRAMES: &str = "trace_frames";
+/// Whether each trace point's pixel is known (fixed-size list of K bool).
 pub const TRACE_VALID: &str = "trace_valid";
 
 /// What follows the input's name in the `source` of an episode salvaged from a truncated

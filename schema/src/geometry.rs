@@ -23,7 +23,9 @@ pub const UNIT_QUATERNION_TOLERANCE: f64 = 1e-3;
 /// A rigid transform: a position (metres) and an orientation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pose {
+    /// Position, metres.
     pub position: Vector3<f64>,
+    /// Orientation.
     pub rotation: UnitQuaternion<f64>,
 }
 
@@ -34,6 +36,7 @@ impl Default for Pose {
 }
 
 impl Pose {
+    /// No translation, no rotation.
     pub fn identity() -> Self {
         Pose {
             position: Vector3::zeros(),
@@ -41,6 +44,7 @@ impl Pose {
         }
     }
 
+    /// A pose from a position (metres) and an orientation.
     pub fn new(position: Vector3<f64>, rotation: UnitQuaternion<f64>) -> Self {
         Pose { position, rotation }
     }
@@ -73,6 +77,7 @@ impl Pose {
         [q.i, q.j, q.k, q.w]
     }
 
+    /// The position as stored on disk: x, y, z (metres).
     pub fn xyz(&self) -> [f64; 3] {
         [self.position.x, self.position.y, self.position.z]
     }
@@ -93,10 +98,12 @@ impl Pose {
         self.rotation * point + self.position
     }
 
+    /// The pose as a nalgebra isometry.
     pub fn to_isometry(&self) -> Isometry3<f64> {
         Isometry3::from_parts(Translation3::from(self.position), self.rotation)
     }
 
+    /// A pose from a nalgebra isometry.
     pub fn from_isometry(iso: &Isometry3<f64>) -> Pose {
         Pose {
             position: iso.translation.vector,
@@ -118,7 +125,9 @@ impl Pose {
 /// difference `R_next * R_t^-1` as an axis-angle vector (radians).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PoseDelta {
+    /// Position difference, base frame, metres.
     pub position: Vector3<f64>,
+    /// Rotation difference as an axis-angle vector, radians.
     pub rotation: Vector3<f64>,
 }
 
@@ -143,6 +152,7 @@ impl PoseDelta {
         ]
     }
 
+    /// A delta from dx, dy, dz, rx, ry, rz (the inverse of [`PoseDelta::to_array`]).
     pub fn from_array(a: [f64; 6]) -> PoseDelta {
         PoseDelta {
             position: Vector3::new(a[0], a[1], a[2]),
@@ -154,7 +164,9 @@ impl PoseDelta {
 /// A pose at a time on the recording clock.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StampedPose {
+    /// Time on the recording clock, nanoseconds.
     pub time_ns: i64,
+    /// The pose at that time.
     pub pose: Pose,
 }
 
@@ -189,7 +201,9 @@ pub fn lerp_slerp(a: &Pose, b: &Pose, t: f64) -> Pose {
 /// Serialised form of a pose: position and xyzw quaternion, as `dataset.json` stores it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PoseRecord {
+    /// x, y, z, metres.
     pub position: [f64; 3],
+    /// The quaternion x, y, z, w.
     pub xyzw: [f64; 4],
 }
 

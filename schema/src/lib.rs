@@ -15,6 +15,20 @@
 //! - [`fsio`]: atomic files and JSON load/save, the one way every crate writes a file;
 //! - [`rng`]: the one seeded random number generator every crate draws from;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
+//!
+//! # The public surface
+//!
+//! Five modules are public on purpose, as namespaces whose names read best qualified:
+//! [`format`] (file and column names, the Arrow schemas), [`annotations`] (the sidecar's own
+//! files and types: `annotations::META_NAME`, `annotations::Annotations`), [`shards`] (splits,
+//! manifest and statistics, with their file names), [`fsio`] (`fsio::commit`,
+//! `fsio::save_json`) and [`validate`] (`validate::Report`, `validate::Problem`).
+//!
+//! The other modules are implementation: everything they offer other crates is re-exported
+//! here (`tracekit_schema::DatasetReader`, `tracekit_schema::Rng`, `tracekit_schema::Shard`,
+//! `tracekit_schema::Merge`, ...), and their module paths are to become private.
+
+#![warn(missing_docs)]
 
 pub mod annotations;
 pub mod camera;
@@ -35,8 +49,24 @@ pub mod write;
 
 pub use camera::{Camera, Distortion, ImageFlip, Intrinsics, Ray};
 pub use data::{EncodedImage, Episode, EpisodeRecord, Step, TaskRecord};
+pub use episodes::EpisodeRanges;
 pub use error::{Error, Result};
-pub use geometry::{Pose, PoseDelta, StampedPose};
-pub use meta::{CameraMeta, CameraRole, CameraTiming, DatasetMeta, Provenance};
-pub use read::{DatasetReader, StepProjection};
-pub use write::{DatasetWriter, EpisodeInfo, WriteSummary, WriterOptions};
+pub use geometry::{
+    Pose, PoseDelta, PoseRecord, StampedPose, UNIT_QUATERNION_TOLERANCE, interpolate, lerp_slerp,
+};
+pub use merge::{
+    CONVERT_PREFIX, Merge, MergeSummary, SHARDS_DIR, begin_shard, finish_shard, shard_dir,
+};
+pub use meta::{
+    ACTION_NAMES, CameraMeta, CameraRole, CameraTiming, DatasetMeta, Provenance, STATE_NAMES,
+};
+pub use read::{
+    DatasetReader, StepProjection, fixed_f32_values, fixed_values, image_columns, read_parquet,
+};
+pub use rng::{BitGenerator, Pcg32, Rng, SplitMix64};
+pub use sharding::{SHARD_JSON, SHARD_PLAN_FORMAT, Shard, ShardPlan};
+pub use validate::{ValidateOptions, validate};
+pub use write::{
+    DatasetWriter, EpisodeInfo, STREAM_BUFFER_BYTES, WriteSummary, WriterOptions, fixed_f32,
+    image_array, write_batch, write_batches,
+};

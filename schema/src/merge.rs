@@ -98,15 +98,21 @@ pub fn finish_shard(dataset: &Path, plan: &ShardPlan, failures: Vec<String>) -> 
 /// What a merge did.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct MergeSummary {
+    /// The merged dataset's folder.
     pub dataset: String,
+    /// Shards merged.
     pub shards: usize,
+    /// Episodes of the merged dataset.
     pub episodes: usize,
+    /// Steps of the merged dataset.
     pub steps: u64,
+    /// Tasks of the merged dataset.
     pub tasks: usize,
     /// Part files of the merged dataset.
     pub parts: usize,
     /// Of those, taken whole from a shard (linked, not rewritten), and their bytes.
     pub parts_moved: usize,
+    /// Bytes of the parts taken whole.
     pub bytes_moved: u64,
     /// Bytes of the parts written anew (renumbered rows).
     pub bytes_rewritten: u64,
@@ -233,10 +239,11 @@ impl Merge {
                 )));
             }
             if !this.finished {
-                return Err(err(format!(
-                    "shard {shard} ({}) is not finished: run (or resume) it with --shard {shard}",
-                    dir.display()
-                )));
+                return Err(Error::ShardNotFinished {
+                    dir: dataset.to_path_buf(),
+                    shard,
+                    shard_dir: dir,
+                });
             }
             if let Some(first) = &plan
                 && let Some(diff) = first.differs_from(&this)

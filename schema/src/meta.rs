@@ -19,17 +19,23 @@ pub const ACTION_NAMES: [&str; 7] = ["d_x", "d_y", "d_z", "d_rx", "d_ry", "d_rz"
 /// The contents of `dataset.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetMeta {
+    /// [`crate::format::FORMAT_NAME`].
     pub format: String,
+    /// [`crate::format::FORMAT_VERSION`].
     pub version: u32,
     /// Steps per second (the third-view camera's frame rate after alignment).
     pub fps: f64,
     /// In the order of the step table's image columns.
     pub cameras: Vec<CameraMeta>,
+    /// Names of `observation.state`'s components.
     pub state_names: Vec<String>,
+    /// Names of `action`'s components.
     pub action_names: Vec<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Names of `observation.joints`' components, when the steps have joints.
     pub joint_names: Option<Vec<String>>,
     #[serde(default)]
+    /// Where the dataset came from.
     pub provenance: Provenance,
     /// Per camera, how its frames were matched to the steps when the dataset was converted
     /// (absent in datasets that do not record it).
@@ -41,9 +47,11 @@ pub struct DatasetMeta {
 /// camera's measured frame rate and the largest time offset of a frame a step uses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraTiming {
+    /// The camera's name.
     pub camera: String,
     /// Frame rate (1 / mean interval between frames without gaps), lowest and highest over the episodes.
     pub rate_hz_min: f64,
+    /// Highest frame rate over the episodes.
     pub rate_hz_max: f64,
     /// Largest |frame stamp - step time| of a frame stored with a step, milliseconds (0 for the
     /// reference camera, whose frames are the steps).
@@ -77,6 +85,7 @@ pub enum CameraRole {
     ThirdView,
     /// The camera on the end effector.
     Wrist,
+    /// Any other camera.
     Other,
 }
 
@@ -85,19 +94,25 @@ pub enum CameraRole {
 pub struct CameraMeta {
     /// Used in the column name `observation.images.<name>`.
     pub name: String,
+    /// What the camera is for.
     pub role: CameraRole,
+    /// Width of the stored images, in pixels.
     pub width: u32,
+    /// Height of the stored images, in pixels.
     pub height: u32,
     /// `jpeg` or `png`: how the stored bytes are encoded.
     pub encoding: String,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// The calibration, when known (a calibrated third view lets projection find the gripper).
     pub calibration: Option<Camera>,
 }
 
 /// Where a dataset came from.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Provenance {
+    /// The program that wrote the dataset (`tracekit`).
     pub tool: String,
+    /// Its version.
     pub tool_version: String,
     /// The command line that made it.
     pub command: String,
@@ -133,10 +148,12 @@ impl DatasetMeta {
             .find(|c| c.role == CameraRole::ThirdView)
     }
 
+    /// The camera called `name`.
     pub fn camera(&self, name: &str) -> Option<&CameraMeta> {
         self.cameras.iter().find(|c| c.name == name)
     }
 
+    /// The cameras' names, in column order.
     pub fn camera_names(&self) -> Vec<String> {
         self.cameras.iter().map(|c| c.name.clone()).collect()
     }

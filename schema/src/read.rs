@@ -96,6 +96,7 @@ impl FooterCache {
 }
 
 impl DatasetReader {
+    /// Opens the dataset at `dir`: reads `dataset.json`, the episode and task tables.
     pub fn open(dir: &Path) -> Result<DatasetReader> {
         let meta = DatasetMeta::load(dir)?;
         let episodes_path = dir.join(format::EPISODES_FILE);
@@ -119,19 +120,24 @@ impl DatasetReader {
         })
     }
 
+    /// The dataset folder.
     pub fn dir(&self) -> &Path {
         &self.dir
     }
+    /// The contents of `dataset.json`.
     pub fn meta(&self) -> &DatasetMeta {
         &self.meta
     }
+    /// Every episode, by index.
     pub fn episodes(&self) -> &[EpisodeRecord] {
         &self.episodes
     }
+    /// Every task, by index.
     pub fn tasks(&self) -> &[TaskRecord] {
         &self.tasks
     }
 
+    /// The episode with this index.
     pub fn episode(&self, episode_index: i64) -> Result<&EpisodeRecord> {
         self.episodes
             .iter()
@@ -141,6 +147,7 @@ impl DatasetReader {
             })
     }
 
+    /// The task with this index.
     pub fn task(&self, task_index: i64) -> Option<&TaskRecord> {
         self.tasks.iter().find(|t| t.task_index == task_index)
     }

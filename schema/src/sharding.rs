@@ -21,7 +21,9 @@ use crate::{Error, Result};
 /// One of N parts of a run (0-based).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct Shard {
+    /// This shard, `0..count`.
     pub index: usize,
+    /// Shards of the run.
     pub count: usize,
 }
 
@@ -105,8 +107,11 @@ pub const SHARD_PLAN_FORMAT: &str = "tracekit-convert-shard";
 /// shard of one run records the same inputs, settings and layout; the merge compares them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardPlan {
+    /// [`SHARD_PLAN_FORMAT`].
     pub format: String,
+    /// Format version of `shard.json`.
     pub version: u32,
+    /// The shard that wrote it.
     pub shard: Shard,
     /// Every input of the run (all shards), as episodes name their `source`, in input order.
     pub inputs: Vec<String>,
@@ -124,6 +129,8 @@ pub struct ShardPlan {
 }
 
 impl ShardPlan {
+    /// The plan of `shard` in a run over `inputs` (refused when an input is given twice),
+    /// not finished.
     pub fn new(
         shard: Shard,
         inputs: Vec<String>,

@@ -34,6 +34,7 @@ impl Default for ValidateOptions {
 }
 
 impl ValidateOptions {
+    /// Three sampled images per camera and episode.
     pub fn new() -> Self {
         Self::default()
     }
@@ -49,9 +50,13 @@ impl ValidateOptions {
 pub struct Problem {
     /// Relative to the dataset directory.
     pub file: String,
+    /// The episode, where the problem is in one.
     pub episode: Option<i64>,
+    /// The frame, where the problem is in one.
     pub frame: Option<i64>,
+    /// The column, where the problem is in one.
     pub column: Option<String>,
+    /// What is wrong.
     pub message: String,
 }
 
@@ -74,13 +79,18 @@ impl std::fmt::Display for Problem {
 /// Everything validation found.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Report {
+    /// Episodes checked.
     pub episodes: usize,
+    /// Steps checked.
     pub steps: u64,
+    /// Images decoded (the sample).
     pub images_decoded: usize,
+    /// Every problem found, in the order found.
     pub problems: Vec<Problem>,
 }
 
 impl Report {
+    /// Whether no problem was found.
     pub fn is_clean(&self) -> bool {
         self.problems.is_empty()
     }

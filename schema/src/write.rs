@@ -65,6 +65,7 @@ impl Default for WriterOptions {
 }
 
 impl WriterOptions {
+    /// Parts of 256 MiB, row groups of 4096 rows, no resume.
     pub fn new() -> Self {
         Self::default()
     }
@@ -92,9 +93,13 @@ impl WriterOptions {
 /// What a finished writer wrote.
 #[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
 pub struct WriteSummary {
+    /// Episodes in the dataset.
     pub episodes: usize,
+    /// Steps in the dataset.
     pub steps: u64,
+    /// Step part files.
     pub parts: usize,
+    /// Bytes of the step part files.
     pub bytes: u64,
 }
 
@@ -112,10 +117,15 @@ struct OpenPart {
 /// What the writer records about an episode besides its steps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeInfo {
+    /// The language label; episodes with the same label form a task.
     pub task: String,
+    /// The task's group (e.g. the scene); empty when unknown.
     pub group: String,
+    /// Whether the demonstration succeeded.
     pub success: bool,
+    /// The recording it came from (used to resume a conversion).
     pub source: String,
+    /// The first step's time on the recording clock, nanoseconds.
     pub start_time_ns: i64,
 }
 
@@ -258,6 +268,7 @@ impl DatasetWriter {
                 .is_some_and(|p| p.episodes.iter().any(|e| e.source == source))
     }
 
+    /// The description `dataset.json` will hold.
     pub fn meta(&self) -> &DatasetMeta {
         &self.meta
     }

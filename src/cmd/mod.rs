@@ -5,6 +5,7 @@ pub mod convert;
 pub mod demo;
 pub mod export;
 pub mod frames;
+pub mod hint;
 pub mod inspect;
 pub mod pointer;
 pub mod split;

@@ -51,6 +51,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let dir = &args.dataset;
     if args.show {
         let splits = Splits::load(dir)
+            .map_err(super::hint::schema_error)
             .with_context(|| format!("reading {}", dir.join(SPLITS_JSON).display()))?;
         if args.json {
             super::say(serde_json::to_string_pretty(&splits)?);
@@ -59,8 +60,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
         return Ok(ExitCode::SUCCESS);
     }
-    let reader =
-        DatasetReader::open(dir).with_context(|| format!("opening dataset {}", dir.display()))?;
+    let reader = DatasetReader::open(dir)
+        .map_err(super::hint::schema_error)
+        .with_context(|| format!("opening dataset {}", dir.display()))?;
     let unseen = match (&args.unseen, &args.unseen_fraction, &args.unseen_tasks) {
         (Some(n), _, _) => UnseenRule::Count(*n),
         (_, Some(f), _) => UnseenRule::Fraction(*f),
@@ -85,9 +87,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .by_group(args.by_group)
         .val(val);
     let splits = Splits::compute(reader.tasks(), reader.episodes(), &options)
+        .map_err(super::hint::schema_error)
         .with_context(|| format!("splitting {}", dir.display()))?;
     splits
         .save(dir)
+        .map_err(super::hint::schema_error)
         .with_context(|| format!("writing {}", dir.join(SPLITS_JSON).display()))?;
     for t in &splits.too_few_demos {
         tracing::warn!(

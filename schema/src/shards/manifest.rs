@@ -21,16 +21,19 @@ pub const MANIFEST_JSON: &str = "manifest.json";
 /// A camera's images as stored in the shards.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ShardCamera {
+    /// The camera's name in `dataset.json`.
     pub name: String,
     /// `third_view`, `wrist` or `other` (as in `dataset.json`).
     pub role: String,
     /// Size of the images in the shards.
     pub width: u32,
+    /// Height of the images in the shards.
     pub height: u32,
     /// `jpeg` or `png`.
     pub encoding: String,
     /// Size of the images in the dataset.
     pub source_width: u32,
+    /// Height of the images in the dataset.
     pub source_height: u32,
     /// The centre crop taken from the dataset image before resizing, `[x0, y0, width, height]`
     /// in dataset pixels; `None` when the images are copied unchanged.
@@ -41,8 +44,11 @@ pub struct ShardCamera {
 /// A task as the manifest lists it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ManifestTask {
+    /// The dataset's task index.
     pub task_index: i64,
+    /// The language label.
     pub task: String,
+    /// The task's group (e.g. the scene).
     pub group: String,
     /// Whether the task is held out (its episodes are in `unseen` shards only).
     pub unseen: bool,
@@ -51,9 +57,13 @@ pub struct ManifestTask {
 /// One episode inside a shard: rows `row_start..row_start + row_count` of the shard file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ShardEpisode {
+    /// The dataset's episode index.
     pub episode_index: i64,
+    /// Its task index.
     pub task_index: i64,
+    /// First row of the episode in the shard file.
     pub row_start: u64,
+    /// Rows (steps) of the episode.
     pub row_count: u64,
 }
 
@@ -62,8 +72,11 @@ pub struct ShardEpisode {
 pub struct ShardRecord {
     /// Path relative to the shards folder, e.g. `train/shard-00000.parquet`.
     pub file: String,
+    /// The split the shard belongs to.
     pub split: SplitName,
+    /// Rows of the file.
     pub rows: u64,
+    /// Size of the file in bytes.
     pub bytes: u64,
     /// In row order.
     pub episodes: Vec<ShardEpisode>,
@@ -72,7 +85,9 @@ pub struct ShardRecord {
 /// The contents of `manifest.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
+    /// `"tracekit-shards"`.
     pub format: String,
+    /// Format version of the shards.
     pub version: u32,
     /// Trace points per step; 0 when exported without traces (no trace columns).
     pub k: usize,
@@ -83,13 +98,17 @@ pub struct Manifest {
     pub fps: f64,
     /// In the order of the image columns.
     pub cameras: Vec<ShardCamera>,
+    /// Names of `observation.state`'s components.
     pub state_names: Vec<String>,
+    /// Names of `action`'s components.
     pub action_names: Vec<String>,
     /// The dataset exported, and the split seed used.
     pub source: String,
+    /// The seed of the split (`splits.json`).
     pub split_seed: u64,
     /// Every task with episodes in the shards, by task index.
     pub tasks: Vec<ManifestTask>,
+    /// Every shard file, by split and in order.
     pub shards: Vec<ShardRecord>,
 }
 

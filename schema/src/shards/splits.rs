@@ -29,6 +29,7 @@ pub enum SplitName {
 }
 
 impl SplitName {
+    /// Every split, in shard-folder order.
     pub const ALL: [SplitName; 3] = [SplitName::Train, SplitName::Val, SplitName::Unseen];
 
     /// `train`, `val`, `unseen`: also the folder of the split's shards.
@@ -66,6 +67,7 @@ pub enum UnseenRule {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "rule", content = "value")]
 pub enum ValRule {
+    /// No validation episodes.
     #[default]
     None,
     /// This many episodes per task.
@@ -77,12 +79,15 @@ pub enum ValRule {
 /// The rules a split was made with (recorded in `splits.json`, so a split can be re-made).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SplitOptions {
+    /// Seed of the random choices (unseen tasks, validation episodes).
     pub seed: u64,
     /// Tasks with fewer successful episodes are left out of every split.
     pub min_demos: usize,
+    /// Which tasks are held out.
     pub unseen: UnseenRule,
     /// Choose unseen tasks per task group, in proportion to the group's size.
     pub by_group: bool,
+    /// How many episodes of each seen task go to validation.
     pub val: ValRule,
     /// Only successful episodes are used (always true in format version 1; recorded for readers).
     pub successful_only: bool,
@@ -102,25 +107,31 @@ impl Default for SplitOptions {
 }
 
 impl SplitOptions {
+    /// Seed 0, at least 2 demos, no unseen tasks, no validation episodes.
     pub fn new() -> Self {
         Self::default()
     }
+    /// Sets the seed.
     pub fn seed(mut self, seed: u64) -> Self {
         self.seed = seed;
         self
     }
+    /// Sets the fewest successful episodes a task needs to be in a split.
     pub fn min_demos(mut self, n: usize) -> Self {
         self.min_demos = n;
         self
     }
+    /// Sets how the unseen tasks are chosen.
     pub fn unseen(mut self, rule: UnseenRule) -> Self {
         self.unseen = rule;
         self
     }
+    /// Chooses unseen tasks per group when `by_group` is true.
     pub fn by_group(mut self, by_group: bool) -> Self {
         self.by_group = by_group;
         self
     }
+    /// Sets how validation episodes are held out.
     pub fn val(mut self, rule: ValRule) -> Self {
         self.val = rule;
         self
@@ -130,8 +141,11 @@ impl SplitOptions {
 /// One task of a split and its episodes.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SplitTask {
+    /// The dataset's task index.
     pub task_index: i64,
+    /// The language label.
     pub task: String,
+    /// The task's group (e.g. the scene).
     pub group: String,
     /// Successful episodes used for training (seen tasks) or evaluation (unseen tasks).
     pub episodes: Vec<i64>,
@@ -143,8 +157,11 @@ pub struct SplitTask {
 /// A task left out because it has too few successful demonstrations.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ExcludedTask {
+    /// The dataset's task index.
     pub task_index: i64,
+    /// The language label.
     pub task: String,
+    /// The task's group (e.g. the scene).
     pub group: String,
     /// Successful episodes it has.
     pub demos: usize,
@@ -155,9 +172,13 @@ pub struct ExcludedTask {
 /// The contents of `splits.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Splits {
+    /// [`SPLITS_FORMAT`].
     pub format: String,
+    /// Format version of `splits.json`.
     pub version: u32,
+    /// The seed used (also in `rules`).
     pub seed: u64,
+    /// The rules the split was made with.
     pub rules: SplitOptions,
     /// Tasks trained on, by task index.
     pub seen_tasks: Vec<SplitTask>,
@@ -169,7 +190,9 @@ pub struct Splits {
     pub failed_episodes: Vec<i64>,
     /// Flat episode lists per split (sorted), for readers that do not need the tasks.
     pub train_episodes: Vec<i64>,
+    /// Validation episodes of the seen tasks.
     pub val_episodes: Vec<i64>,
+    /// Episodes of the unseen tasks.
     pub unseen_episodes: Vec<i64>,
 }
 
@@ -364,10 +387,11 @@ mod split {
                         )));
                     };
                     if demos(t) < min_demos {
-                        return Err(invalid(format!(
-                            "unseen task {label:?} has {} successful episodes, fewer than --min-demos {min_demos}",
-                            demos(t)
-                        )));
+                        return Err(Error::UnseenTaskTooSmall {
+                            task: label.to_string(),
+                            demos: demos(t),
+                            min_demos,
+                        });
                     }
                     chosen.insert(t.task_index);
                 }
@@ -634,7 +658,13 @@ mod tests {
             &SplitOptions::new().unseen(UnseenRule::Tasks(vec!["lonely".into()])),
         )
         .unwrap_err();
-        assert!(err.to_string().contains("fewer than --min-demos"), "{err}");
+        assert!(
+            matches!(
+                &err,
+                Error::UnseenTaskTooSmall { task, demos: 1, min_demos: 2 } if task == "lonely"
+            ),
+            "{err}"
+        );
         let err = Splits::compute(
             &tasks,
             &episodes,

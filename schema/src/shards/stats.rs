@@ -15,14 +15,19 @@ pub const STATS_JSON: &str = "stats.json";
 /// count valid points only, so `count` differs between components.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FeatureStats {
+    /// Values counted.
     pub count: Vec<u64>,
+    /// Mean.
     pub mean: Vec<f64>,
     /// Population standard deviation (numpy's default, ddof = 0).
     pub std: Vec<f64>,
+    /// Smallest value.
     pub min: Vec<f64>,
+    /// Largest value.
     pub max: Vec<f64>,
     /// 1 % and 99 % quantiles, linear interpolation between order statistics (numpy's default).
     pub q01: Vec<f64>,
+    /// 99 % quantile.
     pub q99: Vec<f64>,
 }
 
@@ -31,6 +36,7 @@ impl FeatureStats {
     pub fn len(&self) -> usize {
         self.mean.len()
     }
+    /// Whether the feature has no components.
     pub fn is_empty(&self) -> bool {
         self.mean.is_empty()
     }
@@ -41,6 +47,7 @@ impl FeatureStats {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Stats {
+    /// Feature name to its statistics.
     pub features: BTreeMap<String, FeatureStats>,
 }
 
@@ -70,6 +77,7 @@ impl Stats {
         save_json(&shards_dir.join(STATS_JSON), self)
     }
 
+    /// The statistics of `feature`, if exported.
     pub fn get(&self, feature: &str) -> Option<&FeatureStats> {
         self.features.get(feature)
     }
