@@ -14,7 +14,7 @@ use crate::error::Result;
 
 /// The per-episode flags of `annotation.json`: counts of frames, and the verdict.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct EpisodeFlags {
+pub(crate) struct EpisodeFlags {
     pub low_confidence: u64,
     pub jump: u64,
     pub outside: u64,
@@ -50,12 +50,10 @@ impl EpisodeFlags {
 
 /// What `annotation.json` says about the whole annotation run.
 #[derive(Debug, Clone, Default)]
-pub struct AnnotationInfo {
+pub(crate) struct AnnotationInfo {
     pub method: Option<String>,
     /// Points per trace.
     pub k: Option<usize>,
-    /// The camera the points refer to.
-    pub camera: Option<String>,
     /// A camera the annotation method estimated (camera fit).
     pub fitted_camera: Option<Camera>,
     pub episodes: BTreeMap<i64, EpisodeFlags>,
@@ -74,7 +72,7 @@ impl AnnotationInfo {
 
 /// The gripper point of one frame.
 #[derive(Debug, Clone, PartialEq)]
-pub struct FramePoint {
+pub(crate) struct FramePoint {
     /// Stored-image pixel (centres at integers); `None` when the gripper was not found.
     pub point_px: Option<[f32; 2]>,
     pub confidence: f32,
@@ -85,7 +83,7 @@ pub struct FramePoint {
 
 /// The trace of one step: K points with their source frames and validity.
 #[derive(Debug, Clone, PartialEq)]
-pub struct StepTrace {
+pub(crate) struct StepTrace {
     pub points_px: Vec<[f32; 2]>,
     pub frames: Vec<i32>,
     pub valid: Vec<bool>,
@@ -93,14 +91,14 @@ pub struct StepTrace {
 
 /// Points and traces of one episode, keyed by frame index.
 #[derive(Debug, Clone, Default)]
-pub struct EpisodeAnnotations {
+pub(crate) struct EpisodeAnnotations {
     pub points: BTreeMap<i64, FramePoint>,
     pub traces: BTreeMap<i64, StepTrace>,
 }
 
 /// The annotation sidecar of a dataset.
 #[derive(Debug)]
-pub struct Annotations {
+pub(crate) struct Annotations {
     inner: tracekit_schema::annotations::Annotations,
     info: AnnotationInfo,
 }
@@ -121,7 +119,6 @@ impl Annotations {
         let info = AnnotationInfo {
             method: Some(meta.method.clone()),
             k: Some(meta.k),
-            camera: Some(meta.camera.clone()),
             fitted_camera: meta.fitted_camera,
             episodes: meta
                 .episodes

@@ -33,7 +33,7 @@ const FRAMING_MARGIN: f32 = 1.1;
 /// The region of the base frame the 3-D view is framed on: the end-effector path and the
 /// third-view camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Framing {
+pub(crate) struct Framing {
     min: [f32; 3],
     max: [f32; 3],
 }
@@ -75,7 +75,7 @@ impl Framing {
 }
 
 /// A blueprint and the view properties logged beside it.
-pub struct Layout {
+pub(crate) struct Layout {
     blueprint: Blueprint,
     properties: Vec<(EntityPath, Box<dyn AsComponents>)>,
 }
@@ -97,7 +97,7 @@ fn plot(name: &str, origin: impl Into<EntityPath>) -> ContainerLike {
 
 /// The layout for a dataset described by `meta`; `framing` (the first episode's path and
 /// camera) places the 3-D eye.
-pub fn blueprint(meta: &DatasetMeta, framing: Option<Framing>) -> Layout {
+pub(crate) fn blueprint(meta: &DatasetMeta, framing: Option<Framing>) -> Layout {
     let mut properties: Vec<(EntityPath, Box<dyn AsComponents>)> = Vec::new();
     let third_view = meta.third_view().map(|c| c.name.clone());
     let third_name = third_view.as_deref().unwrap_or("third view");
@@ -181,7 +181,7 @@ impl Layout {
     /// Sends the layout through `rec` and makes it the application's active and default
     /// blueprint.
     pub fn send(&self, rec: &RecordingStream) -> Result<()> {
-        let rerun_err = |e: rerun::RecordingStreamError| Error::Rerun(format!("blueprint: {e}"));
+        let rerun_err = |e: rerun::RecordingStreamError| Error::Blueprint(Box::new(e));
         // The SDK builds the blueprint store's messages; capture them to add the properties.
         let (capture, storage) = RecordingStreamBuilder::new(crate::session::APPLICATION_ID)
             .send_properties(false)
@@ -192,7 +192,7 @@ impl Layout {
             .map_err(rerun_err)?;
         capture
             .flush_blocking()
-            .map_err(|e| Error::Rerun(format!("blueprint: {e}")))?;
+            .map_err(|e| Error::Blueprint(Box::new(e)))?;
         let mut messages = Vec::new();
         let mut activation: Option<BlueprintActivationCommand> = None;
         for msg in storage.take() {
@@ -203,8 +203,7 @@ impl Layout {
             }
         }
         drop(capture);
-        let activation =
-            activation.ok_or_else(|| Error::Rerun("blueprint: no activation command".into()))?;
+        let activation = activation.ok_or(Error::BlueprintActivation)?;
 
         let (props, prop_storage) = RecordingStreamBuilder::new(crate::session::APPLICATION_ID)
             .recording_id(activation.blueprint_id.recording_id().clone())
@@ -220,7 +219,7 @@ impl Layout {
         }
         props
             .flush_blocking()
-            .map_err(|e| Error::Rerun(format!("blueprint: {e}")))?;
+            .map_err(|e| Error::Blueprint(Box::new(e)))?;
         messages.extend(
             prop_storage
                 .take()

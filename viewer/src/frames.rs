@@ -15,7 +15,7 @@ use crate::error::{Error, Result};
 
 /// The steps of one episode, column by column.
 #[derive(Debug, Clone, Default)]
-pub struct EpisodeFrames {
+pub(crate) struct EpisodeFrames {
     pub frame_index: Vec<i64>,
     /// Seconds from the episode start.
     pub timestamp: Vec<f64>,
@@ -35,16 +35,6 @@ impl EpisodeFrames {
 
     pub fn is_empty(&self) -> bool {
         self.frame_index.is_empty()
-    }
-
-    /// Bytes of encoded images held.
-    pub fn image_bytes(&self) -> u64 {
-        self.images
-            .iter()
-            .flatten()
-            .flatten()
-            .map(|b| b.len() as u64)
-            .sum()
     }
 
     /// Reads episode `episode` with the images of `cameras`.
@@ -72,17 +62,17 @@ impl EpisodeFrames {
         let col = |name: &str| -> Result<&ArrayRef> {
             batch
                 .column_by_name(name)
-                .ok_or_else(|| Error::column(path, name, "missing"))
+                .ok_or_else(|| Error::missing_column(path, name))
         };
         let frame = col(FRAME_INDEX)?
             .as_primitive_opt::<Int64Type>()
-            .ok_or_else(|| Error::column(path, FRAME_INDEX, "expected int64"))?;
+            .ok_or_else(|| Error::column_type(path, FRAME_INDEX, "int64"))?;
         let timestamp = col(TIMESTAMP)?
             .as_primitive_opt::<Float64Type>()
-            .ok_or_else(|| Error::column(path, TIMESTAMP, "expected float64"))?;
+            .ok_or_else(|| Error::column_type(path, TIMESTAMP, "float64"))?;
         let time_ns = col(TIME_NS)?
             .as_primitive_opt::<Int64Type>()
-            .ok_or_else(|| Error::column(path, TIME_NS, "expected int64"))?;
+            .ok_or_else(|| Error::column_type(path, TIME_NS, "int64"))?;
         let state = fixed_f32::<STATE_DIM>(path, col(STATE)?, STATE)?;
         let action = fixed_f32::<ACTION_DIM>(path, col(ACTION)?, ACTION)?;
         self.frame_index.extend(frame.values().iter().copied());
@@ -91,14 +81,14 @@ impl EpisodeFrames {
         self.state.extend(state);
         self.action.extend(action);
         for (slot, name) in self.images.iter_mut().zip(image_columns) {
-            let images = col(name)?.as_struct_opt().ok_or_else(|| {
-                Error::column(path, name.as_str(), "expected struct{bytes, path}")
-            })?;
+            let images = col(name)?
+                .as_struct_opt()
+                .ok_or_else(|| Error::column_type(path, name.as_str(), "struct{bytes, path}"))?;
             let bytes = images
                 .column_by_name(IMAGE_BYTES)
-                .ok_or_else(|| Error::column(path, format!("{name}.{IMAGE_BYTES}"), "missing"))?;
+                .ok_or_else(|| Error::missing_column(path, format!("{name}.{IMAGE_BYTES}")))?;
             let bytes = bytes.as_binary_opt::<i32>().ok_or_else(|| {
-                Error::column(path, format!("{name}.{IMAGE_BYTES}"), "expected binary")
+                Error::column_type(path, format!("{name}.{IMAGE_BYTES}"), "binary")
             })?;
             for row in 0..images.len() {
                 let present =
@@ -111,30 +101,31 @@ impl EpisodeFrames {
 
     /// Steps the viewer cannot place on a timeline are refused with the frame that is wrong.
     fn check(&self, path: &Path, episode: i64) -> Result<()> {
-        let bad = |message: String| Error::Episode {
-            path: path.to_path_buf(),
-            episode,
-            message,
-        };
         if self.is_empty() {
-            return Err(bad("has no steps".into()));
+            return Err(Error::NoSteps {
+                path: path.to_path_buf(),
+                episode,
+            });
         }
         for (i, pair) in self.frame_index.windows(2).enumerate() {
             if pair[1] <= pair[0] {
-                return Err(bad(format!(
-                    "frame_index not increasing at row {}: {} after {}",
-                    i + 1,
-                    pair[1],
-                    pair[0]
-                )));
+                return Err(Error::FrameOrder {
+                    path: path.to_path_buf(),
+                    episode,
+                    row: i + 1,
+                    frame: pair[1],
+                    previous: pair[0],
+                });
             }
         }
         for (i, t) in self.timestamp.iter().enumerate() {
             if !t.is_finite() {
-                return Err(bad(format!(
-                    "frame {}: timestamp is {t}",
-                    self.frame_index[i]
-                )));
+                return Err(Error::Timestamp {
+                    path: path.to_path_buf(),
+                    episode,
+                    frame: self.frame_index[i],
+                    timestamp: *t,
+                });
             }
         }
         Ok(())
@@ -144,18 +135,19 @@ impl EpisodeFrames {
 fn fixed_f32<const N: usize>(path: &Path, array: &ArrayRef, name: &str) -> Result<Vec<[f32; N]>> {
     let list = array
         .as_fixed_size_list_opt()
-        .ok_or_else(|| Error::column(path, name, "expected a fixed-size list"))?;
+        .ok_or_else(|| Error::column_type(path, name, "a fixed-size list"))?;
     if list.value_length() as usize != N {
-        return Err(Error::column(
-            path,
-            name,
-            format!("expected {N} values per row, found {}", list.value_length()),
-        ));
+        return Err(Error::ColumnWidth {
+            path: path.to_path_buf(),
+            column: name.to_string(),
+            expected: N,
+            found: list.value_length() as usize,
+        });
     }
     let values = list
         .values()
         .as_primitive_opt::<Float32Type>()
-        .ok_or_else(|| Error::column(path, name, "expected float32 items"))?;
+        .ok_or_else(|| Error::column_type(path, name, "float32 items"))?;
     let offset = list.offset() * N;
     let values = &values.values()[offset..offset + list.len() * N];
     Ok(values

@@ -70,7 +70,7 @@ pub mod paths {
 }
 
 /// An entity path part from a user-given name (dataset.json names are free text).
-pub fn entity_name(name: &str) -> String {
+pub(crate) fn entity_name(name: &str) -> String {
     let s: String = name
         .chars()
         .map(|c| {
@@ -89,11 +89,11 @@ const fn rgb(r: u8, g: u8, b: u8) -> Color {
 }
 
 /// The trace line (cyan: rare in table-top scenes, apart from the trace-point ramp's hues).
-pub const TRACE_COLOR: Color = rgb(0, 200, 255);
+pub(crate) const TRACE_COLOR: Color = rgb(0, 200, 255);
 /// Trace point k = 0 (now) ...
-pub const TRACE_START_COLOR: Color = rgb(255, 230, 40);
+pub(crate) const TRACE_START_COLOR: Color = rgb(255, 230, 40);
 /// ... to k = K-1 (the episode end): yellow to red.
-pub const TRACE_END_COLOR: Color = rgb(255, 30, 20);
+pub(crate) const TRACE_END_COLOR: Color = rgb(255, 30, 20);
 const GRIPPER_OK: Color = rgb(40, 230, 60);
 const GRIPPER_FILLED: Color = rgb(255, 210, 0);
 const GRIPPER_FLAGGED: Color = rgb(255, 60, 40);
@@ -141,7 +141,7 @@ impl Marks {
 }
 
 /// Everything about one episode that gets logged.
-pub struct EpisodeView<'a> {
+pub(crate) struct EpisodeView<'a> {
     pub meta: &'a DatasetMeta,
     pub record: &'a EpisodeRecord,
     pub task: &'a str,
@@ -154,12 +154,16 @@ pub struct EpisodeView<'a> {
     pub calibration: Option<&'a Camera>,
 }
 
-/// Counts of what [`EpisodeView::log`] wrote.
+/// Counts of what was logged for one episode.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct LoggedEpisode {
+    /// Steps logged.
     pub frames: usize,
+    /// Images logged, over every camera.
     pub images: usize,
+    /// Bytes of the encoded images logged.
     pub image_bytes: u64,
+    /// Steps whose trace was drawn.
     pub traces: usize,
 }
 
@@ -188,7 +192,7 @@ fn stored_px(p: [f32; 2]) -> [f32; 2] {
 
 /// The trace's valid points as strips: an invalid point breaks the strip rather than being
 /// bridged, so a gap in the annotation stays visible.
-pub fn trace_strips(trace: &StepTrace) -> Vec<Vec<[f32; 2]>> {
+pub(crate) fn trace_strips(trace: &StepTrace) -> Vec<Vec<[f32; 2]>> {
     let mut strips = Vec::new();
     let mut current: Vec<[f32; 2]> = Vec::new();
     for (p, &valid) in trace.points_px.iter().zip(&trace.valid) {
@@ -205,7 +209,7 @@ pub fn trace_strips(trace: &StepTrace) -> Vec<Vec<[f32; 2]>> {
 }
 
 /// Colour of trace point k of K: from yellow (now) to red (the episode end).
-pub fn ramp(k: usize, count: usize) -> Color {
+pub(crate) fn ramp(k: usize, count: usize) -> Color {
     let t = if count > 1 {
         k as f32 / (count - 1) as f32
     } else {
@@ -620,9 +624,7 @@ fn log_camera(rec: &RecordingStream, camera: &Camera) -> Result<()> {
     }
     let (fx, fy) = (k.fx as f32, k.fy as f32);
     if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-        return Err(Error::Rerun(format!(
-            "camera focal length fx={fx} fy={fy} is not positive"
-        )));
+        return Err(Error::FocalLength { fx, fy });
     }
     let mut transform = Transform3D::new().with_scale([sx, sy, 1.0]);
     if let Some(pose) = &camera.base_from_camera {

@@ -10,7 +10,7 @@ use rerun::StoreKind;
 use rerun::external::re_log_encoding::DecoderApp;
 use rerun::log::{Chunk, LogMsg};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, RerunError, Result};
 
 /// Rows logged to one entity.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -24,7 +24,9 @@ pub struct EntityRows {
 /// One recording of an `.rrd` file.
 #[derive(Debug, Clone, Default)]
 pub struct RecordingSummary {
+    /// The recording's id (one per episode).
     pub recording_id: String,
+    /// The application it belongs to ([`crate::APPLICATION_ID`] for tracekit's).
     pub application_id: String,
     /// Entity path (without the leading `/`) to its rows.
     pub entities: BTreeMap<String, EntityRows>,
@@ -44,15 +46,15 @@ pub struct RrdSummary {
 impl RrdSummary {
     /// Decodes the whole file at `path`.
     pub fn read(path: &Path) -> Result<RrdSummary> {
-        let decode_err = |message: String| Error::Decode {
+        let decode_err = |source: RerunError| Error::Decode {
             path: path.to_path_buf(),
-            message,
+            source,
         };
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let mut summary = RrdSummary::default();
         let mut blueprints = std::collections::BTreeSet::new();
         for msg in DecoderApp::decode_lazy(BufReader::new(file)) {
-            let msg = msg.map_err(|e| decode_err(e.to_string()))?;
+            let msg = msg.map_err(|e| decode_err(Box::new(e)))?;
             match msg {
                 LogMsg::SetStoreInfo(info) => {
                     let id = &info.info.store_id;
@@ -73,7 +75,7 @@ impl RrdSummary {
                         continue;
                     }
                     let chunk =
-                        Chunk::from_arrow_msg(&arrow).map_err(|e| decode_err(e.to_string()))?;
+                        Chunk::from_arrow_msg(&arrow).map_err(|e| decode_err(Box::new(e)))?;
                     let recording = summary.recording_mut(
                         &store_id.recording_id().to_string(),
                         &store_id.application_id().to_string(),

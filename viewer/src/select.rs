@@ -15,9 +15,13 @@ use crate::error::{Error, Result};
 /// matching episodes are logged (in index order).
 #[derive(Debug, Clone, Default)]
 pub struct Selection {
+    /// Only these episode indices (`None`: all).
     pub episodes: Option<EpisodeRanges>,
+    /// Only episodes of the task with this language label.
     pub task: Option<String>,
+    /// Only episodes annotation flagged for a look (needs annotations).
     pub flagged: bool,
+    /// At most this many of the matching episodes, the lowest indices first.
     pub limit: Option<usize>,
 }
 
@@ -27,21 +31,25 @@ impl Selection {
         Self::default()
     }
 
+    /// Keeps only the episodes in `ranges`.
     pub fn episodes(mut self, ranges: EpisodeRanges) -> Self {
         self.episodes = Some(ranges);
         self
     }
 
+    /// Keeps only the episodes of the task labelled `task`.
     pub fn task(mut self, task: impl Into<String>) -> Self {
         self.task = Some(task.into());
         self
     }
 
+    /// Keeps only flagged episodes when `flagged` is true.
     pub fn flagged(mut self, flagged: bool) -> Self {
         self.flagged = flagged;
         self
     }
 
+    /// Logs at most `limit` episodes.
     pub fn limit(mut self, limit: usize) -> Self {
         self.limit = Some(limit);
         self
@@ -49,7 +57,7 @@ impl Selection {
 
     /// The indices of the selected episodes, ascending. `flagged_episodes` is the set
     /// annotation marked (`None`: the dataset has no annotations).
-    pub fn apply(
+    pub(crate) fn apply(
         &self,
         dataset: &Path,
         episodes: &[EpisodeRecord],
@@ -130,7 +138,7 @@ impl Selection {
     }
 
     /// The filters in words, for messages.
-    pub fn describe(&self) -> String {
+    pub(crate) fn describe(&self) -> String {
         let mut parts = Vec::new();
         if let Some(r) = &self.episodes {
             parts.push(format!("episodes {}", r));

@@ -42,6 +42,7 @@ pub fn default_connect_url() -> String {
 /// What to show.
 #[derive(Debug, Clone, Default)]
 pub struct ViewOptions {
+    /// The episodes to log.
     pub selection: Selection,
     /// Cameras to log images of (`None`: all of dataset.json).
     pub cameras: Option<Vec<String>>,
@@ -50,20 +51,24 @@ pub struct ViewOptions {
 }
 
 impl ViewOptions {
+    /// Every episode (up to the selection's limit), every camera, no flush timeout.
     pub fn new() -> Self {
         Self::default()
     }
 
+    /// Sets the episodes to log.
     pub fn selection(mut self, selection: Selection) -> Self {
         self.selection = selection;
         self
     }
 
+    /// Logs images of these cameras only.
     pub fn cameras(mut self, cameras: Vec<String>) -> Self {
         self.cameras = Some(cameras);
         self
     }
 
+    /// Gives up streaming to a viewer after `timeout`.
     pub fn flush_timeout(mut self, timeout: Duration) -> Self {
         self.flush_timeout = Some(timeout);
         self
@@ -73,14 +78,19 @@ impl ViewOptions {
 /// What a session logged.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ViewSummary {
+    /// The episodes logged, ascending.
     pub episodes: Vec<i64>,
+    /// Steps logged.
     pub frames: usize,
+    /// Images logged, over every camera.
     pub images: usize,
     /// Encoded image bytes logged (as stored in the dataset).
     pub image_bytes: u64,
+    /// Steps whose trace was drawn.
     pub traces: usize,
     /// Size of the written `.rrd` (with [`Output::Save`]).
     pub rrd_bytes: Option<u64>,
+    /// Wall time of the session, in seconds.
     pub elapsed_secs: f64,
 }
 
@@ -125,13 +135,10 @@ pub fn view(
         Some(names) => names
             .iter()
             .map(|n| {
-                meta.camera(n).ok_or_else(|| Error::Episode {
+                meta.camera(n).ok_or_else(|| Error::NoSuchCamera {
                     path: dir.join(tracekit_schema::format::DATASET_JSON),
-                    episode: -1,
-                    message: format!(
-                        "no camera {n:?} (cameras: {})",
-                        meta.camera_names().join(", ")
-                    ),
+                    camera: n.clone(),
+                    known: meta.camera_names().iter().map(|c| c.to_string()).collect(),
                 })
             })
             .collect::<Result<_>>()?,
@@ -213,7 +220,7 @@ pub fn view(
 
 /// The name the viewer's recording list shows. The list is narrow (about a dozen characters
 /// before it is cut), so the episode number and outcome come first; the card has the task.
-pub fn recording_name(episode: i64, success: bool, task: &str) -> String {
+pub(crate) fn recording_name(episode: i64, success: bool, task: &str) -> String {
     let outcome = if success { "ok" } else { "failed" };
     if task.is_empty() {
         format!("{episode:04} {outcome}")
@@ -259,9 +266,9 @@ impl Sink {
                     EncodingOptions::PROTOBUF_COMPRESSED,
                     BufWriter::with_capacity(1 << 20, file),
                 )
-                .map_err(|e| Error::Encode {
+                .map_err(|source| Error::Encode {
                     path: path.clone(),
-                    message: e.to_string(),
+                    source,
                 })?;
                 Ok(Sink::File {
                     path: path.clone(),
@@ -279,8 +286,9 @@ impl Sink {
                     executable_path: Some(executable.to_string_lossy().into_owned()),
                     ..Default::default()
                 };
-                let info = rerun::spawn(&opts).map_err(|e| {
-                    Error::Rerun(format!("starting the viewer {}: {e}", executable.display()))
+                let info = rerun::spawn(&opts).map_err(|e| Error::Spawn {
+                    executable: executable.clone(),
+                    source: Box::new(e),
                 })?;
                 Ok(Sink::Grpc {
                     url: format!("rerun+http://127.0.0.1:{}/proxy", info.port),
@@ -317,9 +325,9 @@ impl Sink {
                     return Ok(());
                 };
                 for msg in &messages {
-                    encoder.append(msg).map_err(|e| Error::Encode {
+                    encoder.append(msg).map_err(|source| Error::Encode {
                         path: path.clone(),
-                        message: e.to_string(),
+                        source,
                     })?;
                 }
                 Ok(())
@@ -329,7 +337,10 @@ impl Sink {
                     Some(t) => rec.flush_with_timeout(*t),
                     None => rec.flush_blocking(),
                 };
-                result.map_err(|e| Error::Rerun(format!("streaming to {url}: {e}")))
+                result.map_err(|e| Error::Stream {
+                    url: url.clone(),
+                    source: Box::new(e),
+                })
             }
         }
     }
@@ -340,10 +351,11 @@ impl Sink {
             Sink::File {
                 path, tmp, encoder, ..
             } => {
-                let encode_err = |e: rerun::external::re_log_encoding::EncodeError| Error::Encode {
-                    path: path.clone(),
-                    message: e.to_string(),
-                };
+                let encode_err =
+                    |source: rerun::external::re_log_encoding::EncodeError| Error::Encode {
+                        path: path.clone(),
+                        source,
+                    };
                 let Some(mut enc) = encoder.take() else {
                     return Ok(None);
                 };
