@@ -429,7 +429,8 @@ fn bad_input_is_an_error_without_output() {
     let err = String::from_utf8_lossy(&out.stderr);
     // The library says what is missing; the command adds what to do about it.
     assert!(
-        err.contains("no annotations") && err.contains("run `tracekit annotate` first, or drop --flagged"),
+        err.contains("no annotations")
+            && err.contains("run `tracekit annotate` first, or drop --flagged"),
         "{err}"
     );
     // Without annotations the episodes still show (images, plots), without traces.
