@@ -588,7 +588,13 @@ fn libero_files_convert_to_their_known_steps() {
             })
             .collect();
         truth.push(steps.clone());
-        writer.write_demo(&LiberoDemo { steps, success }).unwrap();
+        writer
+            .write_demo(&LiberoDemo {
+                steps,
+                success,
+                camera: None,
+            })
+            .unwrap();
     }
     writer.finish().unwrap();
     // h5py opens what the pure-Rust writer wrote, with LIBERO's layout.

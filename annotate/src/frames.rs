@@ -16,7 +16,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
-use tracekit_schema::{DatasetReader, StepProjection};
+use tracekit_schema::{DatasetReader, Progress, StepProjection};
 
 use crate::error::{Error, Result};
 
@@ -162,12 +162,13 @@ fn extension(encoding: &str) -> &'static str {
 }
 
 /// Write the chosen frames of `reader`'s dataset into `out` (which must not exist or be
-/// empty): built in a hidden sibling folder and renamed into place when complete.
+/// empty): built in a hidden sibling folder and renamed into place when complete. `progress`
+/// advances by one after each episode.
 pub fn write_frames(
     reader: &DatasetReader,
     out: &Path,
     opts: &FramesOptions,
-    progress: &dyn Fn(usize),
+    progress: &dyn Progress,
 ) -> Result<FramesSummary> {
     let (camera_index, camera) = crate::stage::pick_camera(reader, opts.camera.as_deref())?;
     match opts.choice {
@@ -214,7 +215,7 @@ pub fn write_frames(
         let mut rows = Vec::new();
         let mut earlier: Vec<[f64; 3]> = Vec::new();
         let mut bytes = 0u64;
-        for (k, &ep) in episodes.iter().enumerate() {
+        for &ep in &episodes {
             let record = reader.episode(ep)?;
             let steps = reader.read_steps(ep, &StepProjection::cameras(&[camera.name.as_str()]))?;
             let positions: Vec<[f64; 3]> = steps
@@ -270,7 +271,7 @@ pub fn write_frames(
                     earlier.push(positions[i]);
                 }
             }
-            progress(k + 1);
+            progress.advance(1);
         }
         let mut text = String::new();
         for row in &rows {

@@ -40,7 +40,7 @@ use tracekit_schema::annotations::{
     self, AnnotationMeta, Annotations, AnnotationsWriter, EpisodePoints, EpisodeQuality,
 };
 use tracekit_schema::format::ANNOTATIONS_DIR;
-use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, Step, StepProjection};
+use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, Progress, Step, StepProjection};
 
 use crate::error::{Error, Result};
 use crate::method::{EpisodeInput, PointMethod};
@@ -114,17 +114,6 @@ impl StageOptions {
         self
     }
 }
-
-/// Progress reports of a run (the CLI draws a bar; libraries never print).
-pub trait Progress: Sync {
-    /// `total` episodes to annotate, `done` of them already finished (resumed).
-    fn start(&self, _total: u64, _done: u64) {}
-    /// One more episode finished.
-    fn advance(&self) {}
-}
-
-/// No progress reports.
-impl Progress for () {}
 
 /// What a run (or a merge) did.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -329,7 +318,7 @@ pub fn annotate(
             &settings,
             &work,
         )
-        .inspect(|()| progress.advance())
+        .inspect(|()| progress.advance(1))
     };
     if method.needs_images() {
         // Image methods parallelise inside an episode (decoding, batched inference) and may
@@ -360,7 +349,7 @@ pub fn annotate(
                     &settings,
                     &work,
                 )?;
-                progress.advance();
+                progress.advance(1);
             }
             Ok(())
         })?;
@@ -765,7 +754,7 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
             )));
         }
         writer.write_episode(&points, &traces, quality)?;
-        progress.advance();
+        progress.advance(1);
     }
     let meta = writer.finish()?;
     drop(streams);

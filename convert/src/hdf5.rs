@@ -33,7 +33,8 @@
 //! ```text
 //! LiberoWriter::create(path: &Path, options: LiberoWriteOptions) -> Result<LiberoWriter>
 //! LiberoWriteOptions::new(language_instruction).camera(third_view: Camera /* with base_from_camera */).fps(f64)
-//! writer.write_demo(&LiberoDemo { steps: Vec<LiberoStep>, success: bool }) -> Result<usize /* demo index */>
+//! writer.write_demo(&LiberoDemo { steps: Vec<LiberoStep>, success: bool, camera: Option<Camera> })
+//!     -> Result<usize /* demo index */>   // camera: this demo's, when it differs from the writer's
 //! LiberoStep { ee_pose: Pose, gripper: f64 /* 0 open..1 closed */, joints: Vec<f64>, action: [f64; 7],
 //!              agentview: image::RgbImage, eye_in_hand: image::RgbImage }  // images as the pinhole forms them
 //! writer.finish() -> Result<()>     // temp file, then rename
@@ -669,6 +670,10 @@ pub struct LiberoStep {
 pub struct LiberoDemo {
     pub steps: Vec<LiberoStep>,
     pub success: bool,
+    /// This demo's third-view calibration (with `base_from_camera`) when it differs from the
+    /// writer's [`LiberoWriteOptions::camera`] (a camera that moved between demos); `None`:
+    /// the writer's.
+    pub camera: Option<Camera>,
 }
 
 /// Options of [`LiberoWriter`].
@@ -761,6 +766,13 @@ impl LiberoWriter {
         let t = demo.steps.len();
         if t == 0 {
             return Err(read_err(&path, "a demo needs at least one step"));
+        }
+        let camera = demo.camera.as_ref().or(self.options.camera.as_ref());
+        if camera.is_some_and(|c| c.base_from_camera.is_none()) {
+            return Err(read_err(
+                &path,
+                "the agentview camera needs base_from_camera",
+            ));
         }
         let first = &demo.steps[0];
         let (aw, ah) = first.agentview.dimensions();
@@ -866,7 +878,7 @@ impl LiberoWriter {
             .with_f64_data(&rewards)
             .with_shape(&[t as u64]);
         g.set_attr("num_samples", AttrValue::I64(t as i64));
-        if let Some(cam) = &self.options.camera {
+        if let Some(cam) = camera {
             let base_from_camera = cam.base_from_camera.unwrap_or_else(Pose::identity);
             g.set_attr(
                 "model_file",
@@ -989,7 +1001,11 @@ mod tests {
                 }
             })
             .collect();
-        LiberoDemo { steps, success }
+        LiberoDemo {
+            steps,
+            success,
+            camera: None,
+        }
     }
 
     #[test]

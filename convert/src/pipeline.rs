@@ -32,7 +32,7 @@ use serde::Serialize;
 use tracekit_schema::format::{TRUNCATED_NOTE, source_key};
 use tracekit_schema::{
     Camera, CameraMeta, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter, Distortion,
-    EncodedImage, EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
+    EncodedImage, EpisodeInfo, Pose, Progress, StampedPose, Step, WriteSummary, WriterOptions,
 };
 
 use crate::align::{
@@ -122,15 +122,6 @@ pub fn default_readers() -> Vec<Arc<dyn Reader>> {
     ]
 }
 
-/// Progress reported while converting.
-#[derive(Debug, Clone)]
-pub enum Progress {
-    /// One input finished (converted, skipped or failed).
-    InputDone { path: PathBuf },
-}
-
-type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
-
 /// Options of [`convert`].
 #[derive(Clone)]
 pub struct ConvertOptions {
@@ -144,7 +135,7 @@ pub struct ConvertOptions {
     part_size_bytes: Option<u64>,
     command: String,
     readers: Vec<Arc<dyn Reader>>,
-    progress: Option<ProgressFn>,
+    progress: Arc<dyn Progress>,
     window: usize,
     salvage: bool,
     spill: bool,
@@ -169,7 +160,7 @@ impl ConvertOptions {
             part_size_bytes: None,
             command: String::new(),
             readers: default_readers(),
-            progress: None,
+            progress: Arc::new(()),
             window: 2 * rayon::current_num_threads().max(1),
             salvage: true,
             spill: true,
@@ -225,9 +216,10 @@ impl ConvertOptions {
         self.readers.insert(0, reader);
         self
     }
-    /// Called after each input.
-    pub fn on_progress(mut self, f: impl Fn(Progress) + Send + Sync + 'static) -> Self {
-        self.progress = Some(Arc::new(f));
+    /// Reports progress in inputs: one [`advance`](Progress::advance) after each input
+    /// (converted, skipped or failed).
+    pub fn on_progress(mut self, progress: Arc<dyn Progress>) -> Self {
+        self.progress = progress;
         self
     }
     /// Convert a truncated recording (a recorder killed mid-write: an MCAP without summary
@@ -491,9 +483,7 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
                     };
                     target.write(prepared, &mut summary)
                 });
-                if let Some(p) = &options.progress {
-                    p(Progress::InputDone { path: path.clone() });
-                }
+                options.progress.advance(1);
                 if let Err(e) = written {
                     if options.fail_fast || e.is_fatal() {
                         return Err(e);

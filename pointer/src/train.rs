@@ -12,6 +12,7 @@ use crate::augment;
 use crate::data::Labelled;
 use crate::error::{Error, Result};
 use crate::net::{self, Net, STRIDE};
+use tracekit_schema::Progress;
 use tracekit_schema::rng::Rng;
 
 /// Settings of a training run.
@@ -109,12 +110,9 @@ pub struct Trained {
     pub report: Report,
 }
 
-/// Trains on `data`; `progress(step, loss)` after every step.
-pub fn train(
-    data: &Labelled,
-    opts: &TrainOptions,
-    progress: &dyn Fn(usize, f32),
-) -> Result<Trained> {
+/// Trains on `data`. `progress` advances by one after every step, with the step's loss as the
+/// message every 20 steps.
+pub fn train(data: &Labelled, opts: &TrainOptions, progress: &dyn Progress) -> Result<Trained> {
     if !opts.crop.is_multiple_of(STRIDE) || opts.crop < 32 || opts.crop as u32 > data.input {
         return Err(Error::Option(format!(
             "crop {} must be a multiple of {STRIDE} in 32..={}",
@@ -210,7 +208,10 @@ pub fn train(
             );
             (acc, acc_n) = (0.0, 0);
         }
-        progress(step + 1, l);
+        progress.advance(1);
+        if step % 20 == 0 {
+            progress.message(&format!("loss {l:.4}"));
+        }
     }
     let train_seconds = started.elapsed().as_secs_f64();
     let holdout = (!hold_set.is_empty())

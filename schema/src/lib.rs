@@ -13,6 +13,7 @@
 //! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
 //!   a sharded convert's datasets into one, byte-identical to a one-process convert;
 //! - [`fsio`]: atomic files and JSON load/save, the one way every crate writes a file;
+//! - [`progress`]: the one progress interface of every long run;
 //! - [`rng`]: the one seeded random number generator every crate draws from;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
 
@@ -26,6 +27,7 @@ pub mod fsio;
 pub mod geometry;
 pub mod merge;
 pub mod meta;
+pub mod progress;
 pub mod read;
 pub mod rng;
 pub mod sharding;
@@ -38,5 +40,6 @@ pub use data::{EncodedImage, Episode, EpisodeRecord, Step, TaskRecord};
 pub use error::{Error, Result};
 pub use geometry::{Pose, PoseDelta, StampedPose};
 pub use meta::{CameraMeta, CameraRole, CameraTiming, DatasetMeta, Provenance};
+pub use progress::Progress;
 pub use read::{DatasetReader, StepProjection};
 pub use write::{DatasetWriter, EpisodeInfo, WriteSummary, WriterOptions};

@@ -41,6 +41,7 @@ use serde::Serialize;
 use crate::annotations::{AnnotationMeta, Annotations, AnnotationsWriter, EpisodeIter, META_NAME};
 use crate::format::{self, ANNOTATIONS_DIR, DATASET_JSON, EPISODES_FILE, STEPS_DIR, TASKS_FILE};
 use crate::meta::DatasetMeta;
+use crate::progress::Progress;
 use crate::read::DatasetReader;
 use crate::sharding::{SHARD_JSON, Shard, ShardPlan};
 use crate::write::{DatasetWriter, EpisodeInfo, WriterOptions};
@@ -277,8 +278,8 @@ impl Merge {
     }
 
     /// Builds the merged dataset, moves it into place and removes the shard folders.
-    /// `progress` is called after each episode.
-    pub fn run(self, progress: &dyn Fn()) -> Result<MergeSummary> {
+    /// `progress` advances by one after each episode (its total is [`episodes`](Self::episodes)).
+    pub fn run(self, progress: &dyn Progress) -> Result<MergeSummary> {
         let Some((plan, meta)) = &self.plan else {
             return finished_summary(&self.dataset, 0, 0, 0, Vec::new(), true);
         };
@@ -317,7 +318,7 @@ impl Merge {
         staging: &Path,
         plan: &ShardPlan,
         meta: DatasetMeta,
-        progress: &dyn Fn(),
+        progress: &dyn Progress,
     ) -> Result<(usize, u64)> {
         let options = WriterOptions::new().part_size_bytes(plan.part_size_bytes);
         let mut writer = DatasetWriter::create(staging, meta, options)?;
@@ -371,7 +372,7 @@ impl Merge {
                 moved += 1;
                 bytes_moved += std::fs::metadata(&part.path).map(|m| m.len()).unwrap_or(0);
                 for _ in 0..n {
-                    progress();
+                    progress.advance(1);
                 }
                 i += n;
                 continue;
@@ -394,7 +395,7 @@ impl Merge {
             if let Some(c) = carried.as_mut() {
                 c.carry(i, self.order[i], &shard.dir)?;
             }
-            progress();
+            progress.advance(1);
             i += 1;
         }
         writer.finish()?;
@@ -957,7 +958,7 @@ mod tests {
             std::fs::rename(staging.join(name), dataset.join(name)).unwrap();
         }
         let merge = Merge::plan(&dataset).unwrap();
-        let summary = merge.run(&|| {}).unwrap();
+        let summary = merge.run(&()).unwrap();
         assert!(summary.completed_earlier_merge);
         assert!(dataset.join(DATASET_JSON).exists());
         assert!(!staging.exists() && !dataset.join(SHARDS_DIR).exists());

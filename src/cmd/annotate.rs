@@ -5,14 +5,13 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use indicatif::ProgressBar;
 use tracekit_annotate::fit::{FitMethod, FitOptions, FitReport};
 use tracekit_annotate::import::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
 use tracekit_annotate::method::PointMethod;
 use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
 use tracekit_annotate::projection::{Projection, ProjectionOptions, parse_tool_offset};
 use tracekit_annotate::quality::QualityOptions;
-use tracekit_annotate::stage::{self, Progress, Shard, StageOptions, Summary};
+use tracekit_annotate::stage::{self, Shard, StageOptions, Summary};
 use tracekit_schema::DatasetReader;
 
 /// Which gripper-pixel method to run.
@@ -101,24 +100,11 @@ pub struct Args {
     pub json: bool,
 }
 
-/// The progress bar as the stage's progress sink.
-struct Bar(ProgressBar);
-
-impl Progress for Bar {
-    fn start(&self, total: u64, done: u64) {
-        self.0.set_length(total);
-        self.0.set_position(done);
-    }
-    fn advance(&self) {
-        self.0.inc(1);
-    }
-}
-
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let reader = DatasetReader::open(&args.dataset)
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
-    let bar = Bar(super::progress(0, "annotate", args.json));
+    let bar = super::Bar(super::progress(0, "annotate", args.json));
     if args.merge {
         let summary = stage::merge(&reader, &bar)
             .with_context(|| format!("merging the shards of {}", args.dataset.display()))?;

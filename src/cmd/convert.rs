@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tracekit_convert::episode::ImageCodec;
-use tracekit_convert::pipeline::{ConvertOptions, Progress, convert};
+use tracekit_convert::pipeline::{ConvertOptions, convert};
 use tracekit_convert::profile::{CameraRoleName, Profile};
 
 mod scale;
@@ -126,10 +126,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, options.readers())?;
     let bar = super::progress(inputs.len() as u64, "convert", args.json);
-    let ticker = bar.clone();
-    options = options.on_progress(move |p| match p {
-        Progress::InputDone { .. } => ticker.inc(1),
-    });
+    options = options.on_progress(std::sync::Arc::new(super::Bar(bar.clone())));
     let started = std::time::Instant::now();
     let result = convert(&args.recordings, &out, &options);
     bar.finish_and_clear();

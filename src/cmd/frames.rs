@@ -56,16 +56,14 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .camera(args.camera.clone())
         .choice(choice)
         .episodes(episodes);
-    let summary = write_frames(&reader, &args.out, &options, &|n| {
-        bar.set_position(n as u64)
-    })
-    .with_context(|| {
-        format!(
-            "writing frames of {} to {}",
-            args.dataset.display(),
-            args.out.display()
-        )
-    })?;
+    let summary = write_frames(&reader, &args.out, &options, &super::Bar(bar.clone()))
+        .with_context(|| {
+            format!(
+                "writing frames of {} to {}",
+                args.dataset.display(),
+                args.out.display()
+            )
+        })?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
     if args.json {

@@ -51,6 +51,24 @@ pub fn progress(len: u64, what: &str, hidden: bool) -> ProgressBar {
     bar
 }
 
+/// A progress bar as the observer of a library's run: `start` sets its length and position,
+/// `advance` moves it, `message` replaces its label.
+#[derive(Clone)]
+pub struct Bar(pub ProgressBar);
+
+impl tracekit_schema::Progress for Bar {
+    fn start(&self, total: u64, done: u64) {
+        self.0.set_length(total);
+        self.0.set_position(done);
+    }
+    fn advance(&self, n: u64) {
+        self.0.inc(n);
+    }
+    fn message(&self, text: &str) {
+        self.0.set_message(text.to_string());
+    }
+}
+
 /// Print one line (or a JSON document) on stdout: the summary a command ends with.
 ///
 /// When the reader of stdout has gone (`tracekit inspect FILE | head -1`), the process ends

@@ -143,12 +143,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         ..TrainOptions::default()
     };
     let bar = super::progress(args.steps as u64, "train", args.json);
-    let trained = tracekit_pointer::train(&data, &opts, &|step, loss| {
-        bar.set_position(step as u64);
-        if step % 20 == 0 {
-            bar.set_message(format!("loss {loss:.4}"));
-        }
-    })?;
+    let trained = tracekit_pointer::train(&data, &opts, &super::Bar(bar.clone()))?;
     bar.finish_and_clear();
     let onnx = tracekit_pointer::to_onnx(&trained)?;
     write_atomic(&args.out, &onnx)?;

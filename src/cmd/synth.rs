@@ -202,13 +202,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .held_out_combinations(args.held_out_combinations);
     let bar = super::progress(args.episodes as u64, "synth", args.json);
     let started = std::time::Instant::now();
-    let summary = tracekit_synth::generate(&args.out, &options, &|n| bar.set_position(n as u64))
+    let summary = tracekit_synth::generate(&args.out, &options, &super::Bar(bar.clone()))
         .with_context(|| format!("synthesising recordings into {}", args.out.display()))?;
     bar.finish_and_clear();
-    let mut summary = summary;
-    if format == Format::Libero {
-        summary.bytes += pack_libero(&args.out)?;
-    }
     let secs = started.elapsed().as_secs_f64();
     if args.json {
         let mut v = serde_json::to_value(&summary)?;
@@ -236,88 +232,4 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Packs the staged LIBERO arrays into one HDF5 file per task with the venv's h5py.
-const PACK_LIBERO: &str = r#"
-import json, sys, pathlib, shutil
-import numpy as np, h5py
-rec = pathlib.Path(sys.argv[1])
-staging = rec / ".libero"
-by_file = {}
-for ep in sorted(staging.iterdir()):
-    meta = json.loads((ep / "meta.json").read_text())
-    by_file.setdefault(meta["file"], []).append((meta["demo"], ep, meta))
-total = 0
-for file, demos in sorted(by_file.items()):
-    path = rec / file
-    tmp = rec / (file + ".partial")
-    with h5py.File(tmp, "w") as f:
-        data = f.create_group("data")
-        first = demos[0][2]
-        data.attrs["problem_info"] = json.dumps({
-            "problem_name": "tracekit_synth_tabletop",
-            "domain_name": "tracekit_synth",
-            "language_instruction": first["task"],
-        })
-        data.attrs["env_name"] = "tracekit_synth"
-        data.attrs["macros_image_convention"] = "opengl"
-        # robomimic's env_args, where LIBERO/robomimic readers find the control frequency
-        data.attrs["env_args"] = json.dumps({
-            "env_name": "tracekit_synth",
-            "type": 1,
-            "env_kwargs": {"control_freq": first["fps"]},
-        })
-        n_total = 0
-        for demo, ep, meta in sorted(demos, key=lambda d: d[0]):
-            t, h, w = meta["frames"], meta["height"], meta["width"]
-            g = data.create_group(f"demo_{demo}")
-            g.attrs["num_samples"] = t
-            g.attrs["model_file"] = meta["model_xml"]
-            g.attrs["success"] = meta["success"]
-            obs = g.create_group("obs")
-            rgb = lambda n: np.fromfile(ep / n, dtype=np.uint8).reshape(t, h, w, 3)
-            f64 = lambda n, k: np.fromfile(ep / n, dtype="<f8").reshape(t, k)
-            obs.create_dataset("agentview_rgb", data=rgb("agentview_rgb.u8"))
-            obs.create_dataset("eye_in_hand_rgb", data=rgb("eye_in_hand_rgb.u8"))
-            obs.create_dataset("ee_pos", data=f64("ee_pos.f64", 3))
-            obs.create_dataset("ee_ori", data=f64("ee_ori.f64", 3))
-            obs.create_dataset("gripper_states", data=f64("gripper_states.f64", 2))
-            g.create_dataset("actions", data=f64("actions.f64", 7))
-            dones = np.fromfile(ep / "dones.u8", dtype=np.uint8)
-            g.create_dataset("dones", data=dones)
-            g.create_dataset("rewards", data=dones.astype(np.float64))
-            n_total += t
-        data.attrs["total"] = n_total
-    tmp.rename(path)
-    total += path.stat().st_size
-shutil.rmtree(staging)
-print(total)
-"#;
-
-fn pack_libero(out: &std::path::Path) -> anyhow::Result<u64> {
-    let python = tracekit_convert::python::venv_candidates()
-        .into_iter()
-        .map(|v| v.join("bin/python"))
-        .find(|p| p.exists())
-        .context("--format libero needs the project's .venv with h5py (run scripts/setup.sh)")?;
-    let result = std::process::Command::new(&python)
-        .arg("-c")
-        .arg(PACK_LIBERO)
-        .arg(out)
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    if !result.status.success() {
-        let _ = std::fs::remove_dir_all(out.join(tracekit_synth::libero::STAGING));
-    }
-    anyhow::ensure!(
-        result.status.success(),
-        "packing LIBERO HDF5 files in {} failed: {}",
-        out.display(),
-        String::from_utf8_lossy(&result.stderr).trim()
-    );
-    Ok(String::from_utf8_lossy(&result.stdout)
-        .trim()
-        .parse()
-        .unwrap_or(0))
 }

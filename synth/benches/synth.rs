@@ -23,7 +23,7 @@ fn main() {
             .fail_rate(0.1)
             .format(format);
         let started = Instant::now();
-        let summary = generate(&out, &options, &|_| {}).unwrap();
+        let summary = generate(&out, &options, &()).unwrap();
         let secs = started.elapsed().as_secs_f64();
         let mb = summary.bytes as f64 / 1e6;
         println!(

@@ -12,7 +12,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .episodes(episodes)
             .seed(seed)
             .fail_rate(0.25),
-        &|_| {},
+        &(),
     )?;
     let secs = started.elapsed().as_secs_f64();
     #[allow(clippy::print_stdout)]

@@ -480,7 +480,7 @@ mod tests {
             .n_tasks(1)
             .size(96, 72)
             .look(look);
-        generate(tmp.path(), &options, &|_| {}).unwrap();
+        generate(tmp.path(), &options, &()).unwrap();
         let scenes = ScenesFile::load(&tmp.path().join("scenes.json")).unwrap();
         let task = Task::parse(&scenes.tasks[0]).unwrap();
         let plain = ScenesFile {

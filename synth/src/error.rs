@@ -47,6 +47,13 @@ pub enum Error {
         #[source]
         source: Box<tracekit_convert::error::Error>,
     },
+    /// A staged LIBERO array does not have the size its `meta.json` gives.
+    #[error("{}: {found} bytes staged, {expected} expected", path.display())]
+    Staged {
+        path: PathBuf,
+        expected: usize,
+        found: usize,
+    },
     #[error("{path} already holds recordings; choose an empty directory")]
     NotEmpty { path: PathBuf },
 }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use tracekit_schema::{Camera, ImageFlip, Pose};
+use tracekit_schema::{Camera, ImageFlip, Pose, Progress};
 
 use crate::Rng;
 use crate::episode::{Episode, EpisodeRecord, EpisodeSpec, FrameTruth, Sink};
@@ -485,12 +485,8 @@ fn create_sink(
 }
 
 /// Generates the recordings into `out` (created if missing; must not hold recordings
-/// already). `progress` is called with the number of finished episodes.
-pub fn generate(
-    out: &Path,
-    options: &SynthOptions,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<Summary> {
+/// already). `progress` advances by one after each recorded episode.
+pub fn generate(out: &Path, options: &SynthOptions, progress: &dyn Progress) -> Result<Summary> {
     let specs = options.specs()?;
     std::fs::create_dir_all(out).map_err(Error::io(out))?;
     let gt_path = out.join("ground_truth.parquet");
@@ -521,7 +517,6 @@ pub fn generate(
         })
         .collect();
     let table = TableTexture::new(table_salt(options.seed));
-    let done = std::sync::atomic::AtomicUsize::new(0);
     let results: Vec<Result<Recorded>> = specs
         .par_iter()
         .zip(demos.par_iter())
@@ -552,8 +547,7 @@ pub fn generate(
                 .cluttered_table(options.seed, spec.index as u64);
             let table = cluttered.as_ref().unwrap_or(&table);
             let (truth, record) = episode.record(rig, table, sink.as_mut())?;
-            let n = done.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
-            progress(n);
+            progress.advance(1);
             tracing::debug!(episode = %stem, frames = truth.len(), "recorded");
             let jittered = jittered.map(|r| r.third_view);
             Ok((stem, truth, record, path, jittered))
@@ -587,7 +581,8 @@ pub fn generate(
     }
     let mut bytes = 0;
     let written: Vec<&PathBuf> = if options.format == Format::Libero {
-        Vec::new() // packed later, outside this crate
+        bytes += crate::libero::pack(out)?;
+        Vec::new()
     } else {
         files.iter().collect()
     };

@@ -15,7 +15,7 @@
 //! let summary = generate(
 //!     std::path::Path::new("recordings"),
 //!     &SynthOptions::new().episodes(4).seed(7),
-//!     &|_done| {},
+//!     &(),
 //! )?;
 //! assert_eq!(summary.episodes, 4);
 //! # Ok::<(), tracekit_synth::Error>(())

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_convert::pipeline::{ConvertOptions, Progress};
+use tracekit_convert::pipeline::ConvertOptions;
 use tracekit_convert::shard::ShardRun;
 use tracekit_schema::merge::Merge;
 use tracekit_schema::sharding::Shard;
@@ -41,10 +41,7 @@ pub fn shard(
     let run = ShardRun::prepare(recordings, out, shard, &options)
         .with_context(|| format!("planning shard {shard} of {}", out.display()))?;
     let bar = super::super::progress(run.files().len() as u64, "convert", json);
-    let ticker = bar.clone();
-    let options = options.on_progress(move |p| match p {
-        Progress::InputDone { .. } => ticker.inc(1),
-    });
+    let options = options.on_progress(std::sync::Arc::new(super::super::Bar(bar.clone())));
     let result = run.run(&options);
     bar.finish_and_clear();
     let summary =
@@ -85,8 +82,7 @@ pub fn merge(dataset: &Path, json: bool) -> anyhow::Result<ExitCode> {
     let merge = Merge::plan(dataset)
         .with_context(|| format!("merging the shards of {}", dataset.display()))?;
     let bar = super::super::progress(merge.episodes() as u64, "merge", json);
-    let ticker = bar.clone();
-    let result = merge.run(&move || ticker.inc(1));
+    let result = merge.run(&super::super::Bar(bar.clone()));
     bar.finish_and_clear();
     let summary = result.with_context(|| format!("merging the shards of {}", dataset.display()))?;
     let secs = started.elapsed().as_secs_f64();
