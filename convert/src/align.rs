@@ -164,8 +164,11 @@ pub struct AlignedFrame {
     pub reference: usize,
     /// Index into each other camera's stream.
     pub others: Vec<usize>,
+    /// Step time: the reference frame's stamp, recording clock.
     pub time_ns: i64,
+    /// End-effector pose at the step, interpolated in the base frame.
     pub pose: Pose,
+    /// Gripper state at the step, 0 open .. 1 closed.
     pub gripper: f64,
 }
 
@@ -192,7 +195,9 @@ impl CameraMatch {
 /// The result of [`align`].
 #[derive(Debug, Clone, Default)]
 pub struct Aligned {
+    /// The matched steps, in time order.
     pub frames: Vec<AlignedFrame>,
+    /// Reference frames left without a match.
     pub dropped: usize,
     /// The first dropped frame's time and why.
     pub first_drop: Option<(i64, String)>,

@@ -33,15 +33,33 @@ impl Wire {
 
 /// Why a message did not decode.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
 pub enum DecodeError {
+    /// The message is shorter than its fields.
     #[error("message ends at byte {at}, {need} more byte(s) needed")]
-    Truncated { at: usize, need: usize },
+    Truncated {
+        /// Offset of the field that does not fit, bytes.
+        at: usize,
+        /// Bytes missing.
+        need: usize,
+    },
+    /// The encapsulation header is not one of CDR's (big- or little-endian CDR).
     #[error("unknown CDR encapsulation {0:#06x}")]
     Encapsulation(u16),
+    /// A string is not UTF-8.
     #[error("string at byte {at} is not UTF-8")]
-    Utf8 { at: usize },
+    Utf8 {
+        /// Offset of the string, bytes.
+        at: usize,
+    },
+    /// A sequence claims more elements than the message holds.
     #[error("sequence length {len} at byte {at} exceeds the message size")]
-    Length { at: usize, len: u64 },
+    Length {
+        /// Offset of the length, bytes.
+        at: usize,
+        /// The length it gives.
+        len: u64,
+    },
 }
 
 type DResult<T> = std::result::Result<T, DecodeError>;

@@ -51,7 +51,9 @@ pub struct RawEpisode {
     /// Unique name of the episode across runs (resume skips sources already in the dataset):
     /// the recording's path, or `path#demo_3` when one file holds several episodes.
     pub source: String,
+    /// Language label of the task.
     pub task: String,
+    /// Group of the task (a scene, a suite); may be empty.
     pub group: String,
     /// `Some(false)` for a demo flagged as failed; `None` when the recording does not say.
     pub success: Option<bool>,
@@ -61,6 +63,7 @@ pub struct RawEpisode {
     pub fps: f64,
     /// Names of [`RawFrame::joints`], when frames carry joints.
     pub joint_names: Option<Vec<String>>,
+    /// The aligned frames, in time order.
     pub frames: Vec<RawFrame>,
     /// Third-view frames that alignment dropped (for the summary).
     pub dropped_frames: usize,
@@ -82,6 +85,7 @@ impl Default for EpisodeOptions {
 }
 
 impl EpisodeOptions {
+    /// Options with the no-op filter on.
     pub fn new() -> Self {
         Self { keep_noops: false }
     }
@@ -96,11 +100,15 @@ impl EpisodeOptions {
 /// An episode ready to write, with what the filters removed.
 #[derive(Debug, Clone)]
 pub struct BuiltEpisode {
+    /// The steps, actions and images.
     pub episode: Episode,
+    /// Steps the no-op filter removed.
     pub noops_removed: usize,
     /// Cameras, frame rate and joint names of the episode (for `dataset.json`).
     pub cameras: Vec<CameraMeta>,
+    /// Frame rate of the reference camera.
     pub fps: f64,
+    /// Names of the joints in `observation.joints`, when the frames carry joints.
     pub joint_names: Option<Vec<String>>,
     /// For each step, the index of the [`RawFrame`] it was built from.
     pub kept: Vec<usize>,
@@ -296,6 +304,7 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
 /// How raw (`sensor_msgs/Image`) frames are encoded; compressed frames are stored as they are.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ImageCodec {
+    /// PNG, lossless.
     #[default]
     Png,
     /// JPEG with a quality 1..=100.

@@ -95,6 +95,8 @@ impl Default for LiberoOptions {
 }
 
 impl LiberoOptions {
+    /// Frames flipped vertically (as LIBERO stores them), the file's control frequency (else
+    /// 20 Hz), PNG for re-encoded frames, the task from the file.
     pub fn new() -> Self {
         Self {
             flip: ImageFlip::Vertical,
@@ -328,14 +330,17 @@ impl LiberoFile {
         })
     }
 
+    /// The demo group names (`demo_0`, ...), in index order.
     pub fn demos(&self) -> &[String] {
         &self.demos
     }
 
+    /// The task label (the option, else the file's language instruction).
     pub fn task(&self) -> &str {
         &self.task
     }
 
+    /// The frame rate, Hz.
     pub fn fps(&self) -> f64 {
         self.fps
     }
@@ -618,6 +623,7 @@ pub fn open_episodes(
 /// The pipeline's HDF5 reader (`.hdf5`, `.h5`).
 #[derive(Debug, Clone, Default)]
 pub struct Hdf5Reader {
+    /// Options of the LIBERO files it opens.
     pub options: LiberoOptions,
 }
 
@@ -658,16 +664,20 @@ pub struct LiberoStep {
     pub gripper: f64,
     /// Joint positions (any length, the same for every step; may be empty).
     pub joints: Vec<f64>,
+    /// The action (delta position xyz m, delta rotation axis-angle rad, gripper command), stored as the file's `actions`.
     pub action: [f64; 7],
     /// The third-view image as the pinhole camera forms it (the writer flips it as LIBERO stores).
     pub agentview: image::RgbImage,
+    /// The wrist image.
     pub eye_in_hand: image::RgbImage,
 }
 
 /// One demo to write.
 #[derive(Debug, Clone, Default)]
 pub struct LiberoDemo {
+    /// The steps, in order.
     pub steps: Vec<LiberoStep>,
+    /// Whether the demo succeeded.
     pub success: bool,
 }
 
@@ -682,6 +692,7 @@ pub struct LiberoWriteOptions {
 }
 
 impl LiberoWriteOptions {
+    /// Options for a file of the task `language_instruction`.
     pub fn new(language_instruction: impl Into<String>) -> Self {
         Self {
             language_instruction: language_instruction.into(),
@@ -728,6 +739,7 @@ pub struct LiberoWriter {
 }
 
 impl LiberoWriter {
+    /// A writer of the file `path`, which [`LiberoWriter::finish`] writes.
     pub fn create(path: &Path, options: LiberoWriteOptions) -> Result<Self> {
         if let Some(cam) = &options.camera
             && cam.base_from_camera.is_none()

@@ -10,23 +10,31 @@
 use std::path::Path;
 
 use serde::Serialize;
+use tracekit_schema::CameraRole;
 
 use crate::error::Result;
 use crate::messages::{Message, MessageKind, Recording, TopicInfo};
 use crate::profile::{
-    AlignmentProfile, CameraProfile, CameraRoleName, GripperProfile, OutcomeProfile, PoseProfile,
-    Profile, TaskProfile,
+    AlignmentProfile, CameraProfile, GripperProfile, OutcomeProfile, PoseProfile, Profile,
+    TaskProfile,
 };
 
 /// What `tracekit inspect` reports about one recording.
 #[derive(Debug, Clone, Serialize)]
 pub struct RecordingSummary {
+    /// The recording.
     pub path: String,
+    /// Its size on disk, bytes (a bag folder's files summed).
     pub size_bytes: u64,
+    /// Its topics, sorted by name.
     pub topics: Vec<TopicSummary>,
+    /// Messages over all topics.
     pub message_count: u64,
+    /// Log time of the first message, recording clock.
     pub start_time_ns: Option<i64>,
+    /// Log time of the last message, recording clock.
     pub end_time_ns: Option<i64>,
+    /// From the first to the last message, seconds.
     pub duration_secs: f64,
     /// The profile the converter would use (the built-in synth profile when it fits), as TOML.
     pub suggested_profile: Option<String>,
@@ -40,8 +48,10 @@ pub struct RecordingSummary {
 /// One topic in a [`RecordingSummary`].
 #[derive(Debug, Clone, Serialize)]
 pub struct TopicSummary {
+    /// Name, type, encoding, count and log-time range.
     #[serde(flatten)]
     pub info: TopicInfo,
+    /// Mean message rate, Hz (`None` with fewer than two messages).
     pub rate_hz: Option<f64>,
     /// Whether the converter can decode this topic.
     pub decodable: bool,
@@ -125,7 +135,7 @@ pub fn suggest_profile(
     };
     let mut cameras = vec![CameraProfile {
         name: "third_view".into(),
-        role: CameraRoleName::ThirdView,
+        role: CameraRole::ThirdView,
         topic: third.topic.clone(),
         info_topic: info_topic_for(&third.topic, topics),
         optical_frame: None,
@@ -133,7 +143,7 @@ pub fn suggest_profile(
     if let Some(w) = wrist {
         cameras.push(CameraProfile {
             name: "wrist".into(),
-            role: CameraRoleName::Wrist,
+            role: CameraRole::Wrist,
             topic: w.topic.clone(),
             info_topic: info_topic_for(&w.topic, topics),
             optical_frame: None,
@@ -345,7 +355,7 @@ mod tests {
             p.cameras[0].info_topic.as_deref(),
             Some("/front_cam/color/camera_info")
         );
-        assert_eq!(p.cameras[1].role, CameraRoleName::Wrist);
+        assert_eq!(p.cameras[1].role, CameraRole::Wrist);
         assert_eq!(p.ee_pose.topic.as_deref(), Some("/franka/ee_pose"));
         assert_eq!(p.gripper.as_ref().unwrap().joint, "panda_finger_joint1");
         assert_eq!(p.task.topic.as_deref(), Some("/instruction"));

@@ -41,12 +41,17 @@ const MAX_RECORD_BYTES: usize = 1 << 32;
 /// A raw message: its channel and bytes, before decoding.
 #[derive(Debug, Clone)]
 pub struct RawMessage {
+    /// The channel (topic, encoding, schema).
     pub channel: Arc<mcap::Channel<'static>>,
     /// Which of the recording's files it came from (0 for a bare file; split bags count up).
     pub file: usize,
+    /// Log time, nanoseconds.
     pub log_time_ns: u64,
+    /// Publish time, nanoseconds.
     pub publish_time_ns: u64,
+    /// Sequence number the writer gave it.
     pub sequence: u32,
+    /// The encoded message.
     pub data: Vec<u8>,
 }
 

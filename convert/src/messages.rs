@@ -32,40 +32,52 @@ use crate::error::Result;
 pub struct Header {
     /// Header stamp, nanoseconds (sec * 1e9 + nanosec).
     pub stamp_ns: i64,
+    /// Coordinate frame of the data.
     pub frame_id: String,
 }
 
 /// `sensor_msgs/CompressedImage`: encoded image bytes (JPEG or PNG) as the camera sent them.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct CompressedImage {
+    /// Stamp and camera frame.
     pub header: Header,
     /// `"jpeg"`, `"png"`, or a ROS 2 image_transport string such as `"rgb8; jpeg compressed bgr8"`.
     pub format: String,
+    /// The encoded bytes.
     pub data: Vec<u8>,
 }
 
 /// `sensor_msgs/Image`: raw pixels.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Image {
+    /// Stamp and camera optical frame.
     pub header: Header,
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
     /// `rgb8`, `bgr8`, `rgba8`, `bgra8`, `mono8`, `mono16`, ...
     pub encoding: String,
+    /// Whether multi-byte pixels are big-endian.
     pub is_bigendian: bool,
     /// Bytes per row.
     pub step: u32,
+    /// Pixel rows, `step` bytes each.
     pub data: Vec<u8>,
 }
 
 /// `sensor_msgs/CameraInfo` (the fields the converter uses).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct CameraInfo {
+    /// Stamp and camera optical frame.
     pub header: Header,
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
     /// `plumb_bob`, `rational_polynomial`, `equidistant`, or empty.
     pub distortion_model: String,
+    /// Distortion coefficients of `distortion_model`.
     pub d: Vec<f64>,
     /// Row-major 3x3 intrinsic matrix.
     pub k: [f64; 9],
@@ -78,6 +90,7 @@ pub struct CameraInfo {
 /// A position and an xyzw quaternion as the message carries them (not yet validated).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawPose {
+    /// x, y, z, metres.
     pub position: [f64; 3],
     /// x, y, z, w
     pub orientation: [f64; 4],
@@ -95,7 +108,9 @@ impl Default for RawPose {
 /// `geometry_msgs/PoseStamped`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct PoseStamped {
+    /// Stamp and the frame the pose is in.
     pub header: Header,
+    /// The pose in `header.frame_id`.
     pub pose: RawPose,
 }
 
@@ -103,43 +118,61 @@ pub struct PoseStamped {
 /// the transform is `parent_from_child`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct TransformStamped {
+    /// Stamp and parent frame.
     pub header: Header,
+    /// The child frame.
     pub child_frame_id: String,
+    /// `parent_from_child`.
     pub transform: RawPose,
 }
 
 /// `tf2_msgs/TFMessage` (ROS 1: `tf/tfMessage`).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct TfMessage {
+    /// The transforms, each with its own stamp.
     pub transforms: Vec<TransformStamped>,
 }
 
 /// `sensor_msgs/JointState`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct JointState {
+    /// Stamp.
     pub header: Header,
+    /// Joint names.
     pub name: Vec<String>,
+    /// Positions (rad or m), one per name or empty.
     pub position: Vec<f64>,
+    /// Velocities, one per name or empty.
     pub velocity: Vec<f64>,
+    /// Efforts, one per name or empty.
     pub effort: Vec<f64>,
 }
 
 /// `std_msgs/String`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct StdString {
+    /// The text.
     pub data: String,
 }
 
 /// The message types the converter reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum MessageKind {
+    /// `sensor_msgs/CompressedImage`.
     CompressedImage,
+    /// `sensor_msgs/Image`.
     Image,
+    /// `sensor_msgs/CameraInfo`.
     CameraInfo,
+    /// `geometry_msgs/PoseStamped`.
     PoseStamped,
+    /// `geometry_msgs/TransformStamped`.
     TransformStamped,
+    /// `tf2_msgs/TFMessage` (ROS 1 `tf/tfMessage`).
     TfMessage,
+    /// `sensor_msgs/JointState`.
     JointState,
+    /// `std_msgs/String`.
     String,
 }
 
@@ -186,17 +219,26 @@ impl MessageKind {
 /// One decoded message.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
+    /// An encoded image.
     CompressedImage(CompressedImage),
+    /// Raw pixels.
     Image(Image),
+    /// Camera intrinsics.
     CameraInfo(CameraInfo),
+    /// A stamped pose.
     PoseStamped(PoseStamped),
+    /// A stamped transform.
     TransformStamped(TransformStamped),
+    /// A batch of transforms.
     TfMessage(TfMessage),
+    /// Joint positions.
     JointState(JointState),
+    /// A text.
     String(StdString),
 }
 
 impl Message {
+    /// Its type.
     pub fn kind(&self) -> MessageKind {
         match self {
             Self::CompressedImage(_) => MessageKind::CompressedImage,
@@ -227,8 +269,11 @@ impl Message {
 /// A decoded message with the topic it came on and the time the recorder logged it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TimedMessage {
+    /// The topic.
     pub topic: String,
+    /// The time the recorder logged it, nanoseconds, recording clock.
     pub log_time_ns: i64,
+    /// The decoded message.
     pub message: Message,
 }
 
@@ -245,14 +290,17 @@ impl TimedMessage {
 /// A topic of a recording as a reader lists it.
 #[derive(Debug, Clone, PartialEq, Default, serde::Serialize)]
 pub struct TopicInfo {
+    /// The topic name.
     pub topic: String,
     /// The type name as the file spells it (`sensor_msgs/msg/Image`).
     pub message_type: String,
     /// The message encoding (`cdr`, `ros1`, `json`, ...).
     pub encoding: String,
+    /// Messages on the topic.
     pub message_count: u64,
-    /// Log time of the first and last message, nanoseconds.
+    /// Log time of the first message, nanoseconds.
     pub first_log_time_ns: Option<i64>,
+    /// Log time of the last message, nanoseconds.
     pub last_log_time_ns: Option<i64>,
 }
 

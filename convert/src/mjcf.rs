@@ -30,22 +30,34 @@ pub const DEFAULT_FOVY_DEG: f64 = 45.0;
 
 /// What is wrong with an MJCF document.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum MjcfError {
+    /// The document does not parse as XML.
     #[error("not valid XML: {0}")]
-    Xml(String),
+    Xml(#[source] roxmltree::Error),
+    /// The model has no `<worldbody>`.
     #[error("no <worldbody> in the model")]
     NoWorldbody,
+    /// The model has no camera of that name.
     #[error("no camera named {name:?} in the model (cameras: {})", available.join(", "))]
     NoCamera {
+        /// The camera asked for.
         name: String,
+        /// The cameras the model has.
         available: Vec<String>,
     },
+    /// An attribute of an element does not parse or is out of range.
     #[error("<{element}{}> attribute {attribute}={value:?}: {reason}", name.as_ref().map(|n| format!(" name={n:?}")).unwrap_or_default())]
     BadAttribute {
+        /// The element (`camera`, `body`).
         element: String,
+        /// Its `name` attribute, if it has one.
         name: Option<String>,
+        /// The attribute.
         attribute: String,
+        /// The attribute's text.
         value: String,
+        /// What is wrong with it.
         reason: String,
     },
 }
@@ -53,6 +65,7 @@ pub enum MjcfError {
 /// A camera of an MJCF model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MjcfCamera {
+    /// The camera's `name` attribute.
     pub name: String,
     /// The MuJoCo camera frame (-z forward, +y up) in the world frame.
     pub world_from_mujoco_camera: Pose,
@@ -81,7 +94,7 @@ impl MjcfCamera {
 
 /// Every camera of the model, with its pose composed through its parent bodies.
 pub fn cameras(xml: &str) -> Result<Vec<MjcfCamera>, MjcfError> {
-    let doc = roxmltree::Document::parse(xml).map_err(|e| MjcfError::Xml(e.to_string()))?;
+    let doc = roxmltree::Document::parse(xml).map_err(MjcfError::Xml)?;
     let root = doc.root_element();
     let degrees = root
         .descendants()

@@ -31,8 +31,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 use tracekit_schema::format::{TRUNCATED_NOTE, source_key};
 use tracekit_schema::{
-    Camera, CameraMeta, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter, Distortion,
-    EncodedImage, EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
+    Camera, CameraMeta, CameraRole, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter,
+    Distortion, EncodedImage, EpisodeInfo, Pose, StampedPose, Step, WriteSummary, WriterOptions,
 };
 
 use crate::align::{
@@ -49,7 +49,7 @@ use crate::messages::{
     CameraInfo, Image, Message, MessageIter, RawPose, Recording, TimedMessage, TopicInfo,
     TransformStamped,
 };
-use crate::profile::{CameraRoleName, Profile};
+use crate::profile::Profile;
 use crate::spill::Spill;
 
 /// What a reader hands the core.
@@ -126,7 +126,10 @@ pub fn default_readers() -> Vec<Arc<dyn Reader>> {
 #[derive(Debug, Clone)]
 pub enum Progress {
     /// One input finished (converted, skipped or failed).
-    InputDone { path: PathBuf },
+    InputDone {
+        /// The input.
+        path: PathBuf,
+    },
 }
 
 type ProgressFn = Arc<dyn Fn(Progress) + Send + Sync>;
@@ -157,6 +160,7 @@ impl Default for ConvertOptions {
 }
 
 impl ConvertOptions {
+    /// Defaults: the suggested or built-in profile, the no-op and failed-demo filters on, salvage on, PNG for raw images, every reader of [`default_readers`].
     pub fn new() -> Self {
         Self {
             profile: None,
@@ -289,8 +293,13 @@ impl ConvertOptions {
 /// An input that could not be converted.
 #[derive(Debug, Clone, Serialize)]
 pub struct InputFailure {
+    /// The input (file or bag folder).
     pub path: String,
+    /// The error's message.
     pub error: String,
+    /// The error itself, for a caller to match.
+    #[serde(skip)]
+    pub cause: Arc<Error>,
 }
 
 /// A recording converted up to where it ends early.
@@ -316,9 +325,13 @@ pub struct TruncatedInput {
 /// What [`convert`] did.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ConvertSummary {
+    /// The dataset folder.
     pub out: String,
+    /// Inputs listed.
     pub inputs: usize,
+    /// Episodes written by this run.
     pub episodes_written: usize,
+    /// Steps written by this run.
     pub steps_written: u64,
     /// Inputs (or episodes) already in the dataset.
     pub skipped_existing: usize,
@@ -330,6 +343,7 @@ pub struct ConvertSummary {
     pub frames_dropped: usize,
     /// Third-view frames read.
     pub frames_read: usize,
+    /// Bytes of the inputs read.
     pub input_bytes: u64,
     /// Per camera, over the episodes written by this run: measured frame rate (lowest and
     /// highest) and the largest offset of a frame stored with a step.
@@ -337,6 +351,7 @@ pub struct ConvertSummary {
     /// Recordings that end early (a recorder killed mid-write), converted up to their last
     /// whole message.
     pub truncated: Vec<TruncatedInput>,
+    /// Inputs that failed and were skipped.
     pub failures: Vec<InputFailure>,
     /// The dataset as a whole after this run (absent when nothing was written).
     pub dataset: Option<WriteSummary>,
@@ -457,7 +472,6 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
     };
     let sources: Vec<String> = files.iter().map(|p| source_name(p)).collect();
     let mut writer: Option<DatasetWriter> = None;
-    let mut first_failure: Option<String> = None;
 
     type Window = Vec<(usize, Result<(Prepared, InputStats)>)>;
     std::thread::scope(|scope| -> Result<()> {
@@ -498,7 +512,7 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
                     if options.fail_fast || e.is_fatal() {
                         return Err(e);
                     }
-                    record_failure(&mut summary, &mut first_failure, path, &e);
+                    record_failure(&mut summary, path, e);
                 }
             }
         }
@@ -513,25 +527,18 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
     if summary.episodes_written == 0 && summary.skipped_existing == 0 {
         return Err(Error::NothingConverted {
             failed: summary.failures.len(),
-            first: first_failure.unwrap_or_else(|| "no episode survived the filters".into()),
+            first: summary.failures.first().map(|f| f.cause.clone()),
         });
     }
     Ok(summary)
 }
 
-fn record_failure(
-    summary: &mut ConvertSummary,
-    first: &mut Option<String>,
-    path: &Path,
-    e: &Error,
-) {
+fn record_failure(summary: &mut ConvertSummary, path: &Path, e: Error) {
     tracing::warn!(file = %path.display(), "skipped: {e}");
-    if first.is_none() {
-        *first = Some(e.to_string());
-    }
     summary.failures.push(InputFailure {
         path: path.display().to_string(),
         error: e.to_string(),
+        cause: Arc::new(e),
     });
 }
 
@@ -780,7 +787,7 @@ fn write_streamed(
             if writer.abort_episode() {
                 return Err(Error::PartLost {
                     path: recording.path().to_path_buf(),
-                    reason: e.to_string(),
+                    error: Box::new(e),
                 });
             }
             Err(e)
@@ -909,13 +916,10 @@ impl StepStream {
             self.drain(writer, out)
         })?;
         if self.next < total {
-            return Err(Error::Read {
+            return Err(Error::Changed {
                 path,
-                reason: format!(
-                    "the recording changed while it was converted: the second read found the \
-                     images of {} of {total} steps",
-                    self.next
-                ),
+                found: self.next,
+                total,
             });
         }
         Ok(())
@@ -931,9 +935,9 @@ impl StepStream {
         out: &Path,
     ) -> Result<()> {
         let total = self.steps.len();
-        let spill_err = |e: std::io::Error| Error::Read {
+        let spill_err = |source: std::io::Error| Error::Spill {
             path: path.to_path_buf(),
-            reason: format!("the temporary copy of its camera frames cannot be read: {e}"),
+            source,
         };
         let mut ordinals = vec![0usize; self.cameras];
         let mut replay = spill.replay().map_err(spill_err)?;
@@ -952,12 +956,10 @@ impl StepStream {
             }
         }
         if self.next < total {
-            return Err(Error::Read {
+            return Err(Error::SpillIncomplete {
                 path: path.to_path_buf(),
-                reason: format!(
-                    "the images of {} of {total} steps were found in the first read",
-                    self.next
-                ),
+                found: self.next,
+                total,
             });
         }
         Ok(())
@@ -1492,7 +1494,7 @@ fn build_raw(
     let reference = profile
         .cameras
         .iter()
-        .position(|c| c.role == CameraRoleName::ThirdView)
+        .position(|c| c.role == CameraRole::ThirdView)
         .ok_or_else(|| Error::Profile {
             path: PathBuf::from(&profile.name),
             reason: "no third_view camera".into(),
@@ -1669,7 +1671,7 @@ fn build_raw(
         });
         cameras.push(CameraMeta {
             name: cam.name.clone(),
-            role: cam.role.into(),
+            role: cam.role,
             width,
             height,
             encoding,

@@ -37,36 +37,24 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use tracekit_schema::CameraRole;
+
 use crate::error::{Error, Result};
-
-/// The role of a camera in the dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CameraRoleName {
-    ThirdView,
-    Wrist,
-    Other,
-}
-
-impl From<CameraRoleName> for tracekit_schema::CameraRole {
-    fn from(r: CameraRoleName) -> Self {
-        match r {
-            CameraRoleName::ThirdView => Self::ThirdView,
-            CameraRoleName::Wrist => Self::Wrist,
-            CameraRoleName::Other => Self::Other,
-        }
-    }
-}
 
 /// One camera: where its images and calibration come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraProfile {
+    /// Dataset camera name (`observation.images.<name>`): letters, digits and `_`.
     pub name: String,
-    pub role: CameraRoleName,
+    /// What the camera is for; the first `third_view` is the reference clock.
+    pub role: CameraRole,
+    /// The image topic (`CompressedImage` or `Image`).
     pub topic: String,
+    /// A `CameraInfo` topic with the intrinsics.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub info_topic: Option<String>,
+    /// The camera's optical frame in `/tf_static` (default: the `CameraInfo` frame id).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optical_frame: Option<String>,
 }
@@ -75,10 +63,13 @@ pub struct CameraProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PoseProfile {
+    /// A `PoseStamped` or `TransformStamped` topic.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub topic: Option<String>,
+    /// Parent frame of a TF transform (the base frame).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parent: Option<String>,
+    /// Child frame of a TF transform (the end effector).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub child: Option<String>,
     /// TF topics searched for `parent` -> `child`.
@@ -94,9 +85,13 @@ fn default_tf_topics() -> Vec<String> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GripperProfile {
+    /// A `JointState` topic.
     pub topic: String,
+    /// The joint in it.
     pub joint: String,
+    /// Joint position when open (maps to 0).
     pub open: f64,
+    /// Joint position when closed (maps to 1).
     pub closed: f64,
 }
 
@@ -134,6 +129,7 @@ pub struct TaskProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutcomeProfile {
+    /// A `String` topic.
     pub topic: String,
     /// Values (case-insensitive) that mark a failed demo.
     #[serde(default = "default_failure_values")]
@@ -151,8 +147,10 @@ fn default_failure_values() -> Vec<String> {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AlignmentProfile {
+    /// Other cameras: the nearest frame within this many of their own frame periods.
     #[serde(default = "default_tolerance")]
     pub tolerance_periods: f64,
+    /// More dropped third-view frames than this fraction (0..=1) is an error.
     #[serde(default = "default_gap_fraction")]
     pub max_gap_fraction: f64,
 }
@@ -177,20 +175,29 @@ impl Default for AlignmentProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Profile {
+    /// Name of the profile (errors name it).
     #[serde(default)]
     pub name: String,
+    /// Frame of poses and camera extrinsics.
     #[serde(default = "default_base_frame")]
     pub base_frame: String,
+    /// The static-TF topic for camera extrinsics.
     #[serde(default = "default_tf_static")]
     pub tf_static_topic: String,
+    /// Cameras in image order.
     pub cameras: Vec<CameraProfile>,
+    /// Where the end-effector pose comes from.
     pub ee_pose: PoseProfile,
+    /// The gripper (without it the gripper reads 0, open).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gripper: Option<GripperProfile>,
+    /// Where the task label comes from.
     #[serde(default)]
     pub task: TaskProfile,
+    /// Where the success flag comes from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outcome: Option<OutcomeProfile>,
+    /// Tolerances of time alignment.
     #[serde(default)]
     pub alignment: AlignmentProfile,
 }
@@ -208,17 +215,20 @@ pub const SYNTH_PROFILE_TOML: &str = include_str!("../../profiles/synth.toml");
 /// A topic the profile needs, and for what.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Need {
+    /// The topic.
     pub topic: String,
+    /// What it is for (`camera wrist`, `gripper`).
     pub role: String,
+    /// Whether a recording without it is refused.
     pub required: bool,
 }
 
 impl Profile {
     /// Parse a profile from TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Self> {
-        let profile: Profile = toml::from_str(text).map_err(|e| Error::Profile {
+        let profile: Profile = toml::from_str(text).map_err(|e| Error::ProfileSyntax {
             path: origin.to_path_buf(),
-            reason: e.to_string(),
+            source: Box::new(e),
         })?;
         profile.check(origin)?;
         Ok(profile)
@@ -251,8 +261,8 @@ impl Profile {
             base_frame: default_base_frame(),
             tf_static_topic: default_tf_static(),
             cameras: vec![
-                camera("third_view", CameraRoleName::ThirdView),
-                camera("wrist", CameraRoleName::Wrist),
+                camera("third_view", CameraRole::ThirdView),
+                camera("wrist", CameraRole::Wrist),
             ],
             ee_pose: PoseProfile {
                 topic: Some("/ee_pose".into()),
@@ -286,11 +296,7 @@ impl Profile {
                 reason,
             })
         };
-        if !self
-            .cameras
-            .iter()
-            .any(|c| c.role == CameraRoleName::ThirdView)
-        {
+        if !self.cameras.iter().any(|c| c.role == CameraRole::ThirdView) {
             return bad("no camera has role \"third_view\" (the reference clock)".into());
         }
         let mut names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
@@ -352,7 +358,7 @@ impl Profile {
     pub fn reference_camera(&self) -> Option<&CameraProfile> {
         self.cameras
             .iter()
-            .find(|c| c.role == CameraRoleName::ThirdView)
+            .find(|c| c.role == CameraRole::ThirdView)
     }
 
     /// Every topic the profile reads, with its role and whether the recording must have it.

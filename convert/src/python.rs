@@ -31,18 +31,25 @@ use pyo3::types::{PyList, PyModule};
 
 /// Failures of the embedded interpreter.
 #[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
 pub enum PythonError {
     /// `$TRACEKIT_VENV` names a folder that is not a venv.
     #[error("TRACEKIT_VENV={} has no lib/python3.*/site-packages: run scripts/setup.sh or point it at the project's .venv", venv.display())]
-    BadVenv { venv: PathBuf },
+    BadVenv {
+        /// The folder `TRACEKIT_VENV` names.
+        venv: PathBuf,
+    },
 
     /// A Python module could not be imported.
     #[error(
         "cannot import Python module {module} ({message}); looked for the project venv in: {looked}; run scripts/setup.sh or set TRACEKIT_VENV"
     )]
     Import {
+        /// The module.
         module: String,
+        /// The text of Python's `ImportError`.
         message: String,
+        /// The venvs searched, comma-separated.
         looked: String,
     },
 

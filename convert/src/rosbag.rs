@@ -166,9 +166,13 @@ impl Reader for RosbagReader {
 /// A topic of a bag the reader will not decode, and why.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SkippedTopic {
+    /// The topic.
     pub topic: String,
+    /// Its type name.
     pub message_type: String,
+    /// Messages on it.
     pub messages: u64,
+    /// Why it is not decoded.
     pub reason: String,
 }
 
@@ -646,9 +650,12 @@ fn row_to_message(path: &Path, row: &Bound<'_, PyTuple>) -> PyResult<Result<Time
 /// Chunk compression of a written ROS 1 bag.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Ros1Compression {
+    /// Uncompressed chunks.
     #[default]
     None,
+    /// bzip2 chunks.
     Bz2,
+    /// LZ4 chunks.
     Lz4,
 }
 

@@ -20,6 +20,7 @@ pub const METADATA_FILE: &str = "metadata.yaml";
 /// How a bag's payloads are compressed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Compression {
+    /// Plain payloads.
     #[default]
     None,
     /// Each message payload is a zstd frame.
@@ -35,6 +36,7 @@ pub struct BagMetadata {
     pub storage: String,
     /// The storage files, in order, as paths inside the folder.
     pub files: Vec<PathBuf>,
+    /// How payloads are compressed.
     pub compression: Compression,
 }
 

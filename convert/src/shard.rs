@@ -36,16 +36,30 @@ pub struct ShardRun {
 /// What a shard did.
 #[derive(Debug, Clone, Serialize)]
 pub struct ShardSummary {
+    /// The shard, `I/N`.
     pub shard: String,
     /// The folder the shard wrote.
     pub dir: String,
     /// Inputs of the whole run, and this shard's share of them.
     pub inputs: usize,
+    /// Inputs of this shard.
     pub share: usize,
     /// The shard's convert (absent when its share was empty or nothing in it converted).
     pub convert: Option<ConvertSummary>,
-    /// Why nothing converted, when nothing did.
-    pub nothing_converted: Option<String>,
+    /// Why nothing converted, when nothing did ([`Error::NothingConverted`]; its message in
+    /// JSON).
+    #[serde(serialize_with = "message")]
+    pub nothing_converted: Option<std::sync::Arc<Error>>,
+}
+
+fn message<S: serde::Serializer>(
+    error: &Option<std::sync::Arc<Error>>,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    match error {
+        Some(e) => s.serialize_some(&e.to_string()),
+        None => s.serialize_none(),
+    }
 }
 
 impl ShardRun {
@@ -112,7 +126,7 @@ impl ShardRun {
                 }
                 Err(e @ Error::NothingConverted { .. }) => {
                     failures.push(e.to_string());
-                    summary.nothing_converted = Some(e.to_string());
+                    summary.nothing_converted = Some(std::sync::Arc::new(e));
                 }
                 Err(e) => return Err(e),
             }

@@ -24,15 +24,22 @@ use crate::messages::Message;
 
 /// Errors of writing a recording.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum WriteError {
+    /// The MCAP writer failed.
     #[error("writing MCAP: {0}")]
     Mcap(#[from] mcap::McapError),
+    /// Writing the file failed.
     #[error("writing recording: {0}")]
     Io(#[from] std::io::Error),
+    /// A topic got a message of another type than its first.
     #[error("topic {topic} was registered with type {registered}, not {given}")]
     TypeMismatch {
+        /// The topic.
         topic: String,
+        /// The type of its first message.
         registered: String,
+        /// The type of this one.
         given: String,
     },
 }
@@ -68,24 +75,29 @@ impl CdrWriter {
         self.buf.extend(std::iter::repeat_n(0u8, pad));
     }
 
+    /// Appends a byte.
     pub fn u8(&mut self, v: u8) {
         self.buf.push(v);
     }
 
+    /// Appends a bool as one byte.
     pub fn bool(&mut self, v: bool) {
         self.buf.push(u8::from(v));
     }
 
+    /// Appends a little-endian i32, 4-aligned.
     pub fn i32(&mut self, v: i32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
 
+    /// Appends a little-endian u32, 4-aligned.
     pub fn u32(&mut self, v: u32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
 
+    /// Appends a little-endian f64, 8-aligned.
     pub fn f64(&mut self, v: f64) {
         self.align(8);
         self.buf.extend_from_slice(&v.to_le_bytes());
@@ -449,6 +461,7 @@ pub struct McapRecorder<W: Write + Seek> {
 }
 
 impl<W: Write + Seek> McapRecorder<W> {
+    /// Starts an MCAP file on `writer`.
     pub fn new(writer: W, options: &RecorderOptions) -> Result<Self> {
         // One compression thread: the output is then independent of the machine's core count
         // (byte-identical files per seed), and callers parallelise over files instead.

@@ -5,8 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tracekit_convert::episode::ImageCodec;
+use tracekit_convert::error::Error;
 use tracekit_convert::pipeline::{ConvertOptions, Progress, convert};
-use tracekit_convert::profile::{CameraRoleName, Profile};
+use tracekit_convert::profile::Profile;
+use tracekit_schema::CameraRole;
 
 mod scale;
 
@@ -106,7 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         if !profile
             .cameras
             .iter()
-            .any(|c| c.role == CameraRoleName::ThirdView)
+            .any(|c| c.role == CameraRole::ThirdView)
         {
             anyhow::bail!("profile {}: no third_view camera", path.display());
         }
@@ -133,7 +135,10 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let started = std::time::Instant::now();
     let result = convert(&args.recordings, &out, &options);
     bar.finish_and_clear();
-    let summary = result.with_context(|| format!("converting into {}", out.display()))?;
+    let mut summary = result
+        .map_err(with_hint)
+        .with_context(|| format!("converting into {}", out.display()))?;
+    add_hints(&mut summary.failures);
     let secs = started.elapsed().as_secs_f64();
     if args.json {
         super::say(serde_json::to_string_pretty(&serde_json::json!({
@@ -171,6 +176,38 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The advice the command line adds to a conversion error: what to pass to get past it.
+fn hint(error: &Error) -> Option<&'static str> {
+    match error {
+        Error::TooManyGaps { .. } => Some("pass --allow-gaps to keep the rest"),
+        Error::NoProfile { .. } => {
+            Some("write one (see `tracekit inspect`) and pass it with --profile")
+        }
+        Error::NothingConverted {
+            first: Some(first), ..
+        } => hint(first),
+        _ => None,
+    }
+}
+
+/// `error` with its hint after the message.
+fn with_hint(error: Error) -> anyhow::Error {
+    match hint(&error) {
+        // These errors have no source: the hint follows the message.
+        Some(h) => anyhow::anyhow!("{error}; {h}"),
+        None => anyhow::Error::new(error),
+    }
+}
+
+/// The hints of skipped inputs, after their messages (in the printed lines and in `--json`).
+fn add_hints(failures: &mut [tracekit_convert::pipeline::InputFailure]) {
+    for f in failures {
+        if let Some(h) = hint(&f.cause) {
+            f.error = format!("{}; {h}", f.error);
+        }
+    }
+}
+
 /// `third_view 30.0 Hz, wrist 15.0 Hz (frames up to 33.4 ms from their step)`.
 fn camera_line(cameras: &[tracekit_schema::CameraTiming]) -> String {
     cameras
@@ -192,4 +229,55 @@ fn camera_line(cameras: &[tracekit_schema::CameraTiming]) -> String {
         })
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gaps() -> Error {
+        Error::TooManyGaps {
+            path: "gap.mcap".into(),
+            dropped: 58,
+            total: 181,
+            limit_percent: 10.0,
+            first_time_ns: 3_000_000_000,
+            first_reason: "camera wrist has no frame within 66.7 ms".into(),
+        }
+    }
+
+    #[test]
+    fn the_command_adds_the_flag_that_gets_past_an_error() {
+        let message = format!("{:#}", with_hint(gaps()));
+        assert!(
+            message.starts_with("gap.mcap: 58 of 181 third-view frames could not be matched")
+                && message.ends_with("; pass --allow-gaps to keep the rest"),
+            "{message}"
+        );
+        let nothing = Error::NothingConverted {
+            failed: 1,
+            first: Some(std::sync::Arc::new(gaps())),
+        };
+        let message = format!("{:#}", with_hint(nothing));
+        assert!(
+            message.starts_with("nothing converted: 1 input(s) failed, first: gap.mcap: ")
+                && message.ends_with("; pass --allow-gaps to keep the rest"),
+            "{message}"
+        );
+        let none_fits = Error::NoProfile {
+            path: "x.mcap".into(),
+            reason: "no image topic".into(),
+            available: vec!["/a (std_msgs/msg/String)".into()],
+        };
+        assert_eq!(
+            format!("{:#}", with_hint(none_fits)),
+            "x.mcap: no profile given and none fits: no image topic; the file has: /a \
+             (std_msgs/msg/String); write one (see `tracekit inspect`) and pass it with --profile"
+        );
+        let plain = Error::TooShort {
+            path: "s.mcap".into(),
+            steps: 1,
+        };
+        assert!(!format!("{:#}", with_hint(plain)).contains("--"));
+    }
 }

@@ -47,8 +47,19 @@ pub fn shard(
     });
     let result = run.run(&options);
     bar.finish_and_clear();
-    let summary =
-        result.with_context(|| format!("converting shard {shard} of {}", out.display()))?;
+    let mut summary = result
+        .map_err(super::with_hint)
+        .with_context(|| format!("converting shard {shard} of {}", out.display()))?;
+    if let Some(c) = &mut summary.convert {
+        super::add_hints(&mut c.failures);
+    }
+    let nothing_converted = summary
+        .nothing_converted
+        .as_deref()
+        .map(|e| match super::hint(e) {
+            Some(h) => format!("{e}; {h}"),
+            None => e.to_string(),
+        });
     let secs = started.elapsed().as_secs_f64();
     if json {
         super::super::say(serde_json::to_string_pretty(&serde_json::json!({
@@ -69,9 +80,7 @@ pub fn shard(
         summary.share,
         summary.inputs,
         summary.dir,
-        summary
-            .nothing_converted
-            .as_ref()
+        nothing_converted
             .map(|w| format!(" ({w})"))
             .unwrap_or_default(),
         out.display(),
