@@ -342,8 +342,12 @@ fn ros1_bags_open_with_rosbags() {
 fn bad_options_are_clear_errors_and_leave_nothing() {
     let tmp = tempfile::tempdir().unwrap();
     let rec = tmp.path().join("rec");
-    let cases: [(&[&str], &str); 4] = [
-        (&["--fps", "0"], "--fps"),
+    let cases: [(&[&str], &str); 5] = [
+        (&["--fps", "0"], "invalid option: --fps 0 is outside 5..60"),
+        (
+            &["--tasks", "2", "--held-out-combinations", "50"],
+            "invalid option: --held-out-combinations 50: the tasks allow only",
+        ),
         (
             &["--task", "put the hippo in the fridge"],
             "put the hippo in the fridge",

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tracekit_synth::{
-    Background, CameraMove, Format, GripperLook, Lighting, Look, SynthOptions, Task,
+    Background, CameraMove, Format, GripperLook, Lighting, Look, SynthOption, SynthOptions, Task,
 };
 
 /// Arguments of `tracekit synth`.
@@ -74,6 +74,39 @@ pub struct Args {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// The option's flag of this command, for an option that has one.
+fn flag(option: SynthOption) -> Option<&'static str> {
+    Some(match option {
+        SynthOption::Episodes => "--episodes",
+        SynthOption::Fps => "--fps",
+        SynthOption::Size => "--size",
+        SynthOption::FailRate => "--fail-rate",
+        SynthOption::Tasks => "--tasks",
+        SynthOption::CameraMove => "--camera-move offset",
+        SynthOption::CameraJitter => "--camera-jitter",
+        _ => return None,
+    })
+}
+
+/// A synthesis error in the command's terms: an option out of range names its flag.
+fn with_hint(error: tracekit_synth::Error) -> anyhow::Error {
+    match &error {
+        tracekit_synth::Error::OutOfRange {
+            option,
+            value,
+            rule,
+        } => match flag(*option) {
+            Some(flag) => anyhow::anyhow!("invalid option: {flag} {value} {rule}"),
+            None => anyhow::Error::new(error),
+        },
+        tracekit_synth::Error::TooFewCombinations { asked, found } => anyhow::anyhow!(
+            "invalid option: --held-out-combinations {asked}: the tasks allow only {found} \
+             unseen object/receptacle combinations"
+        ),
+        _ => anyhow::Error::new(error),
+    }
 }
 
 fn parse_camera_move(s: &str) -> Result<CameraMove, String> {
@@ -203,6 +236,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let bar = super::progress(args.episodes as u64, "synth", args.json);
     let started = std::time::Instant::now();
     let summary = tracekit_synth::generate(&args.out, &options, &|n| bar.set_position(n as u64))
+        .map_err(with_hint)
         .with_context(|| format!("synthesising recordings into {}", args.out.display()))?;
     bar.finish_and_clear();
     let mut summary = summary;

@@ -69,6 +69,7 @@ struct ObjectState {
 pub struct StepOutcome {
     /// The episode is over (success, failure or the step budget).
     pub done: bool,
+    /// Whether the task is achieved (false while not done).
     pub success: bool,
 }
 
@@ -108,9 +109,7 @@ impl TabletopEnv {
     /// set's frame rate.
     pub fn reset(scenes: &ScenesFile, task: &Task, scene: u64, budget: usize) -> Result<Self> {
         if budget == 0 {
-            return Err(Error::InvalidOption(
-                "the step budget must be positive".into(),
-            ));
+            return Err(Error::ZeroBudget);
         }
         let spec = EpisodeSpec {
             index: scene as usize,
@@ -182,6 +181,7 @@ impl TabletopEnv {
         })
     }
 
+    /// The scene the episode plays on.
     pub fn scene(&self) -> &Scene {
         &self.scene
     }
@@ -228,9 +228,7 @@ impl TabletopEnv {
             });
         }
         if action.iter().any(|v| !v.is_finite()) {
-            return Err(Error::InvalidOption(format!(
-                "the action {action:?} is not finite"
-            )));
+            return Err(Error::ActionNotFinite { action: *action });
         }
         let delta = PoseDelta::from_array([
             action[0], action[1], action[2], action[3], action[4], action[5],

@@ -22,14 +22,21 @@ pub const CLOCK_ORIGIN_NS: i64 = 1_760_000_000_000_000_000;
 /// What to generate for one episode.
 #[derive(Debug, Clone)]
 pub struct EpisodeSpec {
+    /// Index of the episode in the set (`episode_NNNN`).
     pub index: usize,
+    /// The task demonstrated.
     pub task: Task,
+    /// Whether the demonstration misses its grasp or poke.
     pub fail: bool,
+    /// Camera frame rate, Hz.
     pub fps: f64,
     /// Inserted pauses: at most this many.
     pub max_pauses: usize,
+    /// Seed of the episode's draws.
     pub seed: u64,
+    /// JPEG quality of the frames, 1..=100.
     pub jpeg_quality: u8,
+    /// Standard deviation of the sensor noise, 8-bit levels.
     pub noise_sigma: f32,
 }
 
@@ -43,7 +50,9 @@ impl EpisodeSpec {
 /// The truth of one third-view frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FrameTruth {
+    /// Frame index within the episode.
     pub frame: i64,
+    /// Frame stamp, recording clock.
     pub time_ns: i64,
     /// xyz + quaternion xyzw at the frame time.
     pub ee_pose: [f64; 7],
@@ -51,19 +60,26 @@ pub struct FrameTruth {
     pub gripper: f32,
     /// Projection of the tool point into the stored third-view image (`None` behind it).
     pub point_px: Option<[f32; 2]>,
+    /// Whether the tool point's pixel lies inside the image.
     pub visible: bool,
+    /// Whether the frame lies in an inserted pause.
     pub paused: bool,
 }
 
 /// An item of a scene as `scenes.json` lists it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ItemRecord {
+    /// Catalogue name (`hippo`, `red box`).
     pub name: String,
+    /// Its shape.
     pub shape: Shape,
+    /// Base colour, sRGB.
     pub colour: [u8; 3],
+    /// Metres (see [`Shape`]).
     pub size: [f64; 3],
     /// Footprint centre at the start, base frame.
     pub position: [f64; 3],
+    /// Rotation about the vertical, radians.
     pub yaw: f64,
     /// Footprint centre at the end (moved objects differ).
     pub final_position: [f64; 3],
@@ -72,21 +88,31 @@ pub struct ItemRecord {
 /// The summary of one episode in `scenes.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
+    /// The task label.
     pub task: String,
+    /// `poke` or `put`.
     pub family: String,
+    /// The object of the task.
     pub object: String,
+    /// The receptacle of a put task.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub receptacle: Option<String>,
+    /// Whether the demonstration achieves its task.
     pub success: bool,
+    /// Third-view frames.
     pub frames: usize,
     /// Zero-motion steps inserted (the steps the no-op filter removes; the last step's
     /// zero action, which every episode has, is not counted).
     pub pause_frames: usize,
     /// (first frame, steps) of each pause.
     pub pauses: Vec<(usize, usize)>,
+    /// Stamp of the first frame, recording clock.
     pub start_time_ns: i64,
+    /// From the first to the last frame, seconds.
     pub duration_secs: f64,
+    /// The objects on the table.
     pub objects: Vec<ItemRecord>,
+    /// The receptacles on the table.
     pub receptacles: Vec<ItemRecord>,
 }
 
@@ -113,11 +139,17 @@ pub trait Sink {
 
 /// A planned, not yet rendered episode.
 pub struct Episode {
+    /// What was asked for.
     pub spec: EpisodeSpec,
+    /// The table and its items.
     pub scene: Scene,
+    /// The hand's trajectory.
     pub motion: Motion,
+    /// Where the pauses fall in time.
     pub timeline: Timeline,
+    /// The episode's light.
     pub light: Light,
+    /// Stamp of the first frame, recording clock.
     pub start_ns: i64,
     rng: Rng,
 }

@@ -9,7 +9,7 @@ use tracekit_schema::{Camera, ImageFlip, Pose};
 
 use crate::Rng;
 use crate::episode::{Episode, EpisodeRecord, EpisodeSpec, FrameTruth, Sink};
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, SynthOption};
 use crate::mcap_sink::McapSink;
 use crate::render::{GripperLook, Light, TableTexture};
 use crate::rig::Rig;
@@ -29,6 +29,7 @@ pub enum Format {
 }
 
 impl Format {
+    /// The file extension of one episode's recording (`mcap`, `bag`; `hdf5` for LIBERO).
     pub fn extension(self) -> &'static str {
         match self {
             Format::Mcap => "mcap",
@@ -64,8 +65,11 @@ pub struct SynthOptions {
 /// (and gives byte-identical files).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Look {
+    /// The gripper's shape and colours.
     pub gripper: GripperLook,
+    /// The table.
     pub background: Background,
+    /// The lights.
     pub lighting: Lighting,
     /// Each episode's third-view camera eye moved by up to this many metres per axis
     /// (uniform), still looking at the same point of the table; 0 = fixed camera.
@@ -73,6 +77,7 @@ pub struct Look {
 }
 
 impl Look {
+    /// Whether this is the default look (then `scenes.json` leaves it out).
     pub fn is_default(&self) -> bool {
         *self == Look::default()
     }
@@ -134,7 +139,9 @@ pub enum Lighting {
 /// is `offset_m` (base frame, metres) away, still looking at the same point of the table.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CameraMove {
+    /// The first episode recorded from the moved camera.
     pub from_episode: usize,
+    /// How far its eye moved, base frame, metres.
     pub offset_m: [f64; 3],
 }
 
@@ -166,18 +173,22 @@ impl SynthOptions {
     pub fn new() -> Self {
         Self::default()
     }
+    /// Number of episodes (at least 1).
     pub fn episodes(mut self, n: usize) -> Self {
         self.episodes = n;
         self
     }
+    /// The seed: the same seed gives byte-identical files.
     pub fn seed(mut self, seed: u64) -> Self {
         self.seed = seed;
         self
     }
+    /// Camera frame rate, Hz (5..=60).
     pub fn fps(mut self, fps: f64) -> Self {
         self.fps = fps;
         self
     }
+    /// Image size, pixels (each 32..=4096).
     pub fn size(mut self, width: u32, height: u32) -> Self {
         self.width = width;
         self.height = height;
@@ -198,6 +209,7 @@ impl SynthOptions {
         self.tasks = tasks;
         self
     }
+    /// The recording format.
     pub fn format(mut self, format: Format) -> Self {
         self.format = format;
         self
@@ -207,6 +219,7 @@ impl SynthOptions {
         self.max_pauses = n;
         self
     }
+    /// JPEG quality of the frames (1..=100).
     pub fn jpeg_quality(mut self, q: u8) -> Self {
         self.jpeg_quality = q;
         self
@@ -241,54 +254,61 @@ impl SynthOptions {
     }
 
     fn check(&self) -> Result<()> {
-        let bad = |m: String| Err(Error::InvalidOption(m));
+        let bad = |option, value: String, rule| {
+            Err(Error::OutOfRange {
+                option,
+                value,
+                rule,
+            })
+        };
         if self.episodes == 0 {
-            return bad("--episodes must be at least 1".into());
+            return bad(SynthOption::Episodes, "0".into(), "must be at least 1");
         }
         if !(self.fps.is_finite() && (5.0..=60.0).contains(&self.fps)) {
-            return bad(format!("--fps {} is outside 5..60", self.fps));
+            return bad(SynthOption::Fps, self.fps.to_string(), "is outside 5..60");
         }
         if !(32..=4096).contains(&self.width) || !(32..=4096).contains(&self.height) {
-            return bad(format!(
-                "--size {}x{} is outside 32..4096",
-                self.width, self.height
-            ));
+            let size = format!("{}x{}", self.width, self.height);
+            return bad(SynthOption::Size, size, "is outside 32..4096");
         }
         if !(0.0..=1.0).contains(&self.fail_rate) {
-            return bad(format!("--fail-rate {} is outside 0..1", self.fail_rate));
+            let rate = self.fail_rate.to_string();
+            return bad(SynthOption::FailRate, rate, "is outside 0..1");
         }
         if self.tasks.is_empty() && self.n_tasks == 0 {
-            return bad("--tasks must be at least 1".into());
+            return bad(SynthOption::Tasks, "0".into(), "must be at least 1");
         }
         if !(1..=100).contains(&self.jpeg_quality) {
-            return bad(format!(
-                "JPEG quality {} is outside 1..100",
-                self.jpeg_quality
-            ));
+            let q = self.jpeg_quality.to_string();
+            return bad(SynthOption::JpegQuality, q, "is outside 1..100");
         }
         if !(self.noise_sigma.is_finite() && self.noise_sigma >= 0.0) {
-            return bad(format!("noise {} must be >= 0", self.noise_sigma));
+            let sigma = self.noise_sigma.to_string();
+            return bad(SynthOption::Noise, sigma, "must be >= 0");
         }
         if let Some(m) = self.camera_move {
             let norm = m.offset_m.iter().map(|v| v * v).sum::<f64>().sqrt();
             if !(norm.is_finite() && norm <= 0.5) {
-                return bad(format!(
-                    "--camera-move offset {:?} must be finite and at most 0.5 m",
-                    m.offset_m
-                ));
+                let offset = format!("{:?}", m.offset_m);
+                return bad(
+                    SynthOption::CameraMove,
+                    offset,
+                    "must be finite and at most 0.5 m",
+                );
             }
         }
         let jitter = self.look.camera_jitter_m;
         if !(jitter.is_finite() && (0.0..=0.1).contains(&jitter)) {
-            return bad(format!("--camera-jitter {jitter} is outside 0..0.1 m"));
+            let j = jitter.to_string();
+            return bad(SynthOption::CameraJitter, j, "is outside 0..0.1 m");
         }
         if self.held_out_combinations > 0 {
             let found = self.held_out_tasks().len();
             if found < self.held_out_combinations {
-                return bad(format!(
-                    "--held-out-combinations {}: the tasks allow only {found} unseen object/receptacle combinations",
-                    self.held_out_combinations
-                ));
+                return Err(Error::TooFewCombinations {
+                    asked: self.held_out_combinations,
+                    found,
+                });
             }
         }
         Ok(())
@@ -347,6 +367,7 @@ impl SynthOptions {
         )
     }
 
+    /// The cameras and gripper of these options (LIBERO frames always flipped vertically).
     pub fn rig(&self) -> Rig {
         let flip = if self.format == Format::Libero {
             ImageFlip::Vertical
@@ -363,9 +384,11 @@ impl SynthOptions {
 /// Calibration as `scenes.json` records it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CamerasRecord {
+    /// The third-view camera with its `base_from_camera`.
     pub third_view: Camera,
     /// Intrinsics; the pose follows the end effector.
     pub wrist: Camera,
+    /// The wrist camera's pose on the end effector.
     pub tool_from_wrist: Pose,
     /// The third view from `--camera-move`'s episode on.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -378,24 +401,35 @@ pub struct CamerasRecord {
 /// A third-view camera that moved, and the first episode it recorded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MovedCamera {
+    /// The first episode recorded from the moved camera.
     pub from_episode: usize,
+    /// The moved camera.
     pub camera: Camera,
 }
 
 /// `scenes.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ScenesFile {
+    /// `tracekit-synth-scenes`.
     pub format: String,
+    /// Version of this layout (1).
     pub version: u32,
+    /// The set's seed.
     pub seed: u64,
+    /// Camera frame rate, Hz.
     pub fps: f64,
+    /// Image width, pixels.
     pub width: u32,
+    /// Image height, pixels.
     pub height: u32,
+    /// The recording format.
     pub recording_format: Format,
+    /// The cameras' calibration.
     pub cameras: CamerasRecord,
     /// Gripper, table, lights and camera jitter, when not the default.
     #[serde(default, skip_serializing_if = "Look::is_default")]
     pub look: Look,
+    /// The task labels, in catalogue order of the set.
     pub tasks: Vec<String>,
     /// Tasks recombining seen objects and receptacles, meant to be held out
     /// (`--held-out-combinations`); absent when none.
@@ -432,6 +466,7 @@ impl ScenesFile {
         }
     }
 
+    /// Reads a `scenes.json`.
     pub fn load(path: &Path) -> Result<ScenesFile> {
         let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
         serde_json::from_str(&text).map_err(|source| Error::Json {
@@ -444,14 +479,23 @@ impl ScenesFile {
 /// What a run produced.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
+    /// Episodes written.
     pub episodes: usize,
+    /// Third-view frames over all episodes.
     pub frames: usize,
+    /// Episodes whose demonstration fails.
     pub failures: usize,
+    /// Inserted zero-motion steps over all episodes.
     pub pause_frames: usize,
+    /// Bytes written.
     pub bytes: u64,
+    /// The task labels.
     pub tasks: Vec<String>,
+    /// The recordings, in episode order.
     pub files: Vec<PathBuf>,
+    /// `ground_truth.parquet`.
     pub ground_truth: PathBuf,
+    /// `scenes.json`.
     pub scenes: PathBuf,
 }
 

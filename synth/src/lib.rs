@@ -20,6 +20,13 @@
 //! assert_eq!(summary.episodes, 4);
 //! # Ok::<(), tracekit_synth::Error>(())
 //! ```
+//!
+//! The surface is the items re-exported here, and one module public on purpose: [`truth`],
+//! the column names of `ground_truth.parquet`, a namespace. Every other module is
+//! implementation: `env`, `episode`, `error`, `generate`, `libero`, `mcap_sink`, `motion`,
+//! `render`, `rig`, `ros1` and `scene`.
+
+#![warn(missing_docs)]
 
 pub mod env;
 pub mod episode;
@@ -38,10 +45,13 @@ pub mod truth;
 /// purpose, so files are byte-identical per seed.
 pub type Rng = tracekit_schema::rng::Rng<tracekit_schema::rng::Pcg32>;
 
-pub use env::{StepOutcome, TabletopEnv};
-pub use error::{Error, Result};
+pub use env::{ROLLOUT_SCENE_BASE, StepOutcome, TabletopEnv};
+pub use episode::{EpisodeRecord, ItemRecord};
+pub use error::{Error, Result, SynthOption};
 pub use generate::{
-    Background, CameraMove, Format, Lighting, Look, ScenesFile, Summary, SynthOptions, generate,
+    Background, CameraMove, CamerasRecord, Format, Lighting, Look, MovedCamera, ScenesFile,
+    Summary, SynthOptions, generate,
 };
+pub use libero::STAGING;
 pub use render::GripperLook;
 pub use scene::Task;

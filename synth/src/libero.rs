@@ -61,6 +61,7 @@ pub struct LiberoSink {
 }
 
 impl LiberoSink {
+    /// Stages demo `demo` of `task` in `dir`.
     pub fn create(dir: &Path, task: &str, demo: usize, fps: f64) -> Result<LiberoSink> {
         std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
         Ok(LiberoSink {

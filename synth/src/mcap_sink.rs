@@ -10,7 +10,7 @@ use tracekit_convert::messages::{
     CameraInfo, CompressedImage, Header, JointState, Message, PoseStamped, RawPose, StdString,
     TfMessage, TransformStamped,
 };
-use tracekit_convert::write::{McapRecorder, RecorderOptions};
+use tracekit_convert::{McapRecorder, RecorderOptions};
 use tracekit_schema::{Camera, Pose};
 
 use crate::episode::{FrameTruth, Sink};
@@ -18,18 +18,31 @@ use crate::error::{Error, Result};
 use crate::motion::HandState;
 use crate::rig::Rig;
 
+/// Topic of the third-view JPEG frames.
 pub const THIRD_VIEW_IMAGE: &str = "/camera/third_view/image/compressed";
+/// Topic of the third-view calibration.
 pub const THIRD_VIEW_INFO: &str = "/camera/third_view/camera_info";
+/// Topic of the wrist JPEG frames.
 pub const WRIST_IMAGE: &str = "/camera/wrist/image/compressed";
+/// Topic of the wrist calibration.
 pub const WRIST_INFO: &str = "/camera/wrist/camera_info";
+/// Topic of the end-effector pose (`PoseStamped`, base frame).
 pub const EE_POSE: &str = "/ee_pose";
+/// Topic of the gripper joint (`JointState`).
 pub const GRIPPER: &str = "/gripper/joint_states";
+/// Topic of the camera extrinsics.
 pub const TF_STATIC: &str = "/tf_static";
+/// Topic of the task label (`String`, once).
 pub const TASK: &str = "/task";
+/// Topic of the outcome (`String`, `success` or `failure`, once at the end).
 pub const OUTCOME: &str = "/episode/outcome";
+/// Name of the gripper's finger joint, metres open.
 pub const GRIPPER_JOINT: &str = "gripper_finger_joint";
+/// The base frame.
 pub const BASE_FRAME: &str = "base";
+/// Optical frame of the third-view camera.
 pub const THIRD_VIEW_FRAME: &str = "third_view_optical";
+/// Optical frame of the wrist camera.
 pub const WRIST_FRAME: &str = "wrist_optical";
 
 /// CameraInfo of an undistorted pinhole camera.
@@ -52,6 +65,7 @@ pub fn camera_info(stamp_ns: i64, frame_id: &str, cam: &Camera) -> CameraInfo {
     }
 }
 
+/// A pose as a ROS message carries it.
 pub fn raw_pose(p: &Pose) -> RawPose {
     RawPose {
         position: p.xyz(),
@@ -75,6 +89,7 @@ pub struct RosSink<O> {
 }
 
 impl<O> RosSink<O> {
+    /// A sink writing to `out`.
     pub fn new(out: O) -> Self {
         RosSink {
             out,
@@ -188,6 +203,7 @@ impl<O: MessageOut> Sink for RosSink<O> {
 pub type McapSink = RosSink<McapOut>;
 
 impl McapSink {
+    /// Starts the recording `path` (written under a temporary name until it is finished).
     pub fn create(path: &Path) -> Result<McapSink> {
         let tmp = tracekit_schema::fsio::temp_path(path);
         let file = File::create(&tmp).map_err(Error::io(&tmp))?;
@@ -215,10 +231,11 @@ pub struct McapOut {
 
 impl MessageOut for McapOut {
     fn put(&mut self, topic: &str, time_ns: i64, message: Message) -> Result<()> {
-        let path = self.path.clone();
-        let rec = self.rec.as_mut().ok_or_else(|| {
-            Error::InvalidOption(format!("{} is already finished", path.display()))
-        })?;
+        let Some(rec) = self.rec.as_mut() else {
+            return Err(Error::Finished {
+                path: self.path.clone(),
+            });
+        };
         rec.write_message(topic, time_ns.max(0) as u64, &message)
             .map_err(|source| Error::Recording {
                 path: self.tmp.clone(),
@@ -227,10 +244,9 @@ impl MessageOut for McapOut {
     }
 
     fn close(&mut self) -> Result<()> {
-        let rec = self
-            .rec
-            .take()
-            .ok_or_else(|| Error::InvalidOption("finished twice".into()))?;
+        let rec = self.rec.take().ok_or_else(|| Error::Finished {
+            path: self.path.clone(),
+        })?;
         let tmp = self.tmp.clone();
         let writer = rec.finish().map_err(|source| Error::Recording {
             path: tmp.clone(),

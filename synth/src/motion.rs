@@ -142,6 +142,7 @@ pub struct Motion {
     /// Active time at which each key is reached.
     key_tau: Vec<f64>,
     tremor: Tremor,
+    /// The grasp, for a put task.
     pub grasp: Option<Grasp>,
     /// Whether the demonstration achieves its task.
     pub success: bool,

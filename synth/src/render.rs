@@ -20,7 +20,9 @@ const NEAR: f64 = 0.01;
 pub struct Light {
     /// Unit vector towards the light, base frame.
     pub dir: Vector3<f64>,
+    /// Ambient term of the shading.
     pub ambient: f32,
+    /// Diffuse term of the shading.
     pub diffuse: f32,
     /// Overall brightness factor (exposure).
     pub exposure: f32,
@@ -67,9 +69,11 @@ impl Light {
 /// A drawable item at a pose for one frame.
 #[derive(Debug, Clone)]
 pub struct Item<'a> {
+    /// The item.
     pub placed: &'a Placed,
     /// Footprint centre on its support (base frame) and yaw.
     pub position: Vector3<f64>,
+    /// Yaw, radians.
     pub yaw: f64,
     /// Items resting inside this receptacle (drawn between its inner and outer walls).
     pub contents: Vec<Item<'a>>,
@@ -78,6 +82,7 @@ pub struct Item<'a> {
 /// What the gripper looks like in a frame.
 #[derive(Debug, Clone, Copy)]
 pub struct GripperPose {
+    /// The tool point's pose, base frame.
     pub pose: Pose,
     /// Finger joint position, metres.
     pub finger_m: f64,
@@ -95,7 +100,12 @@ pub enum GripperLook {
     Magenta,
     /// A two-finger parallel gripper: a slim body on a wide rail, two long thin fingers with
     /// lighter pads at the tips; `body` and `fingers` are sRGB colours.
-    Parallel { body: [u8; 3], fingers: [u8; 3] },
+    Parallel {
+        /// Colour of the body, sRGB.
+        body: [u8; 3],
+        /// Colour of the fingers, sRGB.
+        fingers: [u8; 3],
+    },
 }
 
 impl GripperLook {
@@ -162,12 +172,16 @@ impl GripperLook {
 /// A float RGB image being drawn (values 0..255, sRGB).
 #[derive(Debug, Clone)]
 pub struct Canvas {
+    /// Width, pixels.
     pub width: usize,
+    /// Height, pixels.
     pub height: usize,
+    /// Pixels, row-major from the top-left.
     pub rgb: Vec<[f32; 3]>,
 }
 
 impl Canvas {
+    /// A black canvas.
     pub fn new(width: usize, height: usize) -> Canvas {
         Canvas {
             width,
@@ -286,6 +300,7 @@ impl Canvas {
 
 /// A camera placed for one frame.
 pub struct View<'a> {
+    /// The camera.
     pub camera: &'a Camera,
     camera_from_base: Isometry3<f64>,
     eye: Vector3<f64>,
@@ -390,6 +405,7 @@ pub struct TableTexture {
 }
 
 impl TableTexture {
+    /// The table's wood texture for `salt`.
     pub fn new(salt: u64) -> TableTexture {
         let nx = ((TABLE_X.1 - TABLE_X.0) / TEXEL_M).ceil() as usize;
         let ny = ((TABLE_Y.1 - TABLE_Y.0) / TEXEL_M).ceil() as usize;
@@ -484,6 +500,7 @@ pub struct Rays {
 }
 
 impl Rays {
+    /// The ray through every pixel centre of `camera`, in its frame.
     pub fn new(camera: &Camera) -> Rays {
         let mut cam = *camera;
         cam.base_from_camera = None;

@@ -18,6 +18,7 @@ pub struct Rig {
     pub third_view: Camera,
     /// Intrinsics only; its pose is `ee_pose * tool_from_wrist` at each frame.
     pub wrist: Camera,
+    /// The wrist camera's pose on the end effector.
     pub tool_from_wrist: Pose,
     /// What the gripper looks like.
     pub gripper: GripperLook,

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use tracekit_convert::messages::{Message, TimedMessage};
+use tracekit_convert::{Message, TimedMessage};
 
 use crate::error::{Error, Result};
 use crate::mcap_sink::{MessageOut, RosSink};
@@ -13,6 +13,7 @@ use crate::mcap_sink::{MessageOut, RosSink};
 pub type BagSink = RosSink<BagOut>;
 
 impl BagSink {
+    /// Starts the bag `path` (written under a temporary name when it is finished).
     pub fn create(path: &Path) -> Result<BagSink> {
         Ok(RosSink::new(BagOut {
             path: path.to_path_buf(),
@@ -40,7 +41,7 @@ impl MessageOut for BagOut {
     fn close(&mut self) -> Result<()> {
         let tmp = tracekit_schema::fsio::temp_path(&self.path);
         let _ = std::fs::remove_file(&tmp);
-        let result = tracekit_convert::rosbag::write_ros1_bag(&tmp, &self.messages);
+        let result = tracekit_convert::write_ros1_bag(&tmp, &self.messages);
         if let Err(source) = result {
             let _ = std::fs::remove_file(&tmp);
             return Err(Error::Convert {

@@ -26,6 +26,7 @@ pub enum Shape {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Pattern {
+    /// The base colour only.
     Plain,
     /// Stripes of the second colour across the item.
     Stripes,
@@ -36,10 +37,15 @@ pub enum Pattern {
 /// One entry of the catalogue.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kind {
+    /// Catalogue name.
     pub name: &'static str,
+    /// Base colour, sRGB.
     pub colour: [u8; 3],
+    /// Colour of the pattern, sRGB.
     pub second_colour: [u8; 3],
+    /// The pattern.
     pub pattern: Pattern,
+    /// The shape.
     pub shape: Shape,
     /// Metres; meaning depends on the shape.
     pub size: [f64; 3],
@@ -180,9 +186,17 @@ pub fn find_kind(name: &str) -> Option<&'static Kind> {
 #[serde(tag = "family", rename_all = "snake_case")]
 pub enum Task {
     /// "poke the X": approach and touch X.
-    Poke { object: String },
+    Poke {
+        /// The object.
+        object: String,
+    },
     /// "put the X in the Y".
-    Put { object: String, receptacle: String },
+    Put {
+        /// The object.
+        object: String,
+        /// The receptacle it goes in.
+        receptacle: String,
+    },
 }
 
 impl Task {
@@ -222,12 +236,14 @@ impl Task {
         }
     }
 
+    /// The object of the task.
     pub fn object(&self) -> &str {
         match self {
             Task::Poke { object } | Task::Put { object, .. } => object,
         }
     }
 
+    /// The receptacle of a put task.
     pub fn receptacle(&self) -> Option<&str> {
         match self {
             Task::Poke { .. } => None,
@@ -235,6 +251,7 @@ impl Task {
         }
     }
 
+    /// `poke` or `put`.
     pub fn family(&self) -> &'static str {
         match self {
             Task::Poke { .. } => "poke",
@@ -299,10 +316,15 @@ pub fn unseen_combinations(tasks: &[Task], n: usize, rng: &mut Rng) -> Vec<Task>
 /// An item placed on the table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Placed {
+    /// Catalogue name.
     pub name: String,
+    /// The shape.
     pub shape: Shape,
+    /// The pattern.
     pub pattern: Pattern,
+    /// Base colour, sRGB.
     pub colour: [u8; 3],
+    /// Colour of the pattern, sRGB.
     pub second_colour: [u8; 3],
     /// Metres (see [`Shape`]).
     pub size: [f64; 3],
@@ -354,13 +376,17 @@ impl Placed {
 /// A table with its items and the task demonstrated on it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Scene {
+    /// The task demonstrated.
     pub task: Task,
+    /// The objects.
     pub objects: Vec<Placed>,
+    /// The receptacles.
     pub receptacles: Vec<Placed>,
 }
 
-/// The area of the table the items stand on (base frame, metres).
+/// The area of the table the items stand on: x range, base frame, metres.
 pub const WORKSPACE_X: (f64, f64) = (0.36, 0.70);
+/// y range of the area, base frame, metres.
 pub const WORKSPACE_Y: (f64, f64) = (-0.27, 0.27);
 
 impl Scene {

@@ -17,14 +17,22 @@ use parquet::file::properties::WriterProperties;
 use crate::episode::FrameTruth;
 use crate::error::{Error, Result};
 
-/// Column names of `ground_truth.parquet`.
+/// Column names of `ground_truth.parquet`. `episode` (string): the recording's file stem
+/// (`episode_0003`).
 pub const EPISODE: &str = "episode";
+/// `frame` (i64): frame index within the episode.
 pub const FRAME: &str = "frame";
+/// `time_ns` (i64): frame stamp, recording clock.
 pub const TIME_NS: &str = "time_ns";
+/// `ee_pose`: xyz (m) and quaternion xyzw at the frame.
 pub const EE_POSE: &str = "ee_pose";
+/// `gripper` (f32): 0 open .. 1 closed.
 pub const GRIPPER: &str = "gripper";
+/// `point_px`: the tool point's pixel in the stored third-view image (null behind the camera).
 pub const POINT_PX: &str = "point_px";
+/// `visible` (bool): the tool point's pixel lies inside the image.
 pub const VISIBLE: &str = "visible";
+/// `paused` (bool): the frame lies in an inserted pause.
 pub const PAUSED: &str = "paused";
 
 /// The Arrow schema of `ground_truth.parquet`.
