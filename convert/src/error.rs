@@ -30,7 +30,7 @@ pub enum Error {
         source: mcap::McapError,
     },
 
-    /// A message's bytes do not decode as its declared type.
+    /// A message's bytes do not decode as its declared type in rosbags (the Python reader).
     #[error("{}: topic {topic} at {time_ns} ns: cannot decode {message_type}: {reason}", path.display())]
     Decode {
         /// The recording.
@@ -41,9 +41,41 @@ pub enum Error {
         time_ns: i64,
         /// The declared type (`sensor_msgs/msg/JointState`).
         message_type: String,
-        /// The decoder's explanation (the CDR or ROS 1 decoder, zstd, or the text of the
-        /// Python exception rosbags raised).
+        /// The text of the Python exception rosbags raised.
         reason: String,
+    },
+
+    /// A message's bytes do not decode as its declared type in the converter's own CDR or ROS 1
+    /// decoder.
+    #[error("{}: topic {topic} at {time_ns} ns: cannot decode {message_type}: {source}", path.display())]
+    Cdr {
+        /// The recording.
+        path: PathBuf,
+        /// The message's topic.
+        topic: String,
+        /// The message's log time, recording clock.
+        time_ns: i64,
+        /// The declared type (`sensor_msgs/msg/JointState`).
+        message_type: String,
+        /// Where and why decoding stopped.
+        #[source]
+        source: crate::cdr::DecodeError,
+    },
+
+    /// A message payload of a bag with per-message zstd compression does not decompress.
+    #[error("{}: topic {topic} at {time_ns} ns: cannot decode {message_type}: the zstd-compressed payload does not decompress: {source}", path.display())]
+    Decompress {
+        /// The recording.
+        path: PathBuf,
+        /// The message's topic.
+        topic: String,
+        /// The message's log time, recording clock.
+        time_ns: i64,
+        /// The declared type.
+        message_type: String,
+        /// zstd's error.
+        #[source]
+        source: std::io::Error,
     },
 
     /// A topic (or the whole file) uses an encoding or type the converter cannot decode.

@@ -41,6 +41,7 @@ pub mod shard;
 pub mod spill;
 pub mod write;
 
+pub use cdr::DecodeError;
 pub use episode::ImageCodec;
 pub use error::{Error, Result};
 pub use hdf5::{

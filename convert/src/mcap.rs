@@ -911,12 +911,12 @@ impl Iterator for DecodedMessages {
                 Ok(d) => d,
                 Err(e) => {
                     self.done = true;
-                    return Some(Err(Error::Decode {
+                    return Some(Err(Error::Decompress {
                         path: self.path.clone(),
                         topic: raw.channel.topic.clone(),
                         time_ns: log_time_ns,
                         message_type: kind.ros2_name().to_string(),
-                        reason: format!("the zstd-compressed payload does not decompress: {e}"),
+                        source: e,
                     }));
                 }
             }
@@ -931,12 +931,12 @@ impl Iterator for DecodedMessages {
             }),
             Err(e) => {
                 self.done = true;
-                Err(Error::Decode {
+                Err(Error::Cdr {
                     path: self.path.clone(),
                     topic: raw.channel.topic.clone(),
                     time_ns: log_time_ns,
                     message_type: kind.ros2_name().to_string(),
-                    reason: e.to_string(),
+                    source: e,
                 })
             }
         })

@@ -551,12 +551,12 @@ fn decode_raw_row(
                 message,
             })
         }
-        Err(e) => Err(Error::Decode {
+        Err(source) => Err(Error::Cdr {
             path: path.to_path_buf(),
             topic,
             time_ns: log_time_ns,
             message_type,
-            reason: e.to_string(),
+            source,
         }),
     })
 }
