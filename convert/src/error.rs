@@ -202,12 +202,12 @@ pub enum Error {
     },
 
     /// A profile parses but is inconsistent.
-    #[error("profile {}: {reason}", path.display())]
+    #[error("profile {}: {problem}", path.display())]
     Profile {
-        /// The profile file.
+        /// The profile file (or the profile's name).
         path: PathBuf,
         /// Which rule it breaks.
-        reason: String,
+        problem: ProfileProblem,
     },
 
     /// No reader accepts this input.
@@ -328,4 +328,34 @@ impl Error {
             source,
         }
     }
+}
+
+/// What is inconsistent in a profile.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ProfileProblem {
+    /// No camera has the role that gives the steps their clock.
+    #[error("no camera has role \"third_view\" (the reference clock)")]
+    NoThirdView,
+    /// Two cameras have the same name.
+    #[error("camera names must be unique")]
+    DuplicateCamera,
+    /// A camera name is empty or has other characters than letters, digits and `_`.
+    #[error("camera names must be non-empty and use only letters, digits and _")]
+    CameraName,
+    /// `[ee_pose]` has neither a topic nor a parent/child pair, or both.
+    #[error("[ee_pose] needs either `topic` or both `parent` and `child`")]
+    PoseSource,
+    /// `[task]` names more than one source.
+    #[error("[task] takes one of `text`, `topic`, `file_regex`")]
+    TaskSources,
+    /// `[task] file_regex` is not a regular expression.
+    #[error("[task] file_regex: {0}")]
+    FileRegex(regex::Error),
+    /// `[gripper]` open and closed are not finite or equal.
+    #[error("[gripper] open and closed must be finite and differ")]
+    GripperRange,
+    /// `[alignment]` tolerances out of range.
+    #[error("[alignment] tolerance_periods must be > 0 and max_gap_fraction in [0, 1]")]
+    Alignment,
 }

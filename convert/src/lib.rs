@@ -43,7 +43,7 @@ pub mod write;
 
 pub use cdr::DecodeError;
 pub use episode::ImageCodec;
-pub use error::{Error, Result};
+pub use error::{Error, ProfileProblem, Result};
 pub use hdf5::{
     LiberoDemo, LiberoOptions, LiberoStep, LiberoWriteOptions, LiberoWriter, agentview_camera,
     open_episodes,

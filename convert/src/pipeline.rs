@@ -1497,7 +1497,7 @@ fn build_raw(
         .position(|c| c.role == CameraRole::ThirdView)
         .ok_or_else(|| Error::Profile {
             path: PathBuf::from(&profile.name),
-            reason: "no third_view camera".into(),
+            problem: crate::error::ProfileProblem::NoThirdView,
         })?;
     let pose_topic = profile
         .ee_pose

@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use tracekit_schema::CameraRole;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ProfileProblem, Result};
 
 /// One camera: where its images and calibration come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -290,19 +290,19 @@ impl Profile {
 
     /// Consistency: one third-view camera first among third views, unique names, a pose source.
     pub fn check(&self, origin: &Path) -> Result<()> {
-        let bad = |reason: String| {
+        let bad = |problem: ProfileProblem| {
             Err(Error::Profile {
                 path: origin.to_path_buf(),
-                reason,
+                problem,
             })
         };
         if !self.cameras.iter().any(|c| c.role == CameraRole::ThirdView) {
-            return bad("no camera has role \"third_view\" (the reference clock)".into());
+            return bad(ProfileProblem::NoThirdView);
         }
         let mut names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
         names.sort_unstable();
         if names.windows(2).any(|w| w[0] == w[1]) {
-            return bad("camera names must be unique".into());
+            return bad(ProfileProblem::DuplicateCamera);
         }
         if self.cameras.iter().any(|c| {
             c.name.is_empty()
@@ -311,7 +311,7 @@ impl Profile {
                     .chars()
                     .all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
         }) {
-            return bad("camera names must be non-empty and use only letters, digits and _".into());
+            return bad(ProfileProblem::CameraName);
         }
         match (
             &self.ee_pose.topic,
@@ -320,7 +320,7 @@ impl Profile {
         ) {
             (Some(_), None, None) | (None, Some(_), Some(_)) => {}
             _ => {
-                return bad("[ee_pose] needs either `topic` or both `parent` and `child`".into());
+                return bad(ProfileProblem::PoseSource);
             }
         }
         let task_sources = [
@@ -332,24 +332,22 @@ impl Profile {
         .filter(|b| **b)
         .count();
         if task_sources > 1 {
-            return bad("[task] takes one of `text`, `topic`, `file_regex`".into());
+            return bad(ProfileProblem::TaskSources);
         }
         if let Some(re) = &self.task.file_regex
             && let Err(e) = regex::Regex::new(re)
         {
-            return bad(format!("[task] file_regex: {e}"));
+            return bad(ProfileProblem::FileRegex(e));
         }
         if let Some(g) = &self.gripper
             && (!(g.open.is_finite() && g.closed.is_finite()) || g.open == g.closed)
         {
-            return bad("[gripper] open and closed must be finite and differ".into());
+            return bad(ProfileProblem::GripperRange);
         }
         let a = &self.alignment;
         let tolerance_ok = a.tolerance_periods > 0.0 && a.tolerance_periods.is_finite();
         if !tolerance_ok || !(0.0..=1.0).contains(&a.max_gap_fraction) {
-            return bad(
-                "[alignment] tolerance_periods must be > 0 and max_gap_fraction in [0, 1]".into(),
-            );
+            return bad(ProfileProblem::Alignment);
         }
         Ok(())
     }
