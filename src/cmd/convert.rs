@@ -4,10 +4,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_convert::episode::ImageCodec;
-use tracekit_convert::error::Error;
-use tracekit_convert::pipeline::{ConvertOptions, Progress, convert};
-use tracekit_convert::profile::Profile;
+use tracekit_convert::{
+    ConvertOptions, Error, ImageCodec, InputFailure, Profile, Progress, convert,
+};
 use tracekit_schema::CameraRole;
 
 mod scale;
@@ -126,7 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some(spec) = &args.shard {
         return scale::shard(&args.recordings, &out, spec, options, args.json);
     }
-    let inputs = tracekit_convert::pipeline::expand_inputs(&args.recordings, options.readers())?;
+    let inputs = tracekit_convert::expand_inputs(&args.recordings, options.readers())?;
     let bar = super::progress(inputs.len() as u64, "convert", args.json);
     let ticker = bar.clone();
     options = options.on_progress(move |p| match p {
@@ -200,7 +199,7 @@ fn with_hint(error: Error) -> anyhow::Error {
 }
 
 /// The hints of skipped inputs, after their messages (in the printed lines and in `--json`).
-fn add_hints(failures: &mut [tracekit_convert::pipeline::InputFailure]) {
+fn add_hints(failures: &mut [InputFailure]) {
     for f in failures {
         if let Some(h) = hint(&f.cause) {
             f.error = format!("{}; {h}", f.error);

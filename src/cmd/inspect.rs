@@ -4,9 +4,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_convert::inspect::inspect;
-use tracekit_convert::mcap::McapRecording;
-use tracekit_convert::messages::Recording;
+use tracekit_convert::{McapRecording, Recording, inspect};
 
 /// Topics, message types, counts, rates and duration of a recording, and a suggested profile
 /// (which topic looks like the third-view camera, the wrist camera, the pose, the gripper).
@@ -22,15 +20,13 @@ pub struct Args {
 /// The recording at `path`, read as `convert` reads it by default: a truncated one up to its
 /// last whole message.
 fn open(path: &Path) -> anyhow::Result<Box<dyn Recording>> {
-    if path.is_dir() && !tracekit_convert::rosbag::is_ros_bag(path) {
+    if path.is_dir() && !tracekit_convert::is_ros_bag(path) {
         return open(&lone_recording(path)?);
     }
-    if tracekit_convert::rosbag::is_ros_bag(path)
-        && !tracekit_convert::rosbag2::is_mcap_folder(path)
-    {
-        return Ok(tracekit_convert::rosbag::open_recording_with(path, true)?);
+    if tracekit_convert::is_ros_bag(path) && !tracekit_convert::is_mcap_folder(path) {
+        return Ok(tracekit_convert::open_recording_with(path, true)?);
     }
-    let mut recording: Box<dyn Recording> = if tracekit_convert::rosbag2::is_mcap_folder(path) {
+    let mut recording: Box<dyn Recording> = if tracekit_convert::is_mcap_folder(path) {
         Box::new(McapRecording::open_bag(path)?)
     } else {
         Box::new(McapRecording::open(path)?)

@@ -1,13 +1,12 @@
 //! `tracekit convert --shard I/N` and `tracekit convert --merge DATASET`: a convert split over
-//! a job array (see docs/scale.md). The work is in `tracekit_convert::shard` and
+//! a job array (see docs/scale.md). The work is in `tracekit_convert::ShardRun` and
 //! `tracekit_schema::merge`; this parses, shows progress and prints.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_convert::pipeline::{ConvertOptions, Progress};
-use tracekit_convert::shard::ShardRun;
+use tracekit_convert::{ConvertOptions, Progress, ShardRun};
 use tracekit_schema::merge::Merge;
 use tracekit_schema::sharding::Shard;
 
