@@ -1,13 +1,12 @@
 //! `tracekit convert --shard I/N` and `tracekit convert --merge DATASET`: a convert split over
-//! a job array (see docs/scale.md). The work is in `tracekit_convert::shard` and
+//! a job array (see docs/scale.md). The work is in `tracekit_convert::ShardRun` and
 //! `tracekit_schema::merge`; this parses, shows progress and prints.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_convert::pipeline::ConvertOptions;
-use tracekit_convert::shard::ShardRun;
+use tracekit_convert::{ConvertOptions, ShardRun};
 use tracekit_schema::merge::Merge;
 use tracekit_schema::sharding::Shard;
 
@@ -44,8 +43,19 @@ pub fn shard(
     let options = options.on_progress(std::sync::Arc::new(super::super::Bar(bar.clone())));
     let result = run.run(&options);
     bar.finish_and_clear();
-    let summary =
-        result.with_context(|| format!("converting shard {shard} of {}", out.display()))?;
+    let mut summary = result
+        .map_err(super::with_hint)
+        .with_context(|| format!("converting shard {shard} of {}", out.display()))?;
+    if let Some(c) = &mut summary.convert {
+        super::add_hints(&mut c.failures);
+    }
+    let nothing_converted = summary
+        .nothing_converted
+        .as_deref()
+        .map(|e| match super::hint(e) {
+            Some(h) => format!("{e}; {h}"),
+            None => e.to_string(),
+        });
     let secs = started.elapsed().as_secs_f64();
     if json {
         super::super::say(serde_json::to_string_pretty(&serde_json::json!({
@@ -66,9 +76,7 @@ pub fn shard(
         summary.share,
         summary.inputs,
         summary.dir,
-        summary
-            .nothing_converted
-            .as_ref()
+        nothing_converted
             .map(|w| format!(" ({w})"))
             .unwrap_or_default(),
         out.display(),
