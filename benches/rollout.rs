@@ -23,7 +23,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use tracekit_synth::ScenesFile;
-use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
+use tracekit_synth::{ROLLOUT_SCENE_BASE, TabletopEnv};
 
 /// Environment steps per policy step of the set (the training spacing at 15 Hz).
 const QUERY_EVERY: usize = 2;

@@ -7,9 +7,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use tracekit_convert::BagRecording;
 use tracekit_convert::messages::{Message, TimedMessage};
-use tracekit_convert::pipeline::{ConvertOptions, convert};
-use tracekit_convert::rosbag::{self, BagRecording};
+use tracekit_convert::{ConvertOptions, convert};
 use tracekit_schema::{DatasetReader, ImageFlip, StepProjection};
 
 use crate::common;
@@ -180,7 +180,10 @@ fn turtlesim_compressions_give_the_same_messages() {
 #[test]
 fn a_bag_without_messages_is_a_clear_error() {
     let path = ros1("rosbagjs_no-messages.bag");
-    let err = rosbag::open_recording(&path).err().unwrap().to_string();
+    let err = tracekit_convert::open_recording(&path)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("no messages"), "{err}");
     assert!(err.contains("rosbagjs_no-messages.bag"), "{err}");
 }
@@ -213,7 +216,7 @@ fn ros2_talker_sqlite3_and_mcap_storage_agree() {
     assert_eq!(got, expected);
     assert_eq!(got[0].1, "Hello, world! 0");
     // metadata.yaml has no per-topic times: inspect gives each topic the bag's range.
-    let summary = tracekit_convert::inspect::inspect(&mut sq).unwrap();
+    let summary = tracekit_convert::inspect(&mut sq).unwrap();
     assert_eq!(summary.start_time_ns, Some(1_585_866_235_112_411_371));
     assert_eq!(summary.end_time_ns, Some(1_585_866_239_643_508_140));
     assert!(
@@ -243,7 +246,7 @@ fn ros2_talker_sqlite3_and_mcap_storage_agree() {
 fn a_bare_db3_without_metadata_reads() {
     let path = ros2("foxglove_chatter_bare.db3");
     let (bag, msgs) = read_all(&path);
-    assert_eq!(bag.kind(), rosbag::BagKind::Ros2Db3);
+    assert_eq!(bag.kind(), tracekit_convert::BagKind::Ros2Db3);
     let py = common::python(include_str!("py/bare_db3_messages.py"), &[&path]);
     let expected: Vec<(i64, String)> = serde_json::from_str(&py).unwrap();
     assert_eq!(expected.len(), 7);
@@ -388,7 +391,10 @@ fn written_ros1_bags_read_back_in_rust_and_python() {
             ],
         }),
     });
-    assert_eq!(rosbag::write_ros1_bag(&path, &msgs).unwrap(), msgs.len());
+    assert_eq!(
+        tracekit_convert::write_ros1_bag(&path, &msgs).unwrap(),
+        msgs.len()
+    );
     let (_, back) = read_all(&path);
     let mut want = msgs.clone();
     want.sort_by_key(|m| m.log_time_ns);
@@ -411,8 +417,7 @@ fn robosuite_agentview_camera_known_numbers() {
     let path = common::shared_data().join("hdf5/robosuite_lift_panda_demo.hdf5");
     // <camera name="agentview" pos="0.5 0 1.35" quat="0.653098 0.271041 0.271041 0.653098"/>, no fovy (45 deg).
     let cam =
-        tracekit_convert::hdf5::agentview_camera(&path, "demo_1", 128, 128, ImageFlip::Vertical)
-            .unwrap();
+        tracekit_convert::agentview_camera(&path, "demo_1", 128, 128, ImageFlip::Vertical).unwrap();
     // f = 0.5 * 128 / tan(22.5 deg) = 64 / 0.41421356 = 154.5097
     assert!(
         (cam.intrinsics.fx - 154.5097).abs() < 1e-3,
@@ -454,7 +459,7 @@ fn robosuite_agentview_camera_known_numbers() {
     assert!((px.x - 63.5).abs() < 1e-3, "{px}");
     assert!((px.y - 55.94).abs() < 0.02, "{px}");
     // The raw robosuite demo has no observations: reading it as episodes is a named error.
-    let err = tracekit_convert::hdf5::open_episodes(&path, Default::default())
+    let err = tracekit_convert::open_episodes(&path, Default::default())
         .unwrap()
         .next()
         .unwrap()
@@ -547,7 +552,7 @@ fn synthetic_ros1_bags_convert_like_their_mcap_twins() {
 
 #[test]
 fn libero_files_convert_to_their_known_steps() {
-    use tracekit_convert::hdf5::{LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter};
+    use tracekit_convert::{LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter};
     use tracekit_schema::{Camera, Pose};
     let dir = tempfile::tempdir().unwrap();
     let file = dir

@@ -5,12 +5,12 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
-use tracekit_convert::mcap::McapRecording;
+use tracekit_convert::McapRecording;
 use tracekit_convert::messages::{
     CameraInfo, CompressedImage, Header, JointState, Message, PoseStamped, RawPose, Recording,
     StdString, TfMessage, TransformStamped,
 };
-use tracekit_convert::write::{McapRecorder, RecorderOptions};
+use tracekit_convert::{McapRecorder, RecorderOptions};
 
 use crate::common;
 
@@ -884,12 +884,12 @@ fn images_stream_in_whatever_order_the_file_holds_them() {
     }
     w.finish().unwrap();
 
-    let profile = tracekit_convert::profile::Profile::from_toml(TWO_CAMERA_PROFILE, &rec).unwrap();
+    let profile = tracekit_convert::Profile::from_toml(TWO_CAMERA_PROFILE, &rec).unwrap();
     let out = tmp.path().join("ds");
-    let options = tracekit_convert::pipeline::ConvertOptions::new()
+    let options = tracekit_convert::ConvertOptions::new()
         .profile(profile)
         .keep_noops(true);
-    let summary = tracekit_convert::pipeline::convert(&[rec], &out, &options).unwrap();
+    let summary = tracekit_convert::convert(&[rec], &out, &options).unwrap();
     assert_eq!(summary.steps_written, frames as u64, "{summary:?}");
     let r = tracekit_schema::DatasetReader::open(&out).unwrap();
     let steps = r
@@ -950,15 +950,14 @@ fn frames_kept_from_the_first_read_give_the_bytes_of_a_second_read() {
     }
     w.finish().unwrap();
     let toml = TWO_CAMERA_PROFILE.replace("/wrist/image_raw", "/wrist/image/compressed");
-    let profile = tracekit_convert::profile::Profile::from_toml(&toml, &rec).unwrap();
+    let profile = tracekit_convert::Profile::from_toml(&toml, &rec).unwrap();
     let part = |spill: bool| {
         let out = tmp.path().join(format!("ds-{spill}"));
-        let options = tracekit_convert::pipeline::ConvertOptions::new()
+        let options = tracekit_convert::ConvertOptions::new()
             .profile(profile.clone())
             .spill(spill);
         let summary =
-            tracekit_convert::pipeline::convert(std::slice::from_ref(&rec), &out, &options)
-                .unwrap();
+            tracekit_convert::convert(std::slice::from_ref(&rec), &out, &options).unwrap();
         assert_eq!(summary.steps_written, frames as u64, "{summary:?}");
         let r = tracekit_schema::DatasetReader::open(&out).unwrap();
         let steps = r
@@ -989,15 +988,13 @@ impl Recording for Shrinking {
     fn path(&self) -> &Path {
         self.inner.path()
     }
-    fn topics(
-        &mut self,
-    ) -> tracekit_convert::error::Result<Vec<tracekit_convert::messages::TopicInfo>> {
+    fn topics(&mut self) -> tracekit_convert::Result<Vec<tracekit_convert::messages::TopicInfo>> {
         self.inner.topics()
     }
     fn messages<'a>(
         &'a mut self,
         topics: &[String],
-    ) -> tracekit_convert::error::Result<tracekit_convert::messages::MessageIter<'a>> {
+    ) -> tracekit_convert::Result<tracekit_convert::messages::MessageIter<'a>> {
         self.reads += 1;
         let all = self.inner.messages(topics)?;
         Ok(if self.reads == 1 {
@@ -1013,7 +1010,7 @@ struct ShrinkingReader {
     keep: usize,
 }
 
-impl tracekit_convert::pipeline::Reader for ShrinkingReader {
+impl tracekit_convert::Reader for ShrinkingReader {
     fn name(&self) -> &'static str {
         "shrinking"
     }
@@ -1023,25 +1020,23 @@ impl tracekit_convert::pipeline::Reader for ShrinkingReader {
     fn open(
         &self,
         path: &Path,
-        _profile: Option<&tracekit_convert::profile::Profile>,
-    ) -> tracekit_convert::error::Result<tracekit_convert::pipeline::Source> {
-        Ok(tracekit_convert::pipeline::Source::Recording(Box::new(
-            Shrinking {
-                inner: McapRecording::open(path)?,
-                reads: 0,
-                keep: self.keep,
-            },
-        )))
+        _profile: Option<&tracekit_convert::Profile>,
+    ) -> tracekit_convert::Result<tracekit_convert::Source> {
+        Ok(tracekit_convert::Source::Recording(Box::new(Shrinking {
+            inner: McapRecording::open(path)?,
+            reads: 0,
+            keep: self.keep,
+        })))
     }
 }
 
 #[test]
 fn a_recording_that_changes_between_its_two_reads_fails_cleanly() {
-    use tracekit_convert::pipeline::{ConvertOptions, convert};
+    use tracekit_convert::{ConvertOptions, convert};
     let tmp = tempfile::tempdir().unwrap();
     let good = tmp.path().join("a.mcap");
     write_recording(&good, Fault::default());
-    let profile = tracekit_convert::profile::Profile::from_toml(ONE_CAMERA_PROFILE, &good).unwrap();
+    let profile = tracekit_convert::Profile::from_toml(ONE_CAMERA_PROFILE, &good).unwrap();
     let options = |keep| {
         ConvertOptions::new()
             .profile(profile.clone())

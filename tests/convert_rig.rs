@@ -281,9 +281,9 @@ fn a_ros2_bag_folder_with_mcap_storage_reads_natively_like_the_bare_file() {
 
 #[test]
 fn the_shared_rosbag2_mcap_folders_read_natively_with_the_counts_rosbags_gives() {
-    use tracekit_convert::mcap::McapRecording;
+    use tracekit_convert::BagRecording;
+    use tracekit_convert::McapRecording;
     use tracekit_convert::messages::Recording;
-    use tracekit_convert::rosbag::BagRecording;
     let ros2 = common::shared_data().join("ros2");
     let mut names: Vec<PathBuf> = std::fs::read_dir(&ros2)
         .unwrap()
@@ -337,12 +337,12 @@ fn cut(dir: &Path, name: &str, data: &[u8], len: usize) -> PathBuf {
 /// the read found the file to end.
 fn salvaged(
     path: &Path,
-) -> tracekit_convert::error::Result<(
+) -> tracekit_convert::Result<(
     Vec<(String, u64, usize)>,
     Option<tracekit_convert::messages::Truncation>,
 )> {
     use tracekit_convert::messages::Recording;
-    let mut rec = tracekit_convert::mcap::McapRecording::open(path)?;
+    let mut rec = tracekit_convert::McapRecording::open(path)?;
     rec.set_salvage(true);
     let mut out = Vec::new();
     for m in rec.raw_messages()? {
@@ -528,9 +528,9 @@ type BagRead = (
     Option<tracekit_convert::messages::Truncation>,
 );
 
-fn read_bag(path: &Path, salvage: bool) -> tracekit_convert::error::Result<BagRead> {
+fn read_bag(path: &Path, salvage: bool) -> tracekit_convert::Result<BagRead> {
     use tracekit_convert::messages::Recording;
-    let mut bag = tracekit_convert::rosbag::BagRecording::open_with(path, salvage)?;
+    let mut bag = tracekit_convert::BagRecording::open_with(path, salvage)?;
     let topics = bag.topics()?;
     let decodable: Vec<String> = topics
         .iter()
@@ -595,7 +595,7 @@ fn ros1_bags_cut_anywhere_yield_the_whole_messages_before_the_cut() {
         for len in (13..data.len()).step_by(step).chain([data.len() - 1]) {
             let p = cut(tmp.path(), "cut.bag", &data, len);
             // without salvaging, an error naming the file
-            let refused = tracekit_convert::rosbag::BagRecording::open(&p)
+            let refused = tracekit_convert::BagRecording::open(&p)
                 .err()
                 .unwrap()
                 .to_string();

@@ -16,8 +16,8 @@ use std::process::Command;
 use std::time::Instant;
 
 use tracekit_convert::messages::*;
-use tracekit_convert::pipeline::{ConvertOptions, convert};
-use tracekit_convert::rosbag::{self, BagRecording};
+use tracekit_convert::{self, BagRecording};
+use tracekit_convert::{ConvertOptions, convert};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -179,7 +179,7 @@ fn synthetic_messages(seconds: f64) -> Vec<TimedMessage> {
 
 /// The same recording as a ROS 2 MCAP file (the native reader's twin).
 fn write_mcap(path: &Path, messages: &[TimedMessage]) {
-    use tracekit_convert::write::{McapRecorder, RecorderOptions};
+    use tracekit_convert::{McapRecorder, RecorderOptions};
     let file = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
     let mut rec = McapRecorder::new(file, &RecorderOptions::new().compression(None)).unwrap();
     for m in messages {

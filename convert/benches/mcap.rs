@@ -19,8 +19,8 @@ use tracekit_convert::messages::{
     CameraInfo, CompressedImage, Header, JointState, PoseStamped, RawPose, StdString, TfMessage,
     TransformStamped,
 };
-use tracekit_convert::pipeline::{ConvertOptions, convert};
-use tracekit_convert::write::{McapRecorder, RecorderOptions};
+use tracekit_convert::{ConvertOptions, convert};
+use tracekit_convert::{McapRecorder, RecorderOptions};
 
 const FRAME_NS: i64 = 33_333_333;
 const POSE_NS: i64 = 10_000_000;

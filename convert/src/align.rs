@@ -201,8 +201,6 @@ pub struct Aligned {
     pub dropped: usize,
     /// The first dropped frame's time and why.
     pub first_drop: Option<(i64, String)>,
-    /// Median reference frame period.
-    pub frame_period_ns: i64,
     /// Per camera: the reference first, then the others in their order.
     pub cameras: Vec<CameraMatch>,
 }
@@ -230,10 +228,7 @@ pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
             ..CameraMatch::default()
         });
     }
-    let mut out = Aligned {
-        frame_period_ns: period,
-        ..Aligned::default()
-    };
+    let mut out = Aligned::default();
     for (reference, &t) in streams.reference.iter().enumerate() {
         let matched = (|| {
             let mut others = Vec::with_capacity(streams.others.len());
@@ -357,7 +352,6 @@ mod tests {
                 tolerance_periods: 0.5,
             },
         );
-        assert_eq!(a.frame_period_ns, 100);
         let kept: Vec<i64> = a.frames.iter().map(|f| f.time_ns).collect();
         assert_eq!(kept, vec![100, 200, 400]);
         assert_eq!(a.dropped, 2);

@@ -385,24 +385,6 @@ pub fn decode_owned(
     }))
 }
 
-/// Decode only the header stamp of a message of `kind` (the cheap part), for kinds with a header.
-pub fn decode_stamp_ns(
-    kind: MessageKind,
-    wire: Wire,
-    data: &[u8],
-) -> Result<Option<i64>, DecodeError> {
-    match kind {
-        MessageKind::TfMessage | MessageKind::String => Ok(None),
-        _ => {
-            let mut r = Reader::new(data, wire)?;
-            if wire == Wire::Ros1 {
-                let _seq = r.u32()?;
-            }
-            Ok(Some(r.time_ns()?))
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

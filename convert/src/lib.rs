@@ -23,30 +23,30 @@
 
 #![warn(missing_docs)]
 
-pub mod align;
-pub mod cdr;
-pub mod episode;
-pub mod error;
-pub mod hdf5;
-pub mod inspect;
-pub mod mcap;
+mod align;
+mod cdr;
+mod episode;
+mod error;
+mod hdf5;
+mod inspect;
+mod mcap;
 pub mod messages;
-pub mod mjcf;
-pub mod pipeline;
-pub mod profile;
+mod mjcf;
+mod pipeline;
+mod profile;
 pub mod python;
-pub mod rosbag;
-pub mod rosbag2;
-pub mod shard;
-pub mod spill;
-pub mod write;
+mod rosbag;
+mod rosbag2;
+mod shard;
+mod spill;
+mod write;
 
 pub use cdr::DecodeError;
 pub use episode::ImageCodec;
 pub use error::{Error, ProfileProblem, Result};
 pub use hdf5::{
-    LiberoDemo, LiberoOptions, LiberoStep, LiberoWriteOptions, LiberoWriter, agentview_camera,
-    open_episodes,
+    FINGER_OPEN_M, LiberoDemo, LiberoFile, LiberoOptions, LiberoStep, LiberoWriteOptions,
+    LiberoWriter, agentview_camera, open_episodes,
 };
 pub use inspect::{RecordingSummary, TopicSummary, inspect};
 pub use mcap::McapRecording;

@@ -8,7 +8,7 @@
 //!
 //! ```no_run
 //! use std::path::Path;
-//! let mut rec = tracekit_convert::rosbag::open_recording(Path::new("run.bag")).unwrap();
+//! let mut rec = tracekit_convert::open_recording(Path::new("run.bag")).unwrap();
 //! let topics = rec.topics().unwrap();
 //! for msg in rec.messages(&["/ee_pose".to_string()]).unwrap() {
 //!     let msg = msg.unwrap();

@@ -9,12 +9,12 @@
 //!
 //! ```no_run
 //! use tracekit_convert::messages::StdString;
-//! use tracekit_convert::write::{McapRecorder, RecorderOptions};
+//! use tracekit_convert::{McapRecorder, RecorderOptions};
 //! let file = std::fs::File::create("episode.mcap")?;
 //! let mut rec = McapRecorder::new(std::io::BufWriter::new(file), &RecorderOptions::new())?;
 //! rec.write("/task", 1_000, &StdString { data: "poke the lion".into() })?;
 //! rec.finish()?;
-//! # Ok::<(), tracekit_convert::write::WriteError>(())
+//! # Ok::<(), tracekit_convert::WriteError>(())
 //! ```
 
 use std::collections::BTreeMap;

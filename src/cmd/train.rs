@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 mod robosuite;
-use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
+use tracekit_synth::{ROLLOUT_SCENE_BASE, TabletopEnv};
 use tracekit_synth::{ScenesFile, Task};
 use tracekit_trainer::closed_loop::Row;
 use tracekit_trainer::{

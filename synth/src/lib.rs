@@ -28,17 +28,17 @@
 
 #![warn(missing_docs)]
 
-pub mod env;
-pub mod episode;
-pub mod error;
-pub mod generate;
-pub mod libero;
-pub mod mcap_sink;
-pub mod motion;
-pub mod render;
-pub mod rig;
-pub mod ros1;
-pub mod scene;
+mod env;
+mod episode;
+mod error;
+mod generate;
+mod libero;
+mod mcap_sink;
+mod motion;
+mod render;
+mod rig;
+mod ros1;
+mod scene;
 pub mod truth;
 
 /// The generator of every synthetic draw: PCG32, seeded per set and episode and derived per

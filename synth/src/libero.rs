@@ -13,7 +13,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use tracekit_convert::hdf5::{LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter};
+use tracekit_convert::{LiberoDemo, LiberoStep, LiberoWriteOptions, LiberoWriter};
 use tracekit_schema::{Camera, ImageFlip, Pose};
 
 use crate::episode::{FrameTruth, Sink};
@@ -263,7 +263,7 @@ fn read_demo(meta: &Staged, dir: &Path) -> Result<LiberoDemo> {
             action.copy_from_slice(&actions[7 * i..7 * i + 7]);
             LiberoStep {
                 ee_pose: Pose::new(position, rotation),
-                gripper: 1.0 - fingers[2 * i] / tracekit_convert::hdf5::FINGER_OPEN_M,
+                gripper: 1.0 - fingers[2 * i] / tracekit_convert::FINGER_OPEN_M,
                 joints: Vec::new(),
                 action,
                 agentview: image(&agentview, i),
