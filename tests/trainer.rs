@@ -231,6 +231,19 @@ fn bad_shard_directories_fail_naming_the_file() {
         !tmp.path().join("o/summary.json").exists(),
         "no partial output"
     );
+    // Shards exported without traces: the command says what to do about it.
+    let no_traces = tmp.path().join("no_traces");
+    copy_dir(shards, &no_traces);
+    let mut m = manifest.clone();
+    m["k"] = 0.into();
+    std::fs::write(no_traces.join("manifest.json"), m.to_string()).unwrap();
+    let out = common::run(&["train", no_traces.to_str().unwrap(), "--steps", "5"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("exported without traces (k = 0); annotate the dataset and export again"),
+        "{err}"
+    );
     // No manifest at all.
     let out = common::run(&["train", tmp.path().to_str().unwrap(), "--steps", "5"]);
     assert!(!out.status.success());

@@ -10,8 +10,8 @@ use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
 use tracekit_synth::{ScenesFile, Task};
 use tracekit_trainer::closed_loop::Row;
 use tracekit_trainer::{
-    ClosedLoopOptions, Environment, Environments, Observation, Outcome, RunOptions, TrainOptions,
-    Variant,
+    ClosedLoopOptions, Environment, Environments, Error, Observation, OptionsProblem, Outcome,
+    RunOptions, TrainOptions, Variant,
 };
 
 /// Arguments of `tracekit train`.
@@ -91,7 +91,7 @@ struct Tabletop {
 struct TabletopEpisode(TabletopEnv);
 
 fn env_error(e: tracekit_synth::Error) -> tracekit_trainer::Error {
-    tracekit_trainer::Error::Environment(e.to_string())
+    tracekit_trainer::Error::Environment(Box::new(e))
 }
 
 impl Tabletop {
@@ -186,6 +186,22 @@ fn table_lines(rows: &std::collections::BTreeMap<String, Row>) -> Vec<String> {
     lines
 }
 
+/// The trainer's error with what to do about it on this command line.
+fn hint(error: Error) -> anyhow::Error {
+    let hint = match &error {
+        Error::NoTraces { .. } => "annotate the dataset and export again",
+        Error::NoHeldOut { .. } => {
+            "split with a validation hold-out (`tracekit split --val-episodes`) or record more episodes per task"
+        }
+        Error::Options(OptionsProblem::NoRollouts) => {
+            return anyhow::anyhow!("--rollouts must be at least 1");
+        }
+        _ => return anyhow::Error::new(error),
+    };
+    // These errors have no source: the hint follows the message, as in other commands.
+    anyhow::anyhow!("{error}; {hint}")
+}
+
 fn fmt_opt(v: Option<f64>) -> String {
     v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"))
 }
@@ -267,6 +283,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             ));
         },
     )
+    .map_err(hint)
     .with_context(|| format!("training on {}", args.shards.display()))?;
     bar.finish_and_clear();
     if args.json {

@@ -9,17 +9,21 @@ use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
 use crate::model::{Inputs, Variant, reasoning_input};
 use tracekit_schema::rng::Rng;
 
-/// Episodes of one training or evaluation sequence (indices into `TrainingData::episodes`).
+/// Episodes of one training or evaluation sequence (indices into
+/// [`TrainingData::episodes`]), all of one task.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SequencePlan {
+    /// The prompt episodes, in sequence order.
     pub prompts: Vec<usize>,
+    /// The target episode, after the prompts; the loss and the errors are on its steps.
     pub target: usize,
     /// First cached frame of the target's window; `None`: drawn at random (training).
     pub target_start: Option<usize>,
 }
 
 impl SequencePlan {
-    pub fn episodes(&self) -> impl Iterator<Item = usize> + '_ {
+    /// Prompts, then the target.
+    pub(crate) fn episodes(&self) -> impl Iterator<Item = usize> + '_ {
         self.prompts
             .iter()
             .copied()
@@ -29,7 +33,9 @@ impl SequencePlan {
 
 /// What the target's reasoning-token inputs hold.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TargetTraceInput {
+// `GroundTruth` serves the tests that check the loss and the variants' inputs.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) enum TargetTraceInput {
     /// Training: per sequence a ratio drawn uniformly from [0, 1] of the target's reasoning
     /// tokens is replaced by the zero vector, the rest hold the ground-truth trace.
     RandomMask,
@@ -39,7 +45,7 @@ pub enum TargetTraceInput {
     Zero,
 }
 
-/// Shapes of a sequence.
+/// Shapes of a sequence (see [`crate::TrainOptions::shape`]).
 #[derive(Clone, Copy, Debug)]
 pub struct SequenceShape {
     /// Steps taken from each episode (long episodes are subsampled to this many).
@@ -53,7 +59,10 @@ pub struct SequenceShape {
 }
 
 /// Model inputs and loss targets of a batch of sequences.
-pub struct Batch {
+// The per-step bookkeeping (`is_target`, `trace_kept`, `mask_ratio`, `frames`) is what the
+// tests check the batch against.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) struct Batch {
     pub inputs: Inputs,
     /// [B, S, 2K] ground-truth traces (normalised).
     pub trace_target: Tensor,
@@ -82,7 +91,11 @@ pub struct Batch {
 
 /// `count` frames out of the episode's frames with cached features: evenly spread, jittered
 /// when `rng` is given, fixed (centred in each stretch) when it is not.
-pub fn pick_frames(feature_frames: &[usize], count: usize, rng: Option<&mut Rng>) -> Vec<usize> {
+pub(crate) fn pick_frames(
+    feature_frames: &[usize],
+    count: usize,
+    rng: Option<&mut Rng>,
+) -> Vec<usize> {
     let m = feature_frames.len();
     let mut rng = rng;
     (0..count)
@@ -99,7 +112,7 @@ pub fn pick_frames(feature_frames: &[usize], count: usize, rng: Option<&mut Rng>
 
 /// The target's window: `count` consecutive cached frames from `start` (or a random start),
 /// so that each target step follows the previous one closely, as at inference.
-pub fn window_frames(
+pub(crate) fn window_frames(
     feature_frames: &[usize],
     count: usize,
     stride: usize,
@@ -120,7 +133,7 @@ pub fn window_frames(
 }
 
 /// Build the batch for `plans`.
-pub fn build_batch(
+pub(crate) fn build_batch(
     data: &TrainingData,
     plans: &[SequencePlan],
     variant: Variant,

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use safetensors::{Dtype, View};
 
+use crate::error::CheckpointProblem;
 use crate::model::{ModelConfig, Policy, Variant};
 use crate::{Error, Result};
 
@@ -31,12 +32,12 @@ impl View for F32View {
 }
 
 /// Writes `bytes` to `path` atomically (`tracekit_schema::fsio`).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(tracekit_schema::fsio::write_bytes_atomic(path, bytes)?)
 }
 
 /// Save the policy's parameters.
-pub fn save(policy: &Policy, variant: Variant, step: usize, path: &Path) -> Result<()> {
+pub(crate) fn save(policy: &Policy, variant: Variant, step: usize, path: &Path) -> Result<()> {
     let mut tensors = Vec::new();
     for (name, var) in policy.params().named() {
         let values = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
@@ -49,57 +50,59 @@ pub fn save(policy: &Policy, variant: Variant, step: usize, path: &Path) -> Resu
             },
         ));
     }
-    let config = serde_json::to_string(policy.config()).map_err(|e| Error::Checkpoint {
+    let bad = |problem| Error::Checkpoint {
         path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+        problem: Box::new(problem),
+    };
+    let config =
+        serde_json::to_string(policy.config()).map_err(|e| bad(CheckpointProblem::Config(e)))?;
     let metadata = HashMap::from([
         ("format".to_string(), "tracekit-policy".to_string()),
         ("variant".to_string(), variant.name().to_string()),
         ("step".to_string(), step.to_string()),
         ("model_config".to_string(), config),
     ]);
-    let bytes = safetensors::serialize(tensors, Some(metadata)).map_err(|e| Error::Checkpoint {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
+    let bytes = safetensors::serialize(tensors, Some(metadata))
+        .map_err(|e| bad(CheckpointProblem::Safetensors(e)))?;
     write_atomic(path, &bytes)
 }
 
-/// Read a checkpoint back into a new policy; returns it with its variant.
+/// Reads a checkpoint `tracekit train` wrote (`model.safetensors`) back into a new policy;
+/// returns it with the variant it was trained as.
 pub fn load(path: &Path) -> Result<(Policy, Variant)> {
-    let bad = |message: String| Error::Checkpoint {
+    let bad = |problem| Error::Checkpoint {
         path: path.to_path_buf(),
-        message,
+        problem: Box::new(problem),
     };
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let (_, header) =
-        safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes)
+        .map_err(|e| bad(CheckpointProblem::Safetensors(e)))?;
     let meta = header
         .metadata()
         .clone()
-        .ok_or_else(|| bad("no metadata".into()))?;
-    let config: ModelConfig = meta
-        .get("model_config")
-        .and_then(|c| serde_json::from_str(c).ok())
-        .ok_or_else(|| bad("no readable model_config in the metadata".into()))?;
+        .ok_or_else(|| bad(CheckpointProblem::NoMetadata))?;
+    let config: ModelConfig = serde_json::from_str(
+        meta.get("model_config")
+            .ok_or_else(|| bad(CheckpointProblem::NoConfig))?,
+    )
+    .map_err(|e| bad(CheckpointProblem::Config(e)))?;
     let variant = meta
         .get("variant")
         .and_then(|v| Variant::parse(v))
-        .ok_or_else(|| bad("no known variant in the metadata".into()))?;
+        .ok_or_else(|| bad(CheckpointProblem::NoVariant))?;
     let device = candle_core::Device::Cpu;
     let policy = Policy::new(config, 0, &device)?;
     let tensors = candle_core::safetensors::load_buffer(&bytes, &device)?;
     for (name, var) in policy.params().named() {
         let t = tensors
             .get(name)
-            .ok_or_else(|| bad(format!("parameter `{name}` is missing")))?;
+            .ok_or_else(|| bad(CheckpointProblem::MissingParameter(name.clone())))?;
         if t.dims() != var.dims() {
-            return Err(bad(format!(
-                "parameter `{name}` has shape {:?}, the model expects {:?}",
-                t.dims(),
-                var.dims()
-            )));
+            return Err(bad(CheckpointProblem::ParameterShape {
+                name: name.clone(),
+                found: t.dims().to_vec(),
+                expected: var.dims().to_vec(),
+            }));
         }
         var.set(t)?;
     }

@@ -27,16 +27,19 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::{SequenceShape, pick_frames};
 use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
+use crate::error::ObservationProblem;
 use crate::model::{Policy, TargetTraces, Variant, reasoning_input};
-use crate::rng::Rng;
 use crate::{Error, Result};
+use tracekit_schema::rng::Rng;
 
 /// ACT's temporal-ensembling decay per chunk (older chunks weigh more).
-pub const ENSEMBLE_DECAY: f64 = 0.1;
+pub(crate) const ENSEMBLE_DECAY: f64 = 0.1;
 
 /// What the policy sees at a policy step.
 pub struct Observation {
+    /// The third-view camera's image, the size of the shards' third-view frames.
     pub third_view: RgbImage,
+    /// The wrist camera's image.
     pub wrist: RgbImage,
     /// The dataset's state (un-normalised): position, quaternion xyzw, gripper closure.
     pub state: [f32; STATE_DIM],
@@ -45,12 +48,15 @@ pub struct Observation {
 /// The result of one environment step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Outcome {
+    /// The episode is over (task done or the step budget spent).
     pub done: bool,
+    /// The task succeeded.
     pub success: bool,
 }
 
 /// One running episode.
 pub trait Environment {
+    /// Renders both cameras and reads the state.
     fn observe(&mut self) -> Result<Observation>;
     /// One step with an un-normalised action (delta pose, gripper command).
     fn step(&mut self, action: &[f32; ACTION_DIM]) -> Result<Outcome>;
@@ -58,6 +64,7 @@ pub trait Environment {
 
 /// Makes episodes: `scene` numbers a scene of `task` (the same number gives the same scene).
 pub trait Environments {
+    /// A new episode of `task` (its language label) in scene `scene`.
     fn reset(&self, task: &str, scene: u64) -> Result<Box<dyn Environment>>;
     /// Whether a scripted oracle (the demonstration's own plan) succeeds in that scene.
     fn oracle(&self, task: &str, scene: u64) -> Result<bool>;
@@ -70,6 +77,7 @@ pub struct ClosedLoopOptions {
     pub rollouts: usize,
     /// Environment steps per policy step; `None`: the training spacing of target steps.
     pub query_every: Option<usize>,
+    /// Seed of the prompt choice of every rollout.
     pub seed: u64,
 }
 
@@ -85,7 +93,7 @@ impl Default for ClosedLoopOptions {
 
 /// A success rate with its 95 % Wilson score interval.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Rate {
+pub(crate) struct Rate {
     pub successes: usize,
     pub rollouts: usize,
     pub rate: f64,
@@ -94,7 +102,7 @@ pub struct Rate {
 }
 
 impl Rate {
-    pub fn new(successes: usize, rollouts: usize) -> Self {
+    pub(crate) fn new(successes: usize, rollouts: usize) -> Self {
         let (low, high) = wilson(successes, rollouts);
         Self {
             successes,
@@ -111,7 +119,7 @@ impl Rate {
 }
 
 /// The 95 % Wilson score interval of `k` successes in `n` trials.
-pub fn wilson(k: usize, n: usize) -> (f64, f64) {
+pub(crate) fn wilson(k: usize, n: usize) -> (f64, f64) {
     if n == 0 {
         return (0.0, 1.0);
     }
@@ -128,18 +136,24 @@ pub fn wilson(k: usize, n: usize) -> (f64, f64) {
 /// seen and on unseen tasks, the rollouts of each, successes and 95 % Wilson intervals.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Row {
+    /// Success rate on seen tasks, 0..=1.
     pub seen: f64,
+    /// Success rate on unseen tasks, 0..=1.
     pub unseen: f64,
     /// Rollouts per task split.
     pub rollouts: usize,
+    /// Successful rollouts on seen tasks.
     pub seen_successes: usize,
+    /// Successful rollouts on unseen tasks.
     pub unseen_successes: usize,
+    /// 95 % Wilson interval (low, high) of the seen-task rate.
     pub seen_interval: [f64; 2],
+    /// 95 % Wilson interval (low, high) of the unseen-task rate.
     pub unseen_interval: [f64; 2],
 }
 
 impl Row {
-    pub fn new(seen: &Rate, unseen: &Rate) -> Self {
+    pub(crate) fn new(seen: &Rate, unseen: &Rate) -> Self {
         Self {
             seen: seen.rate,
             unseen: unseen.rate,
@@ -155,29 +169,42 @@ impl Row {
 /// How the closed-loop table was made and what it cost.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct ClosedLoopRun {
+    /// The options of the evaluation.
     pub options: ClosedLoopOptions,
+    /// Seen tasks rolled out.
     pub seen_tasks: usize,
+    /// Unseen tasks rolled out.
     pub unseen_tasks: usize,
     /// The environment steps per policy step used.
     pub query_every: usize,
+    /// Environment steps of all policy rollouts.
     pub env_steps: usize,
+    /// Policy steps (transformer queries) of all rollouts.
     pub policy_steps: usize,
     /// Seconds of policy rollouts (the oracle excluded).
     pub secs: f64,
+    /// Environment steps per second of the policy rollouts.
     pub env_steps_per_sec: f64,
 }
 
 /// What one rollout did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RolloutResult {
+    /// The task succeeded.
     pub success: bool,
+    /// Environment steps until the episode ended.
     pub env_steps: usize,
+    /// Policy steps (transformer queries) of the rollout.
     pub policy_steps: usize,
 }
 
 /// Environment steps per policy step matching the training windows: `target_stride` cached
 /// frames, each `(len - 1) / (cached - 1)` recorded frames apart on average.
-pub fn training_query_spacing(data: &TrainingData, pool: &[usize], target_stride: usize) -> usize {
+pub(crate) fn training_query_spacing(
+    data: &TrainingData,
+    pool: &[usize],
+    target_stride: usize,
+) -> usize {
     let spacings: Vec<f64> = pool
         .iter()
         .map(|&e| &data.episodes[e])
@@ -207,11 +234,10 @@ fn encode_observation(
     if let Some((w, h)) = data.trace_image_size
         && (obs.third_view.width(), obs.third_view.height()) != (w, h)
     {
-        return Err(Error::Environment(format!(
-            "the environment renders {}x{} third-view images, the shards hold {w}x{h}",
-            obs.third_view.width(),
-            obs.third_view.height()
-        )));
+        return Err(Error::Observation(ObservationProblem::ImageSize {
+            rendered: (obs.third_view.width(), obs.third_view.height()),
+            shards: (w, h),
+        }));
     }
     let mut features = Vec::with_capacity(data.feature_tokens * data.feature_dim);
     for (role, encoder) in &data.cameras {
@@ -223,16 +249,15 @@ fn encode_observation(
         features.extend(encoder.encode(image));
     }
     if features.len() != data.feature_tokens * data.feature_dim {
-        return Err(Error::Options(format!(
-            "the environment's images give {} features, the shards {}",
-            features.len(),
-            data.feature_tokens * data.feature_dim
-        )));
+        return Err(Error::Observation(ObservationProblem::Features {
+            found: features.len(),
+            expected: data.feature_tokens * data.feature_dim,
+        }));
     }
     let mut state = obs.state.to_vec();
     if state.iter().any(|v| !v.is_finite()) {
-        return Err(Error::Options(format!(
-            "the environment's state {state:?} is not finite"
+        return Err(Error::Observation(ObservationProblem::StateNotFinite(
+            state,
         )));
     }
     data.state_normaliser.apply(&mut state);
@@ -335,7 +360,7 @@ fn decode_last(policy: &Policy, tokens: &[&StepTokens]) -> Result<(Vec<f32>, Vec
 }
 
 /// One closed-loop episode of `policy` used as `variant`, prompted with episodes `prompts`.
-pub fn rollout(
+pub(crate) fn rollout(
     policy: &Policy,
     data: &TrainingData,
     variant: Variant,
@@ -443,7 +468,7 @@ fn ensemble(chunks: &[(usize, Vec<[f32; ACTION_DIM]>)], t: usize) -> [f32; ACTIO
 }
 
 /// Tasks of `pool` with at least `prompts` episodes: (label, episodes).
-pub fn rollout_tasks(
+pub(crate) fn rollout_tasks(
     data: &TrainingData,
     pool: &[usize],
     prompts: usize,
@@ -464,7 +489,7 @@ pub fn rollout_tasks(
 
 /// The rollouts of one task split: (task label, prompt episodes, scene number), the same for
 /// every row, so that rows are compared on the same scenes and prompts.
-pub fn rollout_plan(
+pub(crate) fn rollout_plan(
     tasks: &[(String, Vec<usize>)],
     prompts: usize,
     rollouts: usize,
@@ -489,11 +514,11 @@ pub fn rollout_plan(
 }
 
 /// Scene numbers of seen-task and unseen-task rollouts (disjoint).
-pub const SEEN_SCENES: u64 = 0;
-pub const UNSEEN_SCENES: u64 = 500_000;
+pub(crate) const SEEN_SCENES: u64 = 0;
+pub(crate) const UNSEEN_SCENES: u64 = 500_000;
 
 /// Success of the scripted oracle on the same scenes.
-pub fn oracle_row(
+pub(crate) fn oracle_row(
     envs: &dyn Environments,
     seen: &[(String, Vec<usize>, u64)],
     unseen: &[(String, Vec<usize>, u64)],
@@ -512,7 +537,7 @@ pub fn oracle_row(
 
 /// Rollouts of `plan` for one row; `on_rollout` sees each result.
 #[allow(clippy::too_many_arguments)]
-pub fn evaluate_row(
+pub(crate) fn evaluate_row(
     policy: &Policy,
     data: &TrainingData,
     variant: Variant,

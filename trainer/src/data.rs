@@ -17,17 +17,25 @@ use rayon::prelude::*;
 use crate::encoder::PatchEncoder;
 use tracekit_schema::shards::ShardRecord;
 
+use crate::error::{ColumnProblem, EpisodeProblem};
 use crate::manifest::{Manifest, Normaliser, Split, Stats, normaliser};
 use crate::{Error, Result};
 
+/// Components of a state: end-effector position xyz (m), orientation quaternion xyzw, gripper
+/// closure (0 open, 1 closed).
 pub const STATE_DIM: usize = 8;
+/// Components of an action: delta position xyz (m), delta rotation axis-angle (rad), gripper
+/// command.
 pub const ACTION_DIM: usize = 7;
 
-/// One episode, ready for sequence building.
+/// One episode, ready for sequence building. Buffers are row-major, one row per step.
 #[derive(Clone, Debug)]
 pub struct EpisodeData {
+    /// The dataset's episode index.
     pub episode_index: i64,
+    /// The dataset's task index.
     pub task_index: i64,
+    /// The split of the shards the episode is in.
     pub split: Split,
     /// Number of steps.
     pub len: usize,
@@ -48,11 +56,15 @@ pub struct EpisodeData {
 /// Everything the trainer needs from a shard directory.
 #[derive(Clone, Debug)]
 pub struct TrainingData {
+    /// The shard directory.
     pub source: PathBuf,
     /// Points per trace.
     pub k: usize,
+    /// Patch features per step, over all cameras.
     pub feature_tokens: usize,
+    /// Values per patch feature.
     pub feature_dim: usize,
+    /// Every episode of every split, in manifest order.
     pub episodes: Vec<EpisodeData>,
     /// task_index -> language label.
     pub tasks: BTreeMap<i64, String>,
@@ -62,6 +74,7 @@ pub struct TrainingData {
     pub trace_image_size: Option<(u32, u32)>,
     /// The normalisation of states and actions (closed-loop rollouts apply and undo them).
     pub state_normaliser: Normaliser,
+    /// The normalisation of actions.
     pub action_normaliser: Normaliser,
     /// Per camera of the shards, in feature order: its role (`third_view`, `wrist`) and the
     /// frozen encoder its images went through.
@@ -69,14 +82,15 @@ pub struct TrainingData {
 }
 
 impl TrainingData {
-    pub fn episodes_of(&self, split: Split) -> Vec<usize> {
+    /// Indices of the episodes of `split`.
+    pub(crate) fn episodes_of(&self, split: Split) -> Vec<usize> {
         (0..self.episodes.len())
             .filter(|&i| self.episodes[i].split == split)
             .collect()
     }
 
     /// The feature row of `frame` (the nearest cached frame at or before it).
-    pub fn feature_slot(&self, episode: usize, frame: usize) -> usize {
+    pub(crate) fn feature_slot(&self, episode: usize, frame: usize) -> usize {
         let frames = &self.episodes[episode].feature_frames;
         match frames.binary_search(&frame) {
             Ok(i) => i,
@@ -88,7 +102,7 @@ impl TrainingData {
 
 /// How shards are turned into [`TrainingData`].
 #[derive(Clone, Debug)]
-pub struct LoadOptions {
+pub(crate) struct LoadOptions {
     feature_dim: usize,
     frames_per_episode: usize,
     encoder_seed: u64,
@@ -101,7 +115,7 @@ impl Default for LoadOptions {
 }
 
 impl LoadOptions {
-    pub fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             feature_dim: 32,
             frames_per_episode: 32,
@@ -109,26 +123,21 @@ impl LoadOptions {
         }
     }
 
-    /// Features per image patch of the frozen encoder.
-    pub fn feature_dim(mut self, n: usize) -> Self {
-        self.feature_dim = n.max(1);
-        self
-    }
-
     /// How many evenly spaced frames of each episode get image features (the frames that
     /// training sequences are drawn from); the numeric columns are kept for every frame.
-    pub fn frames_per_episode(mut self, n: usize) -> Self {
+    pub(crate) fn frames_per_episode(mut self, n: usize) -> Self {
         self.frames_per_episode = n.max(2);
         self
     }
 
-    pub fn load(&self, dir: &Path) -> Result<TrainingData> {
+    /// Reads the shards in `dir`.
+    pub(crate) fn load(&self, dir: &Path) -> Result<TrainingData> {
         load(dir, self)
     }
 }
 
 /// Evenly spaced frames 0..len-1, at most `count` of them.
-pub fn spaced_frames(len: usize, count: usize) -> Vec<usize> {
+pub(crate) fn spaced_frames(len: usize, count: usize) -> Vec<usize> {
     if len <= count {
         return (0..len).collect();
     }
@@ -144,15 +153,13 @@ fn load(dir: &Path, options: &LoadOptions) -> Result<TrainingData> {
     let stats = Stats::load(dir)?;
     let k = manifest.k;
     if k == 0 {
-        return Err(Error::Manifest {
+        return Err(Error::NoTraces {
             path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
-            message: "the shards were exported without traces (k = 0); annotate the dataset and export again".into(),
         });
     }
     if manifest.cameras.is_empty() {
-        return Err(Error::Manifest {
+        return Err(Error::NoCameras {
             path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
-            message: "no cameras listed".into(),
         });
     }
     let state_norm = normaliser(&stats, dir, "observation.state", STATE_DIM)?;
@@ -239,7 +246,7 @@ fn column<'a>(batch: &'a RecordBatch, path: &Path, name: &str) -> Result<&'a Arr
     batch.column_by_name(name).ok_or_else(|| Error::Column {
         path: path.to_path_buf(),
         column: name.to_string(),
-        message: "missing".into(),
+        problem: ColumnProblem::Missing,
     })
 }
 
@@ -249,25 +256,25 @@ fn fixed_f32(
     name: &str,
     width: usize,
 ) -> Result<(FixedSizeListArray, Float32Array)> {
-    let bad = |message: String| Error::Column {
+    let bad = |problem: ColumnProblem| Error::Column {
         path: path.to_path_buf(),
         column: name.to_string(),
-        message,
+        problem,
     };
     let list = column(batch, path, name)?
         .as_fixed_size_list_opt()
-        .ok_or_else(|| bad("expected a fixed-size list of float32".into()))?
+        .ok_or_else(|| bad(ColumnProblem::Type("a fixed-size list of float32".into())))?
         .clone();
     if list.value_length() as usize != width {
-        return Err(bad(format!(
-            "has {} components, expected {width}",
-            list.value_length()
-        )));
+        return Err(bad(ColumnProblem::Width {
+            found: list.value_length() as usize,
+            expected: width,
+        }));
     }
     let values = list
         .values()
         .as_primitive_opt::<Float32Type>()
-        .ok_or_else(|| bad("expected float32 values".into()))?
+        .ok_or_else(|| bad(ColumnProblem::Type("float32 values".into())))?
         .clone();
     Ok((list, values))
 }
@@ -301,7 +308,7 @@ fn read_columns(path: &Path, manifest: &Manifest) -> Result<Columns> {
         let idx = schema.index_of(name).map_err(|_| Error::Column {
             path: path.to_path_buf(),
             column: name.clone(),
-            message: "missing".into(),
+            problem: ColumnProblem::Missing,
         })?;
         roots.push(idx);
     }
@@ -320,7 +327,7 @@ fn read_columns(path: &Path, manifest: &Manifest) -> Result<Columns> {
             return Err(Error::Column {
                 path: path.to_path_buf(),
                 column: "episode_index".into(),
-                message: "the shard has no rows".into(),
+                problem: ColumnProblem::NoRows,
             });
         }
     };
@@ -334,7 +341,7 @@ fn read_columns(path: &Path, manifest: &Manifest) -> Result<Columns> {
         .ok_or_else(|| Error::Column {
             path: path.to_path_buf(),
             column: "episode_index".into(),
-            message: "expected int64".into(),
+            problem: ColumnProblem::Type("int64".into()),
         })?
         .clone();
     let (_, state) = fixed_f32(&batch, path, "observation.state", STATE_DIM)?;
@@ -346,7 +353,7 @@ fn read_columns(path: &Path, manifest: &Manifest) -> Result<Columns> {
         .ok_or_else(|| Error::Column {
             path: path.to_path_buf(),
             column: "trace_valid".into(),
-            message: format!("expected a fixed-size list of {} booleans", manifest.k),
+            problem: ColumnProblem::Type(format!("a fixed-size list of {} booleans", manifest.k)),
         })?
         .clone();
     let mut images = Vec::new();
@@ -395,12 +402,11 @@ fn load_shard(
     let cols = read_columns(&path, manifest)?;
     let rows = cols.episode.len();
     if rows as u64 != shard.rows {
-        return Err(Error::Manifest {
+        return Err(Error::ShardRows {
             path: dir.join(tracekit_schema::shards::MANIFEST_JSON),
-            message: format!(
-                "shard {} has {rows} rows, the manifest says {}",
-                shard.file, shard.rows
-            ),
+            shard: shard.file.clone(),
+            rows,
+            expected: shard.rows,
         });
     }
     let k = manifest.k;
@@ -414,44 +420,45 @@ fn load_shard(
     let mut episodes = Vec::with_capacity(shard.episodes.len());
     let mut jobs = Vec::new();
     for (slot, ep) in shard.episodes.iter().enumerate() {
-        let bad = |message: String| Error::Episode {
+        let bad = |problem: EpisodeProblem| Error::Episode {
             path: path.clone(),
             episode: ep.episode_index,
-            message,
+            problem,
         };
         if ep.row_count == 0 {
-            return Err(bad("has no steps".into()));
+            return Err(bad(EpisodeProblem::NoSteps));
         }
         let (row_start, row_count) = (ep.row_start as usize, ep.row_count as usize);
         if row_start + row_count > rows {
-            return Err(bad(format!(
-                "rows {row_start}..{} lie outside the shard's {rows} rows",
-                row_start + row_count
-            )));
+            return Err(bad(EpisodeProblem::RowsOutside {
+                start: row_start,
+                end: row_start + row_count,
+                rows,
+            }));
         }
         let range = row_start..row_start + row_count;
         if let Some(r) = range
             .clone()
             .find(|&r| cols.episode.is_null(r) || cols.episode.value(r) != ep.episode_index)
         {
-            return Err(bad(format!(
-                "row {r} belongs to episode {:?}, not to this episode as the manifest says",
-                (!cols.episode.is_null(r)).then(|| cols.episode.value(r))
-            )));
+            return Err(bad(EpisodeProblem::OtherEpisode {
+                row: r,
+                found: (!cols.episode.is_null(r)).then(|| cols.episode.value(r)),
+            }));
         }
         let state = cols.state.values()[row_start * STATE_DIM..range.end * STATE_DIM].to_vec();
         let action = cols.action.values()[row_start * ACTION_DIM..range.end * ACTION_DIM].to_vec();
         if let Some(i) = state.iter().position(|v| !v.is_finite()) {
-            return Err(bad(format!(
-                "observation.state is not finite at row {}",
-                row_start + i / STATE_DIM
-            )));
+            return Err(bad(EpisodeProblem::NotFinite {
+                column: "observation.state",
+                row: row_start + i / STATE_DIM,
+            }));
         }
         if let Some(i) = action.iter().position(|v| !v.is_finite()) {
-            return Err(bad(format!(
-                "action is not finite at row {}",
-                row_start + i / ACTION_DIM
-            )));
+            return Err(bad(EpisodeProblem::NotFinite {
+                column: "action",
+                row: row_start + i / ACTION_DIM,
+            }));
         }
         let mut trace = Vec::with_capacity(row_count * 2 * k);
         let mut trace_valid = Vec::with_capacity(row_count * k);
@@ -500,16 +507,20 @@ fn load_shard(
     let encoded: Vec<Vec<f32>> = jobs
         .par_iter()
         .map(|&(_, _, cam, row, episode, frame)| {
-            let fail = |message: String| Error::Image {
+            let camera = || manifest.cameras[cam].name.clone();
+            let bytes = image_bytes(&cols.images[cam], row).ok_or_else(|| Error::NoImage {
                 path: path.clone(),
                 episode,
                 frame: frame as i64,
-                camera: manifest.cameras[cam].name.clone(),
-                message,
-            };
-            let bytes =
-                image_bytes(&cols.images[cam], row).ok_or_else(|| fail("no image bytes".into()))?;
-            let img = image::load_from_memory(bytes).map_err(|e| fail(e.to_string()))?;
+                camera: camera(),
+            })?;
+            let img = image::load_from_memory(bytes).map_err(|source| Error::Image {
+                path: path.clone(),
+                episode,
+                frame: frame as i64,
+                camera: camera(),
+                source: Box::new(source),
+            })?;
             Ok(encoders[cam].encode(&img.to_rgb8()))
         })
         .collect::<Result<_>>()?;

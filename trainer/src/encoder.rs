@@ -15,7 +15,8 @@ use tracekit_schema::rng::Rng;
 const PATCH: usize = 8;
 const PATCH_VALUES: usize = PATCH * PATCH * 3;
 
-/// A fixed random-feature patch encoder.
+/// A fixed random-feature patch encoder: an image becomes `patches` features of
+/// `feature_dim` values each.
 #[derive(Clone, Debug)]
 pub struct PatchEncoder {
     feature_dim: usize,
@@ -29,17 +30,17 @@ pub struct PatchEncoder {
 impl PatchEncoder {
     /// The third-view encoder (48 patches) with `feature_dim` features per patch; the seed
     /// fixes the projection.
-    pub fn new(feature_dim: usize, seed: u64) -> Self {
+    pub(crate) fn new(feature_dim: usize, seed: u64) -> Self {
         Self::with_grid(feature_dim, (64, 48), seed)
     }
 
     /// The wrist-camera encoder (12 patches).
-    pub fn coarse(feature_dim: usize, seed: u64) -> Self {
+    pub(crate) fn coarse(feature_dim: usize, seed: u64) -> Self {
         Self::with_grid(feature_dim, (32, 24), seed)
     }
 
     /// An encoder shrinking images to `grid` (width, height; rounded to whole patches).
-    pub fn with_grid(feature_dim: usize, grid: (usize, usize), seed: u64) -> Self {
+    pub(crate) fn with_grid(feature_dim: usize, grid: (usize, usize), seed: u64) -> Self {
         let grid = (
             (grid.0 / PATCH).max(1) * PATCH,
             (grid.1 / PATCH).max(1) * PATCH,
@@ -60,17 +61,13 @@ impl PatchEncoder {
         }
     }
 
-    pub fn feature_dim(&self) -> usize {
-        self.feature_dim
-    }
-
     /// Patches per image.
-    pub fn patches(&self) -> usize {
+    pub(crate) fn patches(&self) -> usize {
         (self.grid.0 / PATCH) * (self.grid.1 / PATCH)
     }
 
     /// Features of one image, [patches, feature_dim] row-major.
-    pub fn encode(&self, image: &RgbImage) -> Vec<f32> {
+    pub(crate) fn encode(&self, image: &RgbImage) -> Vec<f32> {
         let (gw, gh) = self.grid;
         let grid = shrink(image, gw, gh);
         let (pw, ph) = (gw / PATCH, gh / PATCH);

@@ -13,6 +13,7 @@ use crate::model::{Policy, TargetTraces, Variant, reasoning_input};
 /// Mean absolute errors over a set of sequences' target steps.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
 pub struct Errors {
+    /// Sequences evaluated.
     pub sequences: usize,
     /// L1 of the action chunk, in normalised units.
     pub action_l1: f64,
@@ -37,7 +38,8 @@ struct Sums {
     trace_n: f64,
 }
 
-/// Evaluate `policy` (trained as `variant.training()`) used as `variant` on `plans`.
+/// Evaluate `policy` (trained as `variant.training()`) used as `variant` on `plans`, with the
+/// sequence shape it was trained with.
 pub fn evaluate(
     policy: &Policy,
     data: &TrainingData,

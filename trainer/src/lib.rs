@@ -12,6 +12,18 @@
 //! assert!(summary.passed);
 //! # Ok::<(), tracekit_trainer::Error>(())
 //! ```
+//!
+//! The surface is the re-exports below: [`run`] / [`run_with`] and their options and
+//! summaries (what `tracekit train` uses), [`train()`] and [`evaluate`] on in-memory
+//! [`TrainingData`] (what the benchmark uses), [`load_checkpoint`], the closed-loop [`Environments`] a simulator
+//! implements, and [`Error`]. Every module is implementation, to be reached through these
+//! root paths: `batch` (sequences and
+//! batches), `checkpoint` (safetensors), `closed_loop` (rollouts), `data` (loading shards),
+//! `encoder` (the frozen patch encoder), `error`, `eval` (offline errors), `manifest` (shard
+//! metadata and normalisation), `model` (the policy), `nn` (layers), `run` (a whole run) and
+//! `train` (the training loop).
+
+#![warn(missing_docs)]
 
 pub mod batch;
 pub mod checkpoint;
@@ -25,13 +37,27 @@ pub(crate) mod fixture;
 pub mod manifest;
 pub mod model;
 pub mod nn;
-// The path `crate::rng` that `closed_loop` uses: the generator is the schema crate's.
-use tracekit_schema::rng;
 pub mod run;
 pub mod train;
 
-pub use closed_loop::{ClosedLoopOptions, Environment, Environments, Observation, Outcome};
-pub use error::{Error, Result};
+pub use batch::{SequencePlan, SequenceShape};
+pub use checkpoint::load as load_checkpoint;
+pub use closed_loop::{
+    ClosedLoopOptions, ClosedLoopRun, Environment, Environments, Observation, Outcome,
+    RolloutResult, Row,
+};
+pub use data::{ACTION_DIM, EpisodeData, STATE_DIM, TrainingData};
+pub use encoder::PatchEncoder;
+pub use error::{
+    CheckpointProblem, ColumnProblem, EnvironmentError, EpisodeProblem, Error, ObservationProblem,
+    OptionsProblem, Result, StatsProblem,
+};
+pub use eval::{Errors, evaluate};
+pub use manifest::{Normaliser, Split};
 pub use model::{ModelConfig, Policy, Variant};
-pub use run::{RunOptions, RunSummary, run, run_with};
-pub use train::{StepMetrics, TrainOptions};
+pub use nn::Params;
+pub use run::{
+    Checks, HeldOutCheck, InContextCheck, ModelSummary, RunOptions, RunSummary, TRAIN_LOSS_RATIO,
+    TrainLossCheck, run, run_with,
+};
+pub use train::{StepMetrics, TrainOptions, Trained, train};

@@ -3,32 +3,40 @@
 
 use std::path::Path;
 
-pub use tracekit_schema::shards::{Manifest, SplitName as Split, Stats};
+/// A split of the shards (`train`, `val`, `unseen`).
+pub use tracekit_schema::shards::SplitName as Split;
+pub(crate) use tracekit_schema::shards::{Manifest, Stats};
 
+use crate::error::StatsProblem;
 use crate::{Error, Result};
 
 /// Mean and std (floored, so constant components do not blow up) of feature `name` of
 /// `stats.json`, checked to have `dim` components.
-pub fn normaliser(stats: &Stats, dir: &Path, name: &str, dim: usize) -> Result<Normaliser> {
+pub(crate) fn normaliser(stats: &Stats, dir: &Path, name: &str, dim: usize) -> Result<Normaliser> {
     let path = dir.join(tracekit_schema::shards::STATS_JSON);
     let s = stats.get(name).ok_or_else(|| Error::Stats {
         path: path.clone(),
-        message: format!("no statistics for `{name}`"),
+        problem: StatsProblem::Missing {
+            feature: name.to_string(),
+        },
     })?;
     if s.mean.len() != dim || s.std.len() != dim {
         return Err(Error::Stats {
             path,
-            message: format!(
-                "`{name}` has {} means and {} stds, expected {dim}",
-                s.mean.len(),
-                s.std.len()
-            ),
+            problem: StatsProblem::Components {
+                feature: name.to_string(),
+                means: s.mean.len(),
+                stds: s.std.len(),
+                expected: dim,
+            },
         });
     }
     if s.mean.iter().chain(&s.std).any(|v| !v.is_finite()) {
         return Err(Error::Stats {
             path,
-            message: format!("`{name}` has a non-finite mean or std"),
+            problem: StatsProblem::NotFinite {
+                feature: name.to_string(),
+            },
         });
     }
     Ok(Normaliser {
@@ -37,14 +45,17 @@ pub fn normaliser(stats: &Stats, dir: &Path, name: &str, dim: usize) -> Result<N
     })
 }
 
-/// (x - mean) / std per component.
+/// (x - mean) / std per component, from the shards' `stats.json`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Normaliser {
+    /// Mean of each component.
     pub mean: Vec<f32>,
+    /// Standard deviation of each component, at least 1e-3.
     pub std: Vec<f32>,
 }
 
 impl Normaliser {
+    /// The normaliser of `dim` components that changes nothing (mean 0, std 1).
     pub fn identity(dim: usize) -> Self {
         Self {
             mean: vec![0.0; dim],
@@ -53,7 +64,7 @@ impl Normaliser {
     }
 
     /// Undo [`Normaliser::apply`] on a row-major [rows, dim] buffer in place.
-    pub fn invert(&self, values: &mut [f32]) {
+    pub(crate) fn invert(&self, values: &mut [f32]) {
         let dim = self.mean.len();
         for row in values.chunks_exact_mut(dim) {
             for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {
@@ -63,7 +74,7 @@ impl Normaliser {
     }
 
     /// Normalise a row-major [rows, dim] buffer in place.
-    pub fn apply(&self, values: &mut [f32]) {
+    pub(crate) fn apply(&self, values: &mut [f32]) {
         let dim = self.mean.len();
         for row in values.chunks_exact_mut(dim) {
             for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&self.std) {

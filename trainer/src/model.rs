@@ -5,6 +5,7 @@
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use crate::error::OptionsProblem;
 use crate::nn::{self, Linear, Mlp, Params, RmsNorm, SwiGlu};
 use crate::{Error, Result};
 
@@ -26,7 +27,7 @@ pub enum Variant {
 
 /// What the target's reasoning tokens hold when the model is evaluated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum TargetTraces {
+pub(crate) enum TargetTraces {
     /// The model's own trace predictions, generated step by step.
     Generated,
     /// A zero vector (reasoning dropout).
@@ -45,6 +46,8 @@ impl Variant {
         Variant::OursDropout,
     ];
 
+    /// The variant's name on the command line and in `summary.json` (`ours`, `ours-dropout`,
+    /// `to`, `to-dropout`, `icrt`).
     pub fn name(self) -> &'static str {
         match self {
             Variant::Ours => "ours",
@@ -55,6 +58,7 @@ impl Variant {
         }
     }
 
+    /// The variant of a [`Variant::name`]; `None` for any other text.
     pub fn parse(s: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|v| v.name() == s)
     }
@@ -69,16 +73,17 @@ impl Variant {
     }
 
     /// Whether the sequence has reasoning tokens (and the model a trace head that is trained).
-    pub fn reasoning_tokens(self) -> bool {
+    pub(crate) fn reasoning_tokens(self) -> bool {
         self != Variant::Icrt
     }
 
     /// Whether prompt episodes carry their traces.
-    pub fn prompt_traces(self) -> bool {
+    pub(crate) fn prompt_traces(self) -> bool {
         matches!(self, Variant::Ours | Variant::OursDropout)
     }
 
-    pub fn target_traces(self) -> TargetTraces {
+    /// What the target's reasoning tokens hold at evaluation.
+    pub(crate) fn target_traces(self) -> TargetTraces {
         match self {
             Variant::Ours | Variant::To => TargetTraces::Generated,
             Variant::OursDropout | Variant::ToDropout => TargetTraces::Zero,
@@ -87,7 +92,7 @@ impl Variant {
     }
 
     /// The variants one trained model can be evaluated as.
-    pub fn evaluated_as(self) -> Vec<Variant> {
+    pub(crate) fn evaluated_as(self) -> Vec<Variant> {
         match self.training() {
             Variant::Ours => vec![Variant::Ours, Variant::OursDropout],
             Variant::To => vec![Variant::To, Variant::ToDropout],
@@ -102,15 +107,25 @@ impl std::fmt::Display for Variant {
     }
 }
 
-/// Sizes of the policy.
+/// Sizes of the policy, as a checkpoint's `model_config` metadata holds them (JSON).
+///
+/// Valid sizes: every size positive, `heads` divides `d_model` into parts of even width (the
+/// rotary embedding rotates pairs), `pool_heads` divides `d_model`.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ModelConfig {
+    /// Width d of every token and of the transformer.
     pub d_model: usize,
+    /// Attention heads of each transformer block.
     pub heads: usize,
+    /// Transformer blocks.
     pub layers: usize,
+    /// Hidden width of each block's SwiGLU feed-forward layer.
     pub ffn_hidden: usize,
+    /// Heads of the attention pooling that makes a state token.
     pub pool_heads: usize,
+    /// Components of the state (8: position xyz, quaternion xyzw, gripper).
     pub state_dim: usize,
+    /// Components of an action (7: delta position xyz, delta rotation, gripper command).
     pub action_dim: usize,
     /// K: points per trace.
     pub trace_points: usize,
@@ -126,7 +141,7 @@ pub struct ModelConfig {
 
 impl ModelConfig {
     /// The default sizes for the given data shapes: small enough to train in seconds on a CPU.
-    pub fn small(feature_tokens: usize, feature_dim: usize, trace_points: usize) -> Self {
+    pub(crate) fn small(feature_tokens: usize, feature_dim: usize, trace_points: usize) -> Self {
         Self {
             d_model: 64,
             heads: 4,
@@ -143,17 +158,13 @@ impl ModelConfig {
         }
     }
 
-    pub fn trace_dim(&self) -> usize {
+    /// Width of a trace: 2K coordinates.
+    pub(crate) fn trace_dim(&self) -> usize {
         2 * self.trace_points
     }
 
-    /// Width of a reasoning-token input: the 2K normalised coordinates, then K flags (1: the
-    /// point is given). See [`reasoning_input`].
-    pub fn reasoning_input_dim(&self) -> usize {
-        3 * self.trace_points
-    }
-
-    pub fn tokens_per_step(&self) -> usize {
+    /// Tokens per step: state, reasoning, action (state and action without reasoning tokens).
+    pub(crate) fn tokens_per_step(&self) -> usize {
         if self.reasoning_tokens { 3 } else { 2 }
     }
 
@@ -172,9 +183,9 @@ impl ModelConfig {
         if ok {
             Ok(())
         } else {
-            Err(Error::Options(format!(
-                "inconsistent model sizes: {self:?}"
-            )))
+            Err(Error::Options(OptionsProblem::ModelSizes(Box::new(
+                self.clone(),
+            ))))
         }
     }
 }
@@ -185,7 +196,7 @@ impl ModelConfig {
 /// therefore never confused with a point at the training mean (0 after normalisation) or at
 /// the image origin (0 before it): "no reasoning" is the all-zero input with every flag 0.
 /// `trace` is `None` for a masked, dropped or absent trace.
-pub fn reasoning_input(trace: Option<(&[f32], &[bool])>, out: &mut [f32]) {
+pub(crate) fn reasoning_input(trace: Option<(&[f32], &[bool])>, out: &mut [f32]) {
     let k = out.len() / 3;
     out.fill(0.0);
     let Some((values, valid)) = trace else {
@@ -210,7 +221,7 @@ fn p_flags(p: &mut Params, config: &ModelConfig) -> Result<Tensor> {
 
 /// One step's inputs for a batch of sequences; every tensor has B*S rows, steps of one
 /// sequence contiguous, in sequence order.
-pub struct Inputs {
+pub(crate) struct Inputs {
     pub batch: usize,
     pub steps: usize,
     /// [B*S, feature_tokens, feature_dim]: the frozen encoder's cached patch features.
@@ -226,7 +237,7 @@ pub struct Inputs {
 
 /// Predictions at every step: the trace (from the state token) and the action chunk (from
 /// the reasoning token, or from the state token without reasoning tokens).
-pub struct Outputs {
+pub(crate) struct Outputs {
     /// [B, S, 2K]
     pub trace: Tensor,
     /// [B, S, chunk * action_dim]
@@ -243,7 +254,8 @@ struct Block {
     ffn: SwiGlu,
 }
 
-/// The policy network.
+/// The policy network: modality encoders, the causal transformer and the two heads, its
+/// parameters in a [`Params`].
 pub struct Policy {
     config: ModelConfig,
     params: Params,
@@ -270,7 +282,8 @@ pub struct Policy {
 }
 
 impl Policy {
-    pub fn new(config: ModelConfig, seed: u64, device: &Device) -> Result<Self> {
+    /// A policy of the given sizes with weights drawn from `seed`.
+    pub(crate) fn new(config: ModelConfig, seed: u64, device: &Device) -> Result<Self> {
         config.check()?;
         let d = config.d_model;
         let mut p = Params::new(seed, device);
@@ -341,17 +354,18 @@ impl Policy {
         })
     }
 
-    pub fn config(&self) -> &ModelConfig {
+    pub(crate) fn config(&self) -> &ModelConfig {
         &self.config
     }
 
+    /// The trainable parameters.
     pub fn params(&self) -> &Params {
         &self.params
     }
 
     /// State tokens [N, d]: patch features and proprioception pooled by one learned query
     /// (attention pooling, as the set transformer's PMA).
-    pub fn embed_states(&self, features: &Tensor, state: &Tensor) -> Result<Tensor> {
+    pub(crate) fn embed_states(&self, features: &Tensor, state: &Tensor) -> Result<Tensor> {
         let c = &self.config;
         let (n, p, _f) = features.dims3()?;
         let d = c.d_model;
@@ -396,7 +410,7 @@ impl Policy {
 
     /// Reasoning tokens [N, d] from reasoning inputs [N, 3K] (see [`reasoning_input`]): the
     /// MLP of the coordinates, with the flags' learned embedding added to its hidden layer.
-    pub fn embed_traces(&self, trace: &Tensor) -> Result<Tensor> {
+    pub(crate) fn embed_traces(&self, trace: &Tensor) -> Result<Tensor> {
         let k2 = self.config.trace_dim();
         let values = trace.narrow(1, 0, k2)?;
         let flags = trace.narrow(1, k2, self.config.trace_points)?;
@@ -405,12 +419,12 @@ impl Policy {
     }
 
     /// Action tokens [N, d].
-    pub fn embed_actions(&self, action: &Tensor) -> Result<Tensor> {
+    pub(crate) fn embed_actions(&self, action: &Tensor) -> Result<Tensor> {
         self.action_enc.forward(action)
     }
 
     /// The whole forward pass.
-    pub fn forward(&self, inputs: &Inputs) -> Result<Outputs> {
+    pub(crate) fn forward(&self, inputs: &Inputs) -> Result<Outputs> {
         let s = self.embed_states(&inputs.features, &inputs.state)?;
         let a = self.embed_actions(&inputs.action)?;
         let r = if self.config.reasoning_tokens {
@@ -422,7 +436,7 @@ impl Policy {
     }
 
     /// Interleave (s, r, a) per step, run the causal transformer and the heads.
-    pub fn decode(
+    pub(crate) fn decode(
         &self,
         s: &Tensor,
         r: Option<&Tensor>,
@@ -492,7 +506,7 @@ mod tests {
             steps,
             features: Tensor::randn(0f32, 1.0, (n, c.feature_tokens, c.feature_dim), dev).unwrap(),
             state: Tensor::randn(0f32, 1.0, (n, c.state_dim), dev).unwrap(),
-            trace: Tensor::randn(0f32, 1.0, (n, c.reasoning_input_dim()), dev).unwrap(),
+            trace: Tensor::randn(0f32, 1.0, (n, 3 * c.trace_points), dev).unwrap(),
             action: Tensor::randn(0f32, 1.0, (n, c.action_dim), dev).unwrap(),
         }
     }

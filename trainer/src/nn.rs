@@ -15,7 +15,7 @@ pub struct Params {
 }
 
 impl Params {
-    pub fn new(seed: u64, device: &Device) -> Self {
+    pub(crate) fn new(seed: u64, device: &Device) -> Self {
         Self {
             vars: Vec::new(),
             rng: Rng::new(seed),
@@ -23,12 +23,8 @@ impl Params {
         }
     }
 
-    pub fn device(&self) -> &Device {
-        &self.device
-    }
-
     /// A new parameter drawn uniformly from [-bound, bound].
-    pub fn uniform(&mut self, name: &str, shape: &[usize], bound: f64) -> Result<Tensor> {
+    pub(crate) fn uniform(&mut self, name: &str, shape: &[usize], bound: f64) -> Result<Tensor> {
         let n: usize = shape.iter().product();
         let values: Vec<f32> = (0..n)
             .map(|_| ((self.rng.f64() * 2.0 - 1.0) * bound) as f32)
@@ -37,14 +33,14 @@ impl Params {
     }
 
     /// A new parameter drawn from N(0, std^2).
-    pub fn normal(&mut self, name: &str, shape: &[usize], std: f64) -> Result<Tensor> {
+    pub(crate) fn normal(&mut self, name: &str, shape: &[usize], std: f64) -> Result<Tensor> {
         let n: usize = shape.iter().product();
         let values: Vec<f32> = (0..n).map(|_| (self.rng.normal() * std) as f32).collect();
         self.add(name, Tensor::from_vec(values, shape, &self.device)?)
     }
 
     /// A new parameter filled with `value`.
-    pub fn constant(&mut self, name: &str, shape: &[usize], value: f32) -> Result<Tensor> {
+    pub(crate) fn constant(&mut self, name: &str, shape: &[usize], value: f32) -> Result<Tensor> {
         let t = (Tensor::ones(shape, DType::F32, &self.device)? * f64::from(value))?;
         self.add(name, t)
     }
@@ -57,12 +53,12 @@ impl Params {
     }
 
     /// All variables, for the optimiser.
-    pub fn vars(&self) -> Vec<Var> {
+    pub(crate) fn vars(&self) -> Vec<Var> {
         self.vars.iter().map(|(_, v)| v.clone()).collect()
     }
 
     /// Name and variable of every parameter.
-    pub fn named(&self) -> &[(String, Var)] {
+    pub(crate) fn named(&self) -> &[(String, Var)] {
         &self.vars
     }
 
@@ -73,13 +69,19 @@ impl Params {
 }
 
 /// y = x W^T + b over the last dimension of any-rank input.
-pub struct Linear {
+pub(crate) struct Linear {
     weight: Tensor,
     bias: Option<Tensor>,
 }
 
 impl Linear {
-    pub fn new(p: &mut Params, name: &str, d_in: usize, d_out: usize, bias: bool) -> Result<Self> {
+    pub(crate) fn new(
+        p: &mut Params,
+        name: &str,
+        d_in: usize,
+        d_out: usize,
+        bias: bool,
+    ) -> Result<Self> {
         let bound = 1.0 / (d_in as f64).sqrt();
         let weight = p.uniform(&format!("{name}.weight"), &[d_out, d_in], bound)?;
         let bias = if bias {
@@ -91,7 +93,7 @@ impl Linear {
     }
 
     /// A linear layer with weights scaled by `scale` (small output heads start near zero).
-    pub fn scaled(
+    pub(crate) fn scaled(
         p: &mut Params,
         name: &str,
         d_in: usize,
@@ -104,7 +106,7 @@ impl Linear {
         Ok(Self { weight, bias })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dims = x.dims().to_vec();
         let d_in = dims.last().copied().unwrap_or(0);
         let rows = x.elem_count() / d_in.max(1);
@@ -122,20 +124,20 @@ impl Linear {
 }
 
 /// Root-mean-square normalisation with a learned gain (Llama).
-pub struct RmsNorm {
+pub(crate) struct RmsNorm {
     gain: Tensor,
     eps: f64,
 }
 
 impl RmsNorm {
-    pub fn new(p: &mut Params, name: &str, dim: usize) -> Result<Self> {
+    pub(crate) fn new(p: &mut Params, name: &str, dim: usize) -> Result<Self> {
         Ok(Self {
             gain: p.constant(&format!("{name}.weight"), &[dim], 1.0)?,
             eps: 1e-5,
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let dim = x.dim(D::Minus1)? as f64;
         let ms = (x.sqr()?.sum_keepdim(D::Minus1)? / dim)?;
         let normed = x.broadcast_div(&(ms + self.eps)?.sqrt()?)?;
@@ -144,13 +146,13 @@ impl RmsNorm {
 }
 
 /// A two-layer MLP with a SiLU in between: the modality encoders.
-pub struct Mlp {
+pub(crate) struct Mlp {
     fc1: Linear,
     fc2: Linear,
 }
 
 impl Mlp {
-    pub fn new(
+    pub(crate) fn new(
         p: &mut Params,
         name: &str,
         d_in: usize,
@@ -163,25 +165,25 @@ impl Mlp {
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         self.fc2.forward(&self.fc1.forward(x)?.silu()?)
     }
 
     /// The MLP with `extra` added to the first layer's output (before the activation).
-    pub fn forward_plus(&self, x: &Tensor, extra: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward_plus(&self, x: &Tensor, extra: &Tensor) -> Result<Tensor> {
         self.fc2.forward(&(self.fc1.forward(x)? + extra)?.silu()?)
     }
 }
 
 /// The SwiGLU feed-forward block of Llama: W2 (silu(W1 x) * W3 x).
-pub struct SwiGlu {
+pub(crate) struct SwiGlu {
     w1: Linear,
     w2: Linear,
     w3: Linear,
 }
 
 impl SwiGlu {
-    pub fn new(p: &mut Params, name: &str, dim: usize, hidden: usize) -> Result<Self> {
+    pub(crate) fn new(p: &mut Params, name: &str, dim: usize, hidden: usize) -> Result<Self> {
         Ok(Self {
             w1: Linear::new(p, &format!("{name}.w1"), dim, hidden, false)?,
             w2: Linear::new(p, &format!("{name}.w2"), hidden, dim, false)?,
@@ -189,14 +191,14 @@ impl SwiGlu {
         })
     }
 
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let gate = self.w1.forward(x)?.silu()?;
         self.w2.forward(&(gate * self.w3.forward(x)?)?)
     }
 }
 
 /// Softmax over the last dimension from differentiable primitives.
-pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
+pub(crate) fn softmax_last(x: &Tensor) -> Result<Tensor> {
     let max = x.max_keepdim(D::Minus1)?;
     let e = x.broadcast_sub(&max)?.exp()?;
     let sum = e.sum_keepdim(D::Minus1)?;
@@ -204,7 +206,11 @@ pub fn softmax_last(x: &Tensor) -> Result<Tensor> {
 }
 
 /// Rotary position tables (cos, sin), each [seq, head_dim / 2].
-pub fn rope_tables(seq: usize, head_dim: usize, device: &Device) -> Result<(Tensor, Tensor)> {
+pub(crate) fn rope_tables(
+    seq: usize,
+    head_dim: usize,
+    device: &Device,
+) -> Result<(Tensor, Tensor)> {
     let half = head_dim / 2;
     let mut cos = Vec::with_capacity(seq * half);
     let mut sin = Vec::with_capacity(seq * half);
@@ -223,12 +229,12 @@ pub fn rope_tables(seq: usize, head_dim: usize, device: &Device) -> Result<(Tens
 }
 
 /// Apply rotary embeddings to x [batch, heads, seq, head_dim] (rotate-half convention).
-pub fn apply_rope(x: &Tensor, cos: &Tensor, sin: &Tensor) -> Result<Tensor> {
+pub(crate) fn apply_rope(x: &Tensor, cos: &Tensor, sin: &Tensor) -> Result<Tensor> {
     Ok(candle_nn::rotary_emb::rope_slow(x, cos, sin)?)
 }
 
 /// Additive causal mask [seq, seq]: 0 on and below the diagonal, -inf above.
-pub fn causal_mask(seq: usize, device: &Device) -> Result<Tensor> {
+pub(crate) fn causal_mask(seq: usize, device: &Device) -> Result<Tensor> {
     let values: Vec<f32> = (0..seq)
         .flat_map(|i| (0..seq).map(move |j| if j > i { f32::NEG_INFINITY } else { 0.0 }))
         .collect();
@@ -237,7 +243,7 @@ pub fn causal_mask(seq: usize, device: &Device) -> Result<Tensor> {
 
 /// Mean absolute error over the entries where `mask` is 1; 0 when the mask is empty.
 /// Returns (loss, number of entries).
-pub fn masked_l1(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<(Tensor, f32)> {
+pub(crate) fn masked_l1(pred: &Tensor, target: &Tensor, mask: &Tensor) -> Result<(Tensor, f32)> {
     let count = mask.sum_all()?.to_scalar::<f32>()?;
     let abs = (pred - target)?.abs()?.mul(mask)?;
     let loss = (abs.sum_all()? / f64::from(count.max(1.0)))?;

@@ -14,6 +14,7 @@ use crate::closed_loop::{
     self, ClosedLoopOptions, ClosedLoopRun, Environments, Rate, RolloutResult, Row,
 };
 use crate::data::{LoadOptions, TrainingData};
+use crate::error::OptionsProblem;
 use crate::eval::{Errors, evaluate};
 use crate::manifest::Split;
 use crate::model::Variant;
@@ -54,6 +55,7 @@ impl RunOptions {
         self.variants = v;
         self
     }
+    /// How each variant is trained.
     pub fn train_options(mut self, t: TrainOptions) -> Self {
         self.train = t;
         self
@@ -63,6 +65,8 @@ impl RunOptions {
         self.check = yes;
         self
     }
+    /// Evenly spaced frames of each episode whose images are encoded (at least the steps per
+    /// episode; default 64).
     pub fn frames_per_episode(mut self, n: usize) -> Self {
         self.frames_per_episode = n;
         self
@@ -79,71 +83,108 @@ impl RunOptions {
 pub struct TrainLossCheck {
     /// Mean action L1 over the last tenth of training steps.
     pub model_action_l1: f64,
+    /// The training-mean predictor's action L1 on the same batches.
     pub mean_predictor_action_l1: f64,
+    /// `model_action_l1 / mean_predictor_action_l1`.
     pub ratio: f64,
+    /// The ratio the check needs to stay below ([`TRAIN_LOSS_RATIO`]).
     pub max_ratio: f64,
+    /// The ratio is below `max_ratio`.
     pub passed: bool,
 }
 
 /// Check 2: held-out episodes of training tasks.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct HeldOutCheck {
+    /// Where the held-out episodes come from: `manifest` (the `val` split) or `held out from
+    /// train` (the last episode of each training task).
     pub source: String,
+    /// The errors on them.
     pub errors: Errors,
+    /// The action error beats the training-mean predictor's.
     pub passed: bool,
 }
 
 /// Check 3: unseen tasks with a prompt of the right task against one of another task.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct InContextCheck {
+    /// Errors with a prompt of the target's own task.
     pub right_prompt: Errors,
+    /// Errors on the same targets with a prompt of another task.
     pub wrong_prompt: Errors,
+    /// The right prompt gives the lower action error (and trace error, with traces).
     pub passed: bool,
 }
 
+/// The three checks of one trained model.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Checks {
+    /// The variant the checks evaluate the model as.
     pub variant: Variant,
+    /// Check 1.
     pub train_loss: TrainLossCheck,
+    /// Check 2.
     pub held_out: HeldOutCheck,
+    /// Check 3.
     pub in_context: InContextCheck,
+    /// All three passed.
     pub passed: bool,
 }
 
 /// One trained model.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ModelSummary {
+    /// The variant whose training made it.
     pub trained_as: Variant,
+    /// Scalar parameters.
     pub params: usize,
+    /// Optimiser steps.
     pub steps: usize,
+    /// Seconds of training.
     pub train_secs: f64,
+    /// Optimiser steps per second.
     pub steps_per_sec: f64,
+    /// The loss of the last step (NaN without steps).
     pub final_loss: f64,
+    /// Its `model.safetensors`.
     pub checkpoint: PathBuf,
+    /// Its `metrics.jsonl`.
     pub metrics: PathBuf,
     /// Offline errors on unseen tasks with right-task prompts, per variant it serves.
     pub unseen: BTreeMap<String, Errors>,
+    /// Its checks (computed also when they were not asked for).
     pub checks: Checks,
 }
 
 /// The result of a run (`summary.json`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunSummary {
+    /// The shard directory.
     pub shards: PathBuf,
+    /// The output directory.
     pub out: PathBuf,
+    /// The training options as given (the variant of each model is in `models`).
     pub options: TrainOptions,
+    /// Training episodes.
     pub train_episodes: usize,
+    /// Held-out episodes of training tasks.
     pub held_out_episodes: usize,
+    /// Episodes of unseen tasks.
     pub unseen_episodes: usize,
+    /// Tasks of the training episodes.
     pub train_tasks: usize,
+    /// Unseen tasks.
     pub unseen_tasks: usize,
+    /// Seconds to load the shards and encode their images.
     pub load_secs: f64,
+    /// Seconds of the whole run.
     pub total_secs: f64,
+    /// Every trained model.
     pub models: Vec<ModelSummary>,
     /// Variant name -> offline errors on unseen tasks (the paper's comparison).
     pub comparison: BTreeMap<String, Errors>,
     /// Variant name (and `oracle`, the scripted demonstrations) -> closed-loop success on
-    /// seen and unseen tasks (empty without `--closed-loop`).
+    /// seen and unseen tasks (empty without closed-loop evaluation).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub closed_loop: BTreeMap<String, Row>,
     /// How the closed-loop table was made and what it cost.
@@ -156,7 +197,7 @@ pub struct RunSummary {
 }
 
 /// Episodes for training, held-out validation and unseen-task evaluation.
-pub struct Pools {
+pub(crate) struct Pools {
     pub train: Vec<usize>,
     pub held_out: Vec<usize>,
     pub unseen: Vec<usize>,
@@ -174,7 +215,7 @@ fn group_by_task(data: &TrainingData, pool: &[usize]) -> BTreeMap<i64, Vec<usize
 
 /// Pools of the manifest's splits. Without a `val` split, the last episode of every training
 /// task that keeps enough episodes for sequences is held out instead.
-pub fn pools(data: &TrainingData, prompts: usize) -> Pools {
+pub(crate) fn pools(data: &TrainingData, prompts: usize) -> Pools {
     let mut train = data.episodes_of(Split::Train);
     let mut held_out = data.episodes_of(Split::Val);
     let unseen = data.episodes_of(Split::Unseen);
@@ -221,17 +262,14 @@ impl<'a> ClosedLoopSetup<'a> {
         let seen_tasks = closed_loop::rollout_tasks(data, &pools.train, prompts);
         let unseen_tasks = closed_loop::rollout_tasks(data, &pools.unseen, prompts);
         if seen_tasks.is_empty() || unseen_tasks.is_empty() {
-            return Err(Error::NotEnoughData {
-                what: "evaluate in closed loop".into(),
-                message: format!(
-                    "closed-loop rows need seen and unseen tasks with {prompts} episode(s) each for prompts ({} seen, {} unseen found)",
-                    seen_tasks.len(),
-                    unseen_tasks.len()
-                ),
+            return Err(Error::NoClosedLoopTasks {
+                prompts,
+                seen: seen_tasks.len(),
+                unseen: unseen_tasks.len(),
             });
         }
         if cl.rollouts == 0 {
-            return Err(Error::Options("--rollouts must be at least 1".into()));
+            return Err(Error::Options(OptionsProblem::NoRollouts));
         }
         let query_every = cl.query_every.unwrap_or_else(|| {
             closed_loop::training_query_spacing(data, &pools.train, options.train.target_stride)
@@ -272,7 +310,7 @@ fn windows(data: &TrainingData, episode: usize, steps: usize, stride: usize) -> 
 }
 
 /// Held-out targets with prompts from the training episodes of the same task.
-pub fn held_out_plans(
+pub(crate) fn held_out_plans(
     data: &TrainingData,
     pools: &Pools,
     prompts: usize,
@@ -305,7 +343,7 @@ pub fn held_out_plans(
 
 /// Unseen-task targets, each with a prompt of its own task (`right`) and the same target with
 /// a prompt of another task (`wrong`; another unseen task when there is one).
-pub fn unseen_plans(
+pub(crate) fn unseen_plans(
     data: &TrainingData,
     pools: &Pools,
     prompts: usize,
@@ -398,9 +436,9 @@ fn in_context_passed(right: &Errors, wrong: &Errors) -> bool {
 fn write_metrics(path: &Path, metrics: &[StepMetrics]) -> Result<()> {
     let mut text = String::new();
     for m in metrics {
-        let line = serde_json::to_string(m).map_err(|e| Error::Checkpoint {
+        let line = serde_json::to_string(m).map_err(|source| Error::Json {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source,
         })?;
         text.push_str(&line);
         text.push('\n');
@@ -459,29 +497,18 @@ pub fn run_with(
     let (right, wrong) = unseen_plans(&data, &pools, prompts, window, options.train.seed ^ 0x0115);
     if options.check {
         if held.is_empty() {
-            return Err(Error::NotEnoughData {
-                what: "check the held-out error".into(),
-                message: format!(
-                    "no held-out episode of a training task with {prompts} training episode(s) of its task for prompts; split with a validation hold-out or record more episodes per task"
-                ),
-            });
+            return Err(Error::NoHeldOut { prompts });
         }
         if right.is_empty() {
-            return Err(Error::NotEnoughData {
-                what: "check in-context use on unseen tasks".into(),
-                message: format!(
-                    "no unseen task has {} episodes (a prompt and a target) alongside another task to prompt with",
-                    prompts + 1
-                ),
+            return Err(Error::NoUnseenTask {
+                needed: prompts + 1,
             });
         }
     }
     let closed = match (&options.closed_loop, envs) {
         (Some(cl), Some(envs)) => Some(ClosedLoopSetup::new(&data, &pools, options, cl, envs)?),
         (Some(_), None) => {
-            return Err(Error::Options(
-                "closed-loop evaluation needs environments to roll out in".into(),
-            ));
+            return Err(Error::Options(OptionsProblem::NoEnvironments));
         }
         _ => None,
     };

@@ -11,27 +11,40 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::{Batch, SequencePlan, SequenceShape, TargetTraceInput, build_batch};
 use crate::data::TrainingData;
+use crate::error::OptionsProblem;
 use crate::model::{ModelConfig, Outputs, Policy, Variant};
 use crate::nn::masked_l1;
 use crate::{Error, Result};
 use tracekit_schema::rng::Rng;
 
 /// Weight of the trace (reasoning) loss, as in the paper.
-pub const TRACE_LOSS_WEIGHT: f64 = 0.3;
+pub(crate) const TRACE_LOSS_WEIGHT: f64 = 0.3;
 
-/// How to train.
+/// How to train (`summary.json` records them under `options`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainOptions {
+    /// The variant whose training is run (a dropout row trains as its base variant).
     pub variant: Variant,
+    /// Optimiser steps.
     pub steps: usize,
+    /// Sequences per optimiser step.
     pub batch: usize,
+    /// Prompt episodes before the target in every sequence.
     pub prompts: usize,
+    /// Steps taken from each episode of a sequence (longer episodes are subsampled).
     pub steps_per_episode: usize,
+    /// Actions predicted per step (the action chunk).
     pub chunk: usize,
+    /// Peak learning rate of AdamW (warm-up over a tenth of the steps, at most 50, then
+    /// cosine decay to a tenth of it).
     pub learning_rate: f64,
+    /// AdamW's weight decay.
     pub weight_decay: f64,
+    /// Seed of initialisation, sequence sampling and masking.
     pub seed: u64,
+    /// Width of the transformer.
     pub d_model: usize,
+    /// Transformer layers.
     pub layers: usize,
     /// Probability of dropping an image-patch token in training sequences.
     pub patch_dropout: f64,
@@ -46,6 +59,9 @@ impl Default for TrainOptions {
 }
 
 impl TrainOptions {
+    /// The defaults: `ours`, 300 steps of batch 8, 1 prompt, 12 steps per episode, chunks of
+    /// 16, learning rate 2e-3, weight decay 0.01, seed 0, width 64, 3 layers, no patch
+    /// dropout, target stride 2.
     pub fn new() -> Self {
         Self {
             variant: Variant::Ours,
@@ -63,51 +79,63 @@ impl TrainOptions {
             target_stride: 2,
         }
     }
+    /// Sets [`TrainOptions::variant`].
     pub fn variant(mut self, v: Variant) -> Self {
         self.variant = v;
         self
     }
+    /// Sets [`TrainOptions::steps`].
     pub fn steps(mut self, n: usize) -> Self {
         self.steps = n;
         self
     }
+    /// Sets [`TrainOptions::batch`].
     pub fn batch(mut self, n: usize) -> Self {
         self.batch = n;
         self
     }
+    /// Sets [`TrainOptions::prompts`].
     pub fn prompts(mut self, n: usize) -> Self {
         self.prompts = n;
         self
     }
+    /// Sets [`TrainOptions::steps_per_episode`].
     pub fn steps_per_episode(mut self, n: usize) -> Self {
         self.steps_per_episode = n;
         self
     }
+    /// Sets [`TrainOptions::learning_rate`].
     pub fn learning_rate(mut self, lr: f64) -> Self {
         self.learning_rate = lr;
         self
     }
+    /// Sets [`TrainOptions::seed`].
     pub fn seed(mut self, s: u64) -> Self {
         self.seed = s;
         self
     }
+    /// Sets [`TrainOptions::d_model`].
     pub fn d_model(mut self, d: usize) -> Self {
         self.d_model = d;
         self
     }
+    /// Sets [`TrainOptions::layers`].
     pub fn layers(mut self, n: usize) -> Self {
         self.layers = n;
         self
     }
+    /// Sets [`TrainOptions::target_stride`] (at least 1).
     pub fn target_stride(mut self, n: usize) -> Self {
         self.target_stride = n.max(1);
         self
     }
+    /// Sets [`TrainOptions::patch_dropout`] (clamped to 0..=1).
     pub fn patch_dropout(mut self, p: f64) -> Self {
         self.patch_dropout = p.clamp(0.0, 1.0);
         self
     }
 
+    /// The shape of the sequences these options train on.
     pub fn shape(&self) -> SequenceShape {
         SequenceShape {
             steps_per_episode: self.steps_per_episode,
@@ -117,7 +145,8 @@ impl TrainOptions {
         }
     }
 
-    pub fn model_config(&self, data: &TrainingData) -> ModelConfig {
+    /// The model sizes for the shapes of `data`.
+    pub(crate) fn model_config(&self, data: &TrainingData) -> ModelConfig {
         let mut c = ModelConfig::small(data.feature_tokens, data.feature_dim, data.k);
         c.d_model = self.d_model;
         c.layers = self.layers;
@@ -129,37 +158,40 @@ impl TrainOptions {
 
     fn check(&self) -> Result<()> {
         if self.batch == 0 || self.steps_per_episode == 0 || self.chunk == 0 {
-            return Err(Error::Options(
-                "batch, steps per episode and chunk must be positive".into(),
-            ));
+            return Err(Error::Options(OptionsProblem::ZeroSize));
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            return Err(Error::Options(format!(
-                "learning rate {} is not positive",
-                self.learning_rate
+            return Err(Error::Options(OptionsProblem::LearningRate(
+                self.learning_rate,
             )));
         }
         Ok(())
     }
 }
 
-/// One line of `metrics.jsonl`.
+/// One line of `metrics.jsonl`: one optimiser step. Losses are in normalised units.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct StepMetrics {
+    /// The step, from 1.
     pub step: usize,
     /// L1(action chunk) + 0.3 L1(trace) on target steps.
     pub loss: f32,
+    /// L1 of the action chunk on target steps.
     pub action_l1: f32,
+    /// L1 of the trace on valid points of target steps.
     pub trace_l1: f32,
     /// The action loss of predicting the training mean on the same batch.
     pub mean_action_l1: f32,
+    /// The learning rate of this step.
     pub learning_rate: f64,
+    /// Seconds since training started.
     pub elapsed_secs: f64,
+    /// Steps per second so far.
     pub steps_per_sec: f64,
 }
 
 /// Losses of one batch.
-pub struct Losses {
+pub(crate) struct Losses {
     pub total: Tensor,
     pub action: Tensor,
     pub trace: Tensor,
@@ -167,7 +199,7 @@ pub struct Losses {
 
 /// The paper's loss on the batch's masks: L1 over the action chunk plus 0.3 L1 over the
 /// trace, both only where the masks are 1 (target steps).
-pub fn loss(outputs: &Outputs, batch: &Batch) -> Result<Losses> {
+pub(crate) fn loss(outputs: &Outputs, batch: &Batch) -> Result<Losses> {
     let (action, _) = masked_l1(&outputs.action, &batch.action_target, &batch.action_mask)?;
     let (trace, _) = masked_l1(&outputs.trace, &batch.trace_target, &batch.trace_mask)?;
     let total = (&action + (&trace * TRACE_LOSS_WEIGHT)?)?;
@@ -179,7 +211,7 @@ pub fn loss(outputs: &Outputs, batch: &Batch) -> Result<Losses> {
 }
 
 /// Mean |target| under the mask: the L1 of predicting the training mean (0 once normalised).
-pub fn mean_predictor_l1(target: &[f32], mask: &[f32]) -> f32 {
+pub(crate) fn mean_predictor_l1(target: &[f32], mask: &[f32]) -> f32 {
     let (mut sum, mut n) = (0f64, 0f64);
     for (t, m) in target.iter().zip(mask) {
         sum += f64::from(t.abs() * m);
@@ -189,14 +221,14 @@ pub fn mean_predictor_l1(target: &[f32], mask: &[f32]) -> f32 {
 }
 
 /// Draws training sequences: a task with enough episodes, n prompts and a target of it.
-pub struct SequenceSampler {
+pub(crate) struct SequenceSampler {
     by_task: Vec<Vec<usize>>,
     prompts: usize,
 }
 
 impl SequenceSampler {
     /// From the episodes in `pool`; tasks with fewer than prompts + 1 episodes are left out.
-    pub fn new(data: &TrainingData, pool: &[usize], prompts: usize) -> Result<Self> {
+    pub(crate) fn new(data: &TrainingData, pool: &[usize], prompts: usize) -> Result<Self> {
         let mut tasks: BTreeMap<i64, Vec<usize>> = BTreeMap::new();
         for &e in pool {
             tasks
@@ -209,22 +241,19 @@ impl SequenceSampler {
             .filter(|eps| eps.len() > prompts)
             .collect();
         if by_task.is_empty() {
-            return Err(Error::NotEnoughData {
-                what: "draw training sequences".into(),
-                message: format!(
-                    "no training task has the {} episodes a sequence of {prompts} prompt(s) and a target needs",
-                    prompts + 1
-                ),
+            return Err(Error::NoTrainingTask {
+                prompts,
+                needed: prompts + 1,
             });
         }
         Ok(Self { by_task, prompts })
     }
 
-    pub fn tasks(&self) -> usize {
+    pub(crate) fn tasks(&self) -> usize {
         self.by_task.len()
     }
 
-    pub fn draw(&self, rng: &mut Rng) -> SequencePlan {
+    pub(crate) fn draw(&self, rng: &mut Rng) -> SequencePlan {
         let eps = &self.by_task[rng.below(self.by_task.len())];
         let picked = rng.choose(eps.len(), self.prompts + 1);
         let mut it = picked.into_iter().map(|i| eps[i]);
@@ -240,9 +269,13 @@ impl SequenceSampler {
 
 /// A trained model and its training record.
 pub struct Trained {
+    /// The trained policy.
     pub policy: Policy,
+    /// The options it was trained with.
     pub options: TrainOptions,
+    /// Every step's metrics, in order.
     pub metrics: Vec<StepMetrics>,
+    /// Seconds of training.
     pub train_secs: f64,
 }
 

@@ -34,7 +34,7 @@ pub fn is_sim_recordings(recordings: &Path) -> bool {
 }
 
 fn env_error(message: impl Into<String>) -> tracekit_trainer::Error {
-    tracekit_trainer::Error::Environment(message.into())
+    tracekit_trainer::Error::Environment(message.into().into())
 }
 
 /// The pipe to one serve.py process.
