@@ -274,7 +274,11 @@ fn bad_input_is_refused_before_training() {
         assert!(!r.status.success() && err.contains(want), "{args:?}: {err}");
         assert!(!out.exists(), "nothing is written");
     };
-    fails(&["pointer", "train", ds, "--out", o], "has no annotations");
+    // The library says what is missing, the command what to run.
+    fails(
+        &["pointer", "train", ds, "--out", o],
+        "has no annotations to learn from; run `tracekit annotate` with --method projection, fit or --import-points first",
+    );
     // Points on 10 frames only.
     let pts = dir.path().join("pts.csv");
     let mut csv = String::from("episode,frame,x,y\n");

@@ -8,18 +8,18 @@ use crate::net::STRIDE;
 use tracekit_schema::rng::Rng;
 
 /// Standard deviation of the target blob, in input pixels.
-pub const TARGET_SIGMA_PX: f32 = 4.0;
+pub(crate) const TARGET_SIGMA_PX: f32 = 4.0;
 
 /// One crop: `3 * size * size` values (CHW, 0..1) and the target heatmap
 /// (`(size / 4)^2` values).
-pub struct Crop {
+pub(crate) struct Crop {
     pub pixels: Vec<f32>,
     pub target: Vec<f32>,
 }
 
 /// The target heatmap for a point at `p` (input pixels of a `size` x `size` window), cell
 /// (i, j) centred on input pixel (4 j, 4 i). None: no point in the window.
-pub fn target(p: Option<[f32; 2]>, size: usize) -> Vec<f32> {
+pub(crate) fn target(p: Option<[f32; 2]>, size: usize) -> Vec<f32> {
     let cells = size / STRIDE;
     let mut t = vec![0.0; cells * cells];
     if let Some([x, y]) = p {
@@ -37,7 +37,7 @@ pub fn target(p: Option<[f32; 2]>, size: usize) -> Vec<f32> {
 }
 
 /// A random training crop of `image` (label `point`) of `size` x `size` pixels.
-pub fn crop(image: &RgbImage, point: [f32; 2], size: usize, rng: &mut Rng) -> Crop {
+pub(crate) fn crop(image: &RgbImage, point: [f32; 2], size: usize, rng: &mut Rng) -> Crop {
     let (w, h) = (image.width() as f64, image.height() as f64);
     let s = size as f64;
     let margin = 10.0;
@@ -163,7 +163,7 @@ pub fn crop(image: &RgbImage, point: [f32; 2], size: usize, rng: &mut Rng) -> Cr
 }
 
 /// A whole image as network input (CHW, 0..1), as the model card's normalisation gives it.
-pub fn chw(image: &RgbImage) -> Vec<f32> {
+pub(crate) fn chw(image: &RgbImage) -> Vec<f32> {
     let plane = (image.width() * image.height()) as usize;
     let mut out = vec![0.0f32; 3 * plane];
     for (i, px) in image.pixels().enumerate() {

@@ -4,12 +4,12 @@
 use crate::net::{MIN_SCORE, REFINE_RADIUS, STRIDE};
 use crate::train::Report;
 
-pub const INPUT: &str = "image";
-pub const OUTPUT: &str = "heatmap";
+pub(crate) const INPUT: &str = "image";
+pub(crate) const OUTPUT: &str = "heatmap";
 
 /// The card: stretch to the input size, RGB in 0..1, a sigmoid heatmap at stride 4 whose cell
 /// (i, j) is centred on input pixel (4 j, 4 i), argmax refined by the 5x5 centroid.
-pub fn card_toml(r: &Report) -> String {
+pub(crate) fn card_toml(r: &Report) -> String {
     let holdout = r
         .holdout
         .as_ref()

@@ -13,7 +13,7 @@ use tracekit_schema::{DatasetReader, StepProjection};
 use crate::error::{Error, Result};
 
 /// Fewest usable frames a training run accepts.
-pub const MIN_FRAMES: usize = 40;
+pub(crate) const MIN_FRAMES: usize = 40;
 
 /// Which frames to learn from.
 #[derive(Debug, Clone, Default)]
@@ -27,8 +27,11 @@ pub struct Selection {
 /// One frame brought to the input size, with its label in input pixels.
 #[derive(Debug, Clone)]
 pub struct Sample {
+    /// The episode.
     pub episode: i64,
+    /// The frame within the episode.
     pub frame: usize,
+    /// The frame stretched to `input` x `input` pixels.
     pub image: RgbImage,
     /// The annotated point in input pixels (pixel centres at integers).
     pub point: [f32; 2],
@@ -40,13 +43,19 @@ pub type Label = (i64, usize, [f32; 2]);
 /// The usable frames of a dataset.
 #[derive(Debug, Clone)]
 pub struct Labelled {
+    /// The dataset folder.
     pub dataset: PathBuf,
+    /// The camera the frames are of.
     pub camera: String,
     /// The annotation method the labels come from (`projection`, `fit`, `import`, ...).
     pub method: String,
+    /// Width of the camera's frames, in pixels.
     pub frame_width: u32,
+    /// Height of the camera's frames, in pixels.
     pub frame_height: u32,
+    /// Side of the square network input, in pixels.
     pub input: u32,
+    /// The usable frames, by episode and frame.
     pub samples: Vec<Sample>,
     /// Frames left out: no point, filled, rejected, outside, jump, or an episode keeping raw
     /// points.
@@ -55,13 +64,13 @@ pub struct Labelled {
 
 impl Labelled {
     /// Input pixel of frame pixel `p` (the mapping of a stretch resize, as the model card's).
-    pub fn to_input(&self, p: [f64; 2]) -> [f64; 2] {
+    pub(crate) fn to_input(&self, p: [f64; 2]) -> [f64; 2] {
         let (sx, sy) = self.scale();
         [(p[0] + 0.5) * sx - 0.5, (p[1] + 0.5) * sy - 0.5]
     }
 
     /// Frame pixel of input pixel `p`.
-    pub fn to_frame(&self, p: [f64; 2]) -> [f64; 2] {
+    pub(crate) fn to_frame(&self, p: [f64; 2]) -> [f64; 2] {
         let (sx, sy) = self.scale();
         [(p[0] + 0.5) / sx - 0.5, (p[1] + 0.5) / sy - 0.5]
     }
@@ -74,7 +83,8 @@ impl Labelled {
     }
 }
 
-/// The camera a selection names (checked against the dataset and its annotations).
+/// The camera a selection names, checked against the dataset and its annotations, with the
+/// opened dataset and annotations; every selected episode is checked to exist.
 pub fn check_camera(
     dataset: &Path,
     sel: &Selection,
@@ -101,7 +111,7 @@ pub fn check_camera(
         return Err(Error::NoCamera {
             dataset: dataset.to_path_buf(),
             camera,
-            known: reader.meta().camera_names().join(", "),
+            known: reader.meta().camera_names(),
         });
     }
     if ann.meta().camera != camera {
@@ -122,7 +132,8 @@ pub fn check_camera(
     Ok((reader, ann, camera))
 }
 
-/// The trustworthy annotated frames of each selected episode: `(episode, frame, point px)`.
+/// The trustworthy annotated frames of each selected episode (all annotated episodes when
+/// `episodes` is empty): `(episode, frame, point px)`, and the number of frames left out.
 pub fn labels(ann: &Annotations, episodes: &[i64]) -> Result<(Vec<Label>, usize)> {
     let dataset = ann.dir().parent().unwrap_or(ann.dir()).to_path_buf();
     let chosen: Vec<i64> = if episodes.is_empty() {
@@ -182,7 +193,7 @@ pub fn load(dataset: &Path, sel: &Selection, input: u32) -> Result<Labelled> {
             dataset: dataset.to_path_buf(),
             valid: labels.len(),
             needed: MIN_FRAMES,
-            why: format!("{left_out} frames have no point or a flagged one"),
+            left_out,
         });
     }
     let cam = reader
@@ -192,7 +203,7 @@ pub fn load(dataset: &Path, sel: &Selection, input: u32) -> Result<Labelled> {
         .ok_or_else(|| Error::NoCamera {
             dataset: dataset.to_path_buf(),
             camera: camera.clone(),
-            known: String::new(),
+            known: Vec::new(),
         })?;
     let ci = reader
         .meta()
@@ -226,11 +237,11 @@ pub fn load(dataset: &Path, sel: &Selection, input: u32) -> Result<Labelled> {
             .map(|&&(episode, frame, p)| {
                 let bytes = &steps[frame].images[ci].bytes;
                 let img = image::load_from_memory(bytes)
-                    .map_err(|err| Error::Image {
+                    .map_err(|source| Error::Image {
                         dataset: dataset.to_path_buf(),
                         episode,
                         frame,
-                        message: err.to_string(),
+                        source: Box::new(source),
                     })?
                     .to_rgb8();
                 let image = image::imageops::resize(&img, input, input, FilterType::Triangle);

@@ -7,6 +7,13 @@
 //! training crops (affine, colour, blur, noise, JPEG) and their heatmap targets; `net` is the
 //! network (one layer list for candle and ONNX) and the peak decode; `train` the loop, the
 //! held-out evaluation and the report; `onnx` the protobuf writer; `card` the model card.
+//!
+//! The surface is the re-exports below: [`load`] the frames, [`train()`] a network, write it
+//! with [`to_onnx`]; [`check_camera`] and [`labels`] let a caller measure another pointer
+//! against the same labels. Every module is implementation, to be reached through these root
+//! paths.
+
+#![warn(missing_docs)]
 
 pub mod augment;
 pub mod card;
@@ -16,7 +23,7 @@ pub mod net;
 pub mod onnx;
 pub mod train;
 
-pub use data::{Labelled, Selection, load};
+pub use data::{Label, Labelled, Sample, Selection, check_camera, labels, load};
 pub use error::{Error, Result};
 pub use train::{ErrorStats, Report, TrainOptions, Trained, train};
 

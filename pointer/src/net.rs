@@ -10,7 +10,7 @@ use tracekit_schema::rng::Rng;
 /// One convolution: `input` -> `output` channels, `kernel` x `kernel`, with ReLU after it
 /// unless it is the head.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Layer {
+pub(crate) struct Layer {
     pub input: usize,
     pub output: usize,
     pub kernel: usize,
@@ -20,21 +20,21 @@ pub struct Layer {
 }
 
 impl Layer {
-    pub fn padding(&self) -> usize {
+    pub(crate) fn padding(&self) -> usize {
         self.dilation * (self.kernel - 1) / 2
     }
 }
 
 /// Channels after the first convolution and of every layer after it.
-pub const WIDTH: [usize; 2] = [12, 16];
+pub(crate) const WIDTH: [usize; 2] = [12, 16];
 
 /// Total stride of the heatmap.
-pub const STRIDE: usize = 4;
+pub(crate) const STRIDE: usize = 4;
 
 /// The architecture: 3x3 convolutions 3-12 (stride 2), 12-16 (stride 2), three 16-16 with
 /// dilations 1, 2, 4 (a receptive field of 63 input pixels), then a 1x1 head: about 31 M
 /// multiply-adds per 224x224 frame.
-pub fn layers() -> Vec<Layer> {
+pub(crate) fn layers() -> Vec<Layer> {
     let c = |input, output, stride, dilation| Layer {
         input,
         output,
@@ -61,10 +61,10 @@ pub fn layers() -> Vec<Layer> {
 }
 
 /// One layer's parameters: weight shape, weights (row-major), biases.
-pub type LayerParams = (Vec<usize>, Vec<f32>, Vec<f32>);
+pub(crate) type LayerParams = (Vec<usize>, Vec<f32>, Vec<f32>);
 
 /// Weights and biases of every layer.
-pub struct Net {
+pub(crate) struct Net {
     pub layers: Vec<Layer>,
     pub weights: Vec<Var>,
     pub biases: Vec<Var>,
@@ -73,7 +73,7 @@ pub struct Net {
 impl Net {
     /// He-initialised weights from a seeded generator (the same seed gives the same network);
     /// the head's bias starts at -4 so the heatmap starts near zero everywhere.
-    pub fn new(seed: u64) -> Result<Net> {
+    pub(crate) fn new(seed: u64) -> Result<Net> {
         let layers = layers();
         let mut rng = Rng::new(seed ^ 0x005E_ED0F_C0DE);
         let mut weights = Vec::new();
@@ -99,12 +99,12 @@ impl Net {
         })
     }
 
-    pub fn vars(&self) -> Vec<Var> {
+    pub(crate) fn vars(&self) -> Vec<Var> {
         self.weights.iter().chain(&self.biases).cloned().collect()
     }
 
     /// Heatmap logits [N, 1, H/4, W/4] of a batch [N, 3, H, W] (values 0..1).
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+    pub(crate) fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for ((l, w), b) in self.layers.iter().zip(&self.weights).zip(&self.biases) {
             h = h.conv2d(w.as_tensor(), l.padding(), l.stride, l.dilation, 1)?;
@@ -117,7 +117,7 @@ impl Net {
     }
 
     /// Every parameter as (shape, values), weights then bias per layer.
-    pub fn export(&self) -> Result<Vec<LayerParams>> {
+    pub(crate) fn export(&self) -> Result<Vec<LayerParams>> {
         let mut out = Vec::new();
         for (w, b) in self.weights.iter().zip(&self.biases) {
             let shape = w.as_tensor().dims().to_vec();
@@ -137,7 +137,7 @@ impl Net {
 /// `argmax` decode with `refine_radius = 2` does: the heat-weighted centroid of the 5x5
 /// window around the peak, counting heat above half the peak. Returns (x, y) in cells and
 /// the peak value.
-pub fn decode(heat: &[f32], h: usize, w: usize) -> ([f64; 2], f32) {
+pub(crate) fn decode(heat: &[f32], h: usize, w: usize) -> ([f64; 2], f32) {
     let (mut bi, mut bj, mut best) = (0, 0, f32::NEG_INFINITY);
     for i in 0..h {
         for j in 0..w {
@@ -165,6 +165,6 @@ pub fn decode(heat: &[f32], h: usize, w: usize) -> ([f64; 2], f32) {
 }
 
 /// The card's `refine_radius`.
-pub const REFINE_RADIUS: usize = 2;
+pub(crate) const REFINE_RADIUS: usize = 2;
 /// A peak below this is "no gripper": the card's `min_score`.
-pub const MIN_SCORE: f32 = 0.2;
+pub(crate) const MIN_SCORE: f32 = 0.2;

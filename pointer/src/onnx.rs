@@ -100,7 +100,7 @@ fn node(op: &str, name: &str, inputs: &[&str], outputs: &[&str], attrs: &[Msg]) 
 }
 
 /// What goes into the model file.
-pub struct Graph<'a> {
+pub(crate) struct Graph<'a> {
     pub name: &'a str,
     pub input: &'a str,
     pub output: &'a str,
@@ -114,7 +114,7 @@ pub struct Graph<'a> {
 }
 
 /// The serialised ModelProto: the layers as Conv (+ Relu), the head through Sigmoid.
-pub fn model(g: &Graph) -> Vec<u8> {
+pub(crate) fn model(g: &Graph) -> Vec<u8> {
     let mut graph = Msg::default();
     let mut current = g.input.to_string();
     let mut size = g.size;

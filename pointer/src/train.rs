@@ -17,11 +17,16 @@ use tracekit_schema::rng::Rng;
 /// Settings of a training run.
 #[derive(Debug, Clone)]
 pub struct TrainOptions {
+    /// Optimiser steps.
     pub steps: usize,
+    /// Crops per step.
     pub batch: usize,
     /// Side of the training crops (input pixels, a multiple of 4).
     pub crop: usize,
+    /// Peak learning rate of AdamW (warm-up over a twentieth of the steps, then cosine decay
+    /// to 3 % of it).
     pub lr: f64,
+    /// Seed of initialisation and augmentation.
     pub seed: u64,
     /// Episodes held out for the report's error (the last ones); 0 = none.
     pub holdout_episodes: usize,
@@ -43,12 +48,17 @@ impl Default for TrainOptions {
 /// Pixel errors of a model against labels.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct ErrorStats {
+    /// Labelled frames measured (found points and misses).
     pub frames: usize,
+    /// Median distance of the found points to the labels, in frame pixels (NaN without any).
     pub median_px: f64,
+    /// 95th percentile of the distance, in frame pixels.
     pub p95_px: f64,
+    /// Largest distance, in frame pixels.
     pub max_px: f64,
     /// Frames with a label and no point (peak below the card's `min_score`).
     pub misses: usize,
+    /// `misses / frames`.
     pub miss_rate: f64,
 }
 
@@ -78,21 +88,35 @@ impl ErrorStats {
 /// What `tracekit pointer train` writes beside the model.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
+    /// The dataset folder.
     pub dataset: String,
+    /// The camera trained on.
     pub camera: String,
     /// Where the labels come from (the annotation method).
     pub label_method: String,
+    /// Side of the square network input, in pixels.
     pub input_size: u32,
+    /// Width of the camera's frames, in pixels.
     pub frame_width: u32,
+    /// Height of the camera's frames, in pixels.
     pub frame_height: u32,
+    /// Optimiser steps.
     pub steps: usize,
+    /// Crops per step.
     pub batch: usize,
+    /// Side of the training crops, in input pixels.
     pub crop: usize,
+    /// Seed of initialisation and augmentation.
     pub seed: u64,
+    /// Scalar parameters of the network.
     pub parameters: usize,
+    /// Episodes trained on.
     pub train_episodes: Vec<i64>,
+    /// Episodes held out for the error.
     pub holdout_episodes: Vec<i64>,
+    /// Frames trained on.
     pub train_frames: usize,
+    /// Annotated frames left out for want of a trustworthy point.
     pub left_out_frames: usize,
     /// (step, mean loss over the steps since the previous entry).
     pub loss: Vec<(usize, f32)>,
@@ -100,12 +124,14 @@ pub struct Report {
     pub holdout: Option<ErrorStats>,
     /// Frame-pixel error on (unaugmented) training frames.
     pub train: ErrorStats,
+    /// Seconds of training.
     pub train_seconds: f64,
 }
 
 /// A trained network and its report.
 pub struct Trained {
-    pub net: Net,
+    pub(crate) net: Net,
+    /// What training measured.
     pub report: Report,
 }
 
@@ -116,15 +142,14 @@ pub fn train(
     progress: &dyn Fn(usize, f32),
 ) -> Result<Trained> {
     if !opts.crop.is_multiple_of(STRIDE) || opts.crop < 32 || opts.crop as u32 > data.input {
-        return Err(Error::Option(format!(
-            "crop {} must be a multiple of {STRIDE} in 32..={}",
-            opts.crop, data.input
-        )));
+        return Err(Error::Crop {
+            crop: opts.crop,
+            stride: STRIDE,
+            input: data.input,
+        });
     }
     if opts.steps == 0 || opts.batch == 0 {
-        return Err(Error::Option(
-            "--steps and the batch must be at least 1".into(),
-        ));
+        return Err(Error::NoSteps);
     }
     let mut episodes: Vec<i64> = data.samples.iter().map(|s| s.episode).collect();
     episodes.sort_unstable();
@@ -141,11 +166,11 @@ pub fn train(
         .iter()
         .partition(|s| !holdout_eps.contains(&s.episode));
     if train_set.len() < crate::data::MIN_FRAMES {
-        return Err(Error::TooFewFrames {
+        return Err(Error::TooFewTrainingFrames {
             dataset: data.dataset.clone(),
             valid: train_set.len(),
             needed: crate::data::MIN_FRAMES,
-            why: format!("after holding out episodes {holdout_eps:?}"),
+            held_out: holdout_eps,
         });
     }
     let started = Instant::now();
@@ -250,7 +275,7 @@ pub fn train(
 }
 
 /// The network's points on whole frames, in frame pixels: (point or None, peak).
-pub fn predict(
+pub(crate) fn predict(
     net: &Net,
     data: &Labelled,
     images: &[&image::RgbImage],

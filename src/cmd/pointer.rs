@@ -7,7 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
-use tracekit_pointer::{ErrorStats, Selection, TrainOptions};
+use tracekit_pointer::{Error, ErrorStats, Selection, TrainOptions};
 use tracekit_schema::StepProjection;
 
 #[derive(clap::Args)]
@@ -98,6 +98,23 @@ fn episodes(dataset: &Path, list: &Option<String>) -> anyhow::Result<Vec<i64>> {
     })
 }
 
+/// The pointer trainer's error with what to do about it on this command line.
+fn hint(error: Error) -> anyhow::Error {
+    let hint = match &error {
+        Error::NoAnnotations { .. } => {
+            "run `tracekit annotate` with --method projection, fit or --import-points first"
+        }
+        Error::TooFewTrainingFrames { .. } => "hold out fewer episodes with --holdout",
+        Error::Crop { crop, .. } => {
+            return anyhow::anyhow!("{error}; --size must be at least the crop ({crop})");
+        }
+        Error::NoSteps => return anyhow::anyhow!("--steps and --batch must be at least 1"),
+        _ => return anyhow::Error::new(error),
+    };
+    // These errors have no source: the hint follows the message, as in other commands.
+    anyhow::anyhow!("{error}; {hint}")
+}
+
 /// Writes `bytes` to `path` atomically (`tracekit_schema::fsio`).
 fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     Ok(tracekit_schema::fsio::write_bytes_atomic(path, bytes)?)
@@ -127,7 +144,7 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
     };
     // Every check on the dataset (annotations, camera, episodes, enough frames) runs here,
     // before any training.
-    let data = tracekit_pointer::load(&args.dataset, &sel, args.size)?;
+    let data = tracekit_pointer::load(&args.dataset, &sel, args.size).map_err(hint)?;
     tracing::info!(
         frames = data.samples.len(),
         left_out = data.left_out,
@@ -148,7 +165,8 @@ fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         if step % 20 == 0 {
             bar.set_message(format!("loss {loss:.4}"));
         }
-    })?;
+    })
+    .map_err(hint)?;
     bar.finish_and_clear();
     let onnx = tracekit_pointer::to_onnx(&trained)?;
     write_atomic(&args.out, &onnx)?;
@@ -198,8 +216,9 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
         episodes: episodes(&args.dataset, &args.episodes)?,
         camera: None,
     };
-    let (reader, ann, camera) = tracekit_pointer::data::check_camera(&args.dataset, &sel)?;
-    let (labels, left_out) = tracekit_pointer::data::labels(&ann, &sel.episodes)?;
+    let (reader, ann, camera) =
+        tracekit_pointer::check_camera(&args.dataset, &sel).map_err(hint)?;
+    let (labels, left_out) = tracekit_pointer::labels(&ann, &sel.episodes)?;
     anyhow::ensure!(
         !labels.is_empty(),
         "dataset {}: no valid annotated frame to measure against ({left_out} left out)",
@@ -228,7 +247,7 @@ fn eval(args: EvalArgs) -> anyhow::Result<ExitCode> {
         let steps = reader
             .read_steps(e, &StepProjection::cameras(&[&camera]))
             .with_context(|| format!("reading episode {e} of {}", args.dataset.display()))?;
-        let mine: Vec<&tracekit_pointer::data::Label> = labels
+        let mine: Vec<&tracekit_pointer::Label> = labels
             .iter()
             .filter(|l| l.0 == e && l.1 < steps.len())
             .collect();
