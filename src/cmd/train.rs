@@ -8,9 +8,8 @@ use anyhow::Context;
 mod robosuite;
 use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
 use tracekit_synth::{ScenesFile, Task};
-use tracekit_trainer::closed_loop::Row;
 use tracekit_trainer::{
-    ClosedLoopOptions, Environment, Environments, Error, Observation, OptionsProblem, Outcome,
+    ClosedLoopOptions, Environment, Environments, Error, Observation, OptionsProblem, Outcome, Row,
     RunOptions, TrainOptions, Variant,
 };
 

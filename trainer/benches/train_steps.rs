@@ -8,10 +8,10 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 use tracekit_schema::rng::Rng;
-use tracekit_trainer::batch::SequencePlan;
-use tracekit_trainer::data::{EpisodeData, TrainingData};
-use tracekit_trainer::manifest::{Normaliser, Split};
-use tracekit_trainer::{TrainOptions, Variant, eval, train};
+use tracekit_trainer::{
+    EpisodeData, Normaliser, SequencePlan, Split, TrainOptions, TrainingData, Variant, evaluate,
+    train,
+};
 
 fn data(episodes: usize, len: usize, k: usize) -> TrainingData {
     let mut rng = Rng::new(1);
@@ -62,7 +62,7 @@ fn main() {
                 .steps(40)
                 .prompts(prompts);
             let start = Instant::now();
-            let trained = train::train(&data, &pool, &opts, &mut |_| {}).unwrap();
+            let trained = train(&data, &pool, &opts, &mut |_| {}).unwrap();
             let secs = start.elapsed().as_secs_f64();
             println!(
                 "train {variant:>5}, {prompts} prompt(s), batch {}, {} steps/episode: {:.1} steps/s ({} params)",
@@ -80,7 +80,7 @@ fn main() {
                 .collect();
             let shape = opts.shape();
             let start = Instant::now();
-            eval::evaluate(&trained.policy, &data, &plans, variant, shape).unwrap();
+            evaluate(&trained.policy, &data, &plans, variant, shape).unwrap();
             println!(
                 "eval  {variant:>5}, {prompts} prompt(s): {:.1} sequences/s (closed-loop traces)",
                 16.0 / start.elapsed().as_secs_f64()
