@@ -15,13 +15,13 @@
 
 #![warn(missing_docs)]
 
-pub mod augment;
-pub mod card;
-pub mod data;
-pub mod error;
-pub mod net;
-pub mod onnx;
-pub mod train;
+mod augment;
+mod card;
+mod data;
+mod error;
+mod net;
+mod onnx;
+mod train;
 
 pub use data::{Label, Labelled, Sample, Selection, check_camera, labels, load};
 pub use error::{Error, Result};

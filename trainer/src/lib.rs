@@ -25,20 +25,20 @@
 
 #![warn(missing_docs)]
 
-pub mod batch;
-pub mod checkpoint;
-pub mod closed_loop;
-pub mod data;
-pub mod encoder;
-pub mod error;
-pub mod eval;
+mod batch;
+mod checkpoint;
+mod closed_loop;
+mod data;
+mod encoder;
+mod error;
+mod eval;
 #[cfg(test)]
 pub(crate) mod fixture;
-pub mod manifest;
-pub mod model;
-pub mod nn;
-pub mod run;
-pub mod train;
+mod manifest;
+mod model;
+mod nn;
+mod run;
+mod train;
 
 pub use batch::{SequencePlan, SequenceShape};
 pub use checkpoint::load as load_checkpoint;
