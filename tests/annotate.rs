@@ -215,6 +215,20 @@ fn missing_calibration_is_a_clear_error() {
         assert!(!out.status.success(), "{args:?} should fail");
         assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
     }
+    // The command line names the flag an option error is about, and what to run instead.
+    let out = common::run(&["annotate", ds.to_str().unwrap(), "--points", "1"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("invalid option --points") && err.contains("at least 2 points"),
+        "{err}"
+    );
+    let out = common::run(&["annotate", ds.to_str().unwrap(), "--merge"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no shard folders") && err.contains("tracekit annotate --shard I/N"),
+        "{err}"
+    );
 }
 
 /// Projection that fails on one episode, as a crash or a kill would stop a run part-way.

@@ -35,29 +35,46 @@ pub const METADATA_KEY: &str = "tracekit.card";
 
 /// Errors reading or checking a model card.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum CardError {
     /// The card file could not be read.
-    #[error("cannot read model card {path}: {source}")]
+    #[error("cannot read model card {path}")]
     Read {
+        /// The card file.
         path: String,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
     /// The card is not valid TOML of the card's shape.
-    #[error("model card {origin} is malformed: {message}")]
-    Parse { origin: String, message: String },
+    #[error("model card {origin} is malformed")]
+    Parse {
+        /// Where the card came from (a path, or the metadata of a model).
+        origin: String,
+        /// The TOML parser's error.
+        #[source]
+        source: Box<toml::de::Error>,
+    },
     /// The card parses but says something impossible.
     #[error("model card {origin}: {message}")]
-    Invalid { origin: String, message: String },
+    Invalid {
+        /// Where the card came from (a path, or the metadata of a model).
+        origin: String,
+        /// What is impossible.
+        message: String,
+    },
 }
 
 /// A model card: what the model is, how to feed it, how to read it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelCard {
+    /// Name and description.
     #[serde(default)]
     pub model: ModelInfo,
+    /// How frames are fed to the model.
     pub input: InputSpec,
+    /// What the model outputs and how to read it.
     pub output: OutputSpec,
 }
 
@@ -65,8 +82,10 @@ pub struct ModelCard {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelInfo {
+    /// The model's name.
     #[serde(default)]
     pub name: String,
+    /// What the model is, in words.
     #[serde(default)]
     pub description: String,
 }
@@ -74,8 +93,10 @@ pub struct ModelInfo {
 /// Tensor layout of an image input.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Layout {
+    /// Batch, channel, height, width.
     #[serde(rename = "NCHW", alias = "nchw")]
     Nchw,
+    /// Batch, height, width, channel.
     #[serde(rename = "NHWC", alias = "nhwc")]
     Nhwc,
 }
@@ -95,8 +116,10 @@ pub enum Resize {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ColorOrder {
+    /// Red, green, blue.
     #[default]
     Rgb,
+    /// Blue, green, red (OpenCV models).
     Bgr,
 }
 
@@ -104,23 +127,32 @@ pub enum ColorOrder {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct InputSpec {
+    /// The input tensor's name.
     pub name: String,
+    /// Where the channel axis sits.
     pub layout: Layout,
+    /// Input width in pixels; `None`: the graph's, else the frame's.
     #[serde(default)]
     pub width: Option<u32>,
+    /// Input height in pixels; `None`: the graph's, else the frame's.
     #[serde(default)]
     pub height: Option<u32>,
+    /// How a frame is brought to the input size.
     #[serde(default)]
     pub resize: Resize,
     /// Raw value (0..255) written into padding, before scaling.
     #[serde(default)]
     pub pad_value: f32,
+    /// Channel order.
     #[serde(default)]
     pub color: ColorOrder,
+    /// Factor on raw 0..255 values before `mean` and `std`: `(raw * scale - mean) / std`.
     #[serde(default = "one")]
     pub scale: f32,
+    /// Subtracted per channel after `scale`.
     #[serde(default = "zeros")]
     pub mean: [f32; 3],
+    /// Divides per channel after `mean`; non-zero.
     #[serde(default = "ones")]
     pub std: [f32; 3],
 }
@@ -138,8 +170,10 @@ fn ones() -> [f32; 3] {
 /// Where the channels sit in a heatmap output.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum HeatmapLayout {
+    /// Batch, channel, height, width.
     #[serde(rename = "NCHW", alias = "nchw")]
     Nchw,
+    /// Batch, height, width, channel.
     #[serde(rename = "NHWC", alias = "nhwc")]
     Nhwc,
     /// One map per frame, no channel axis.
@@ -175,6 +209,7 @@ pub enum KeypointOrder {
 pub enum OutputSpec {
     /// A tensor [N, 2] or [N, 3]: x, y (and a score).
     Point {
+        /// The output tensor's name.
         name: String,
         /// Coordinates in 0..1 of the model input's width/height rather than input pixels.
         #[serde(default)]
@@ -182,15 +217,20 @@ pub enum OutputSpec {
         /// A separate score tensor [N] or [N, 1] (otherwise the third column, or 1).
         #[serde(default)]
         score: Option<String>,
+        /// A score below this is a miss (no gripper in the frame).
         #[serde(default)]
         min_score: f32,
     },
     /// A dense score map; the point is its peak.
     Heatmap {
+        /// The output tensor's name.
         name: String,
+        /// Where the channels sit.
         layout: HeatmapLayout,
+        /// The channel holding the gripper's map.
         #[serde(default)]
         channel: usize,
+        /// How the map becomes a point.
         #[serde(default)]
         decode: HeatmapDecode,
         /// Argmax only: 0 fits a parabola through the peak's neighbours, r > 0 takes the
@@ -204,6 +244,7 @@ pub enum OutputSpec {
         /// tile the input evenly.
         #[serde(default)]
         stride: Option<[f64; 2]>,
+        /// Input pixel of cell (0, 0); with `stride`.
         #[serde(default)]
         offset: Option<[f64; 2]>,
         /// A peak below this is a miss (no gripper in the frame).
@@ -212,18 +253,25 @@ pub enum OutputSpec {
     },
     /// A tensor [N, 2K] (or [N, K, 2]) of keypoints, of which one is the point.
     Keypoints {
+        /// The output tensor's name.
         name: String,
+        /// Keypoints per frame (K).
         count: usize,
+        /// The keypoint that is the gripper (0-based).
         index: usize,
+        /// Order of the coordinates.
         #[serde(default)]
         order: KeypointOrder,
+        /// Coordinates in 0..1 of the model input's width/height rather than input pixels.
         #[serde(default)]
         normalized: bool,
         /// A score tensor whose last axis holds the score at `score_index`.
         #[serde(default)]
         score: Option<String>,
+        /// Position of the gripper's score on the score tensor's last axis.
         #[serde(default)]
         score_index: usize,
+        /// A score below this is a miss (no gripper in the frame).
         #[serde(default)]
         min_score: f32,
     },
@@ -265,9 +313,9 @@ impl OutputSpec {
 impl ModelCard {
     /// Parse a card from TOML; `origin` names it in errors (a path or "metadata of MODEL").
     pub fn from_toml_str(text: &str, origin: &str) -> Result<ModelCard, CardError> {
-        let card: ModelCard = toml::from_str(text).map_err(|e| CardError::Parse {
+        let card: ModelCard = toml::from_str(text).map_err(|source| CardError::Parse {
             origin: origin.to_string(),
-            message: e.to_string(),
+            source: Box::new(source),
         })?;
         card.check(origin)?;
         Ok(card)
@@ -682,11 +730,17 @@ fn soft_argmax(at: &dyn Fn(usize, usize) -> f32, h: usize, w: usize, t: f32) -> 
 /// How pixels of the model input relate to pixels of the frame as stored.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameTransform {
+    /// Input pixels per frame pixel, horizontally.
     pub scale_x: f64,
+    /// Input pixels per frame pixel, vertically.
     pub scale_y: f64,
+    /// Input pixels of padding on the left.
     pub pad_x: f64,
+    /// Input pixels of padding on the top.
     pub pad_y: f64,
+    /// Width of the frame as stored, pixels.
     pub frame_width: u32,
+    /// Height of the frame as stored, pixels.
     pub frame_height: u32,
 }
 
@@ -843,11 +897,15 @@ layout = "NCHW"
             "t",
         )
         .unwrap_err();
-        assert!(e.to_string().contains("foo"), "{e}");
+        let parse_error = |e: &CardError| match e {
+            CardError::Parse { source, .. } => source.to_string(),
+            other => panic!("not a parse error: {other}"),
+        };
+        assert!(parse_error(&e).contains("foo"), "{e}");
         let e =
             ModelCard::from_toml_str(&HEAT.replace("kind = \"heatmap\"", "kind = \"boxes\""), "t")
                 .unwrap_err();
-        assert!(e.to_string().contains("boxes"), "{e}");
+        assert!(parse_error(&e).contains("boxes"), "{e}");
         let kp = "[input]\nname='x'\nlayout='NCHW'\n[output]\nkind='keypoints'\nname='k'\ncount=5\nindex=5\n";
         assert!(matches!(
             ModelCard::from_toml_str(kp, "t"),

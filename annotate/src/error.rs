@@ -1,120 +1,353 @@
 //! Typed errors of the annotation stage.
 //!
 //! Every variant names what a user needs to act on: the dataset or file, the camera, the
-//! episode and frame, the model and tensor.
+//! episode and frame, the model and tensor, and keeps the error it came from as its source.
+//! Messages never name command-line flags; a command line adds its own hints by matching the
+//! variant.
 
 use std::path::PathBuf;
+
+use crate::pointer::PointerError;
 
 /// Result of the annotation crate.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 /// Errors of the annotation stage and its methods.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// Reading or writing the dataset or the sidecar failed.
     #[error(transparent)]
     Schema(#[from] tracekit_schema::Error),
 
     /// A file system operation failed.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
+        /// The file or folder.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
 
-    /// The dataset has no camera of role third view (or not the one asked for).
-    #[error("dataset {}: {message}", dataset.display())]
-    NoCamera { dataset: PathBuf, message: String },
+    /// The dataset has no camera of the name asked for.
+    #[error("dataset {}: no camera `{camera}` (cameras: {})", dataset.display(), cameras.join(", "))]
+    NoCamera {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The camera asked for.
+        camera: String,
+        /// The cameras the dataset has.
+        cameras: Vec<String>,
+    },
+
+    /// No camera was named and the dataset has no camera of role third view.
+    #[error(
+        "dataset {}: no camera with role third_view (cameras: {})",
+        dataset.display(),
+        cameras.join(", ")
+    )]
+    NoThirdView {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The cameras the dataset has.
+        cameras: Vec<String>,
+    },
+
+    /// A camera's calibration was made for another image size than the frames it stores.
+    #[error(
+        "dataset {}: camera `{camera}` stores {}x{} images but its calibration is for {}x{}",
+        dataset.display(), image.0, image.1, calibration.0, calibration.1
+    )]
+    CalibrationSize {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The camera.
+        camera: String,
+        /// Width and height of the stored frames, pixels.
+        image: (u32, u32),
+        /// Width and height the calibration is for, pixels.
+        calibration: (u32, u32),
+    },
 
     /// Projection needs a calibrated camera and the dataset has none for it.
     #[error(
         "camera `{camera}` of dataset {} has no calibration (dataset.json cameras[].calibration is null): \
-         projection needs intrinsics and base_from_camera; use --method model (a pointing model) \
-         or --method fit (fit the camera from pointed pixels) instead",
+         projection needs intrinsics and base_from_camera",
         dataset.display()
     )]
-    MissingCalibration { dataset: PathBuf, camera: String },
+    MissingCalibration {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The camera.
+        camera: String,
+    },
 
     /// A calibrated camera lacks its extrinsic (`base_from_camera`).
     #[error(
         "camera `{camera}` of dataset {} has intrinsics but no base_from_camera: \
-         projection of base-frame positions needs the camera pose; use --method model or --method fit",
+         projection of base-frame positions needs the camera pose",
         dataset.display()
     )]
-    MissingExtrinsic { dataset: PathBuf, camera: String },
-
-    /// A step's state is unusable (non-finite position, bad quaternion).
-    #[error("episode {episode} frame {frame}: {message}")]
-    BadState {
-        episode: i64,
-        frame: i64,
-        message: String,
+    MissingExtrinsic {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The camera.
+        camera: String,
     },
 
-    /// A method returned the wrong number of points or a non-finite value.
+    /// A step's state is unusable.
+    #[error("episode {episode} frame {frame}: {problem}")]
+    BadState {
+        /// The episode.
+        episode: i64,
+        /// The frame within the episode.
+        frame: i64,
+        /// What is wrong with it.
+        problem: StateProblem,
+    },
+
+    /// A point method failed; the text is the method's own (methods may live outside this
+    /// crate).
     #[error("method `{method}`, episode {episode}: {message}")]
     Method {
+        /// The method's name.
         method: String,
+        /// The episode.
         episode: i64,
+        /// What went wrong, in the method's words.
         message: String,
     },
 
-    /// An option is out of range (K < 2, shard 3/3, ...).
-    #[error("invalid option {option}: {message}")]
-    Option {
-        option: &'static str,
-        message: String,
+    /// A method returned another number of points than the episode has frames.
+    #[error("method `{method}`, episode {episode}: {points} points for {frames} frames")]
+    PointCount {
+        /// The method's name.
+        method: String,
+        /// The episode.
+        episode: i64,
+        /// Points returned.
+        points: usize,
+        /// Frames asked for.
+        frames: usize,
     },
 
-    /// An episode selected with `--episodes` does not exist.
+    /// A method returned an unusable point.
+    #[error("method `{method}`, episode {episode}: frame {frame}: {problem}")]
+    BadPoint {
+        /// The method's name.
+        method: String,
+        /// The episode.
+        episode: i64,
+        /// The position of the frame in the episode.
+        frame: usize,
+        /// What is wrong with the point.
+        problem: PointProblem,
+    },
+
+    /// Fewer than 2 points per trace were asked for.
+    #[error("a trace needs at least 2 points (the current frame and the last), got {points}")]
+    TooFewTracePoints {
+        /// Points per trace asked for.
+        points: usize,
+    },
+
+    /// More points per trace were asked for than are supported ([`crate::MAX_TRACE_POINTS`]).
+    #[error(
+        "{points} points per trace is more than the supported {}",
+        crate::MAX_TRACE_POINTS
+    )]
+    TooManyTracePoints {
+        /// Points per trace asked for.
+        points: usize,
+    },
+
+    /// An episode has more frames than the `i32` `trace_frames` column holds.
+    #[error("episode {episode}: {frames} frames do not fit the i32 trace_frames column")]
+    EpisodeTooLong {
+        /// The episode.
+        episode: i64,
+        /// Its frames.
+        frames: usize,
+    },
+
+    /// A tool offset `x,y,z` has a part that is not a number.
+    #[error("tool offset `{text}`: `{value}` is not a number")]
+    ToolOffsetNumber {
+        /// The whole text.
+        text: String,
+        /// The part that is not a number.
+        value: String,
+        /// The parser's error.
+        #[source]
+        source: std::num::ParseFloatError,
+    },
+
+    /// A tool offset is not three finite numbers `x,y,z`.
+    #[error("tool offset `{text}`: expected three finite numbers x,y,z")]
+    ToolOffsetShape {
+        /// The text.
+        text: String,
+    },
+
+    /// A tool offset is NaN or infinite.
+    #[error("tool offset {offset:?} is not finite")]
+    ToolOffsetNotFinite {
+        /// The offset in the end-effector frame, metres.
+        offset: [f64; 3],
+    },
+
+    /// The worker threads could not be started.
+    #[error("cannot start {threads} worker threads")]
+    ThreadPool {
+        /// Threads asked for.
+        threads: usize,
+        /// rayon's error.
+        #[source]
+        source: rayon::ThreadPoolBuildError,
+    },
+
+    /// Zero frames per episode, or a frame step of zero, was asked for.
+    #[error("the frames per episode and the frame step must be at least 1")]
+    ZeroFrames,
+
+    /// The output folder exists and holds files.
+    #[error("{} exists and is not empty", path.display())]
+    OutputNotEmpty {
+        /// The output folder.
+        path: PathBuf,
+    },
+
+    /// A value could not be written as, or read back from, JSON.
+    #[error("{}: serialising JSON", path.display())]
+    Json {
+        /// The file it was meant for.
+        path: PathBuf,
+        /// serde_json's error.
+        #[source]
+        source: serde_json::Error,
+    },
+
+    /// An episode selected does not exist.
     #[error("dataset {} has no episode {episode}", dataset.display())]
-    NoEpisode { dataset: PathBuf, episode: i64 },
+    NoEpisode {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// The episode asked for.
+        episode: i64,
+    },
 
     /// An episode is too short to annotate.
     #[error("episode {episode} has no steps")]
-    EmptyEpisode { episode: i64 },
-
-    /// Existing partial or shard outputs disagree with this run's settings.
-    #[error("{}: {message}", path.display())]
-    Mismatch { path: PathBuf, message: String },
-
-    /// `--merge` found shard outputs missing, incomplete or overlapping.
-    #[error("merge in {}: {message}", dir.display())]
-    Merge { dir: PathBuf, message: String },
-
-    /// A pointing model failed to load or run, or returned something unusable.
-    #[error("model {}{}: {message}", model.display(), tensor.as_ref().map(|t| format!(", tensor `{t}`")).unwrap_or_default())]
-    Model {
-        model: PathBuf,
-        tensor: Option<String>,
-        message: String,
-    },
-
-    /// A model card is missing, unreadable or inconsistent with its model.
-    #[error("model card {}: {message}", card.display())]
-    Card { card: PathBuf, message: String },
-
-    /// An image could not be decoded.
-    #[error("episode {episode} frame {frame}, camera `{camera}`: cannot decode image: {message}")]
-    Image {
+    EmptyEpisode {
+        /// The episode.
         episode: i64,
-        frame: i64,
-        camera: String,
-        message: String,
     },
 
-    /// An imported points file is malformed.
+    /// An episode's steps disagree with its length in `episodes.parquet`.
+    #[error("{}: episode {episode} has {steps} steps, episodes.parquet says {length}", path.display())]
+    StepCount {
+        /// The steps part file.
+        path: PathBuf,
+        /// The episode.
+        episode: i64,
+        /// Steps read.
+        steps: usize,
+        /// The length `episodes.parquet` gives.
+        length: i64,
+    },
+
+    /// A finished episode's file of an earlier run does not fit this run.
+    #[error("{}: {problem}", path.display())]
+    StaleEpisode {
+        /// The episode's file in the work folder.
+        path: PathBuf,
+        /// How it differs.
+        problem: StaleProblem,
+    },
+
+    /// The outputs of a sharded run are missing, incomplete or overlapping.
+    #[error("merge in {}: {problem}", dir.display())]
+    Merge {
+        /// The annotations folder holding the shard folders.
+        dir: PathBuf,
+        /// What is wrong.
+        problem: MergeProblem,
+    },
+
+    /// A shard of a sharded run is not finished.
+    #[error("merge in {}: shard {index}/{count} is not finished", dir.display())]
+    ShardUnfinished {
+        /// The annotations folder holding the shard folders.
+        dir: PathBuf,
+        /// The shard (0-based).
+        index: usize,
+        /// Shards of the run.
+        count: usize,
+        /// Why its output does not open.
+        #[source]
+        source: tracekit_schema::Error,
+    },
+
+    /// The pointing model failed on an episode.
+    #[error("episode {episode}")]
+    Pointer {
+        /// The episode.
+        episode: i64,
+        /// The model's error.
+        #[source]
+        source: Box<PointerError>,
+    },
+
+    /// The pointing model returned NaN or infinity for a frame.
+    #[error(
+        "model {}, tensor `{tensor}`: output is not finite (NaN or infinity) for episode {episode} frame {frame}",
+        model.display()
+    )]
+    ModelNotFinite {
+        /// The model file.
+        model: PathBuf,
+        /// The output tensor.
+        tensor: String,
+        /// The episode.
+        episode: i64,
+        /// The frame within the episode.
+        frame: i64,
+    },
+
+    /// A frame's image is missing or could not be decoded.
+    #[error("episode {episode} frame {frame}, camera `{camera}`")]
+    Image {
+        /// The episode.
+        episode: i64,
+        /// The frame within the episode.
+        frame: i64,
+        /// The camera.
+        camera: String,
+        /// What is wrong with the image.
+        #[source]
+        source: ImageProblem,
+    },
+
+    /// An imported points file is malformed; the text describes the rows at fault.
     #[error("points file {}{}: {message}", file.display(), line.map(|l| format!(" line {l}")).unwrap_or_default())]
     Import {
+        /// The points file.
         file: PathBuf,
+        /// The first line at fault (1-based), when one is.
         line: Option<usize>,
+        /// What is wrong.
         message: String,
     },
 
-    /// Camera fitting failed (too few points, degenerate geometry).
-    #[error("camera fit for `{camera}`: {message}")]
-    Fit { camera: String, message: String },
+    /// Camera fitting failed.
+    #[error("camera fit for `{camera}`: {problem}")]
+    Fit {
+        /// The camera being fitted.
+        camera: String,
+        /// Why.
+        problem: FitProblem,
+    },
 
     /// Arrow failed while building annotation batches.
     #[error("building annotation columns: {0}")]
@@ -129,4 +362,202 @@ impl Error {
             source,
         }
     }
+}
+
+/// What is wrong with a step's `observation.state`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StateProblem {
+    /// The position is not finite or the orientation quaternion is zero.
+    #[error("observation.state {0:?} has a non-finite position or a zero quaternion")]
+    Pose([f32; 8]),
+    /// The end-effector position is not finite.
+    #[error("the end-effector position is not finite")]
+    Position,
+}
+
+/// What is wrong with a point a method returned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PointProblem {
+    /// The confidence is outside `[0, 1]`.
+    #[error("confidence {0} is not in [0, 1]")]
+    Confidence(f32),
+    /// A coordinate is NaN or infinite.
+    #[error("non-finite point ({x}, {y})")]
+    NotFinite {
+        /// x, pixels.
+        x: f64,
+        /// y, pixels.
+        y: f64,
+    },
+}
+
+/// What is wrong with one frame's image.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ImageProblem {
+    /// The step stores no image bytes for the camera.
+    #[error("no stored image")]
+    Missing,
+    /// The bytes are not an image the decoder reads.
+    #[error("cannot decode the image")]
+    Decode(#[source] image::ImageError),
+}
+
+/// How a finished episode's file of an earlier run differs from this run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum StaleProblem {
+    /// It holds another episode or another number of frames.
+    #[error(
+        "holds {found_frames} frames of episode {found}, expected {frames} of episode {episode}"
+    )]
+    Frames {
+        /// The episode it holds.
+        found: i64,
+        /// The frames it holds.
+        found_frames: usize,
+        /// The episode expected.
+        episode: i64,
+        /// The frames expected.
+        frames: i64,
+    },
+    /// It was made for another camera or with another method.
+    #[error("another camera or method")]
+    Settings,
+    /// It has no quality record.
+    #[error("no quality record")]
+    NoQuality,
+    /// Its quality record is of another episode.
+    #[error("quality record of another episode")]
+    OtherQuality,
+}
+
+/// What is wrong with the shard folders of a sharded run.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum MergeProblem {
+    /// There are no shard folders.
+    #[error("no shard folders (shard-IIIII-of-NNNNN)")]
+    NoShards,
+    /// Shard folders of runs with different shard counts are present.
+    #[error("shard folders of different runs: counts {counts:?}")]
+    MixedCounts {
+        /// The shard counts found.
+        counts: Vec<usize>,
+    },
+    /// Some shards are missing.
+    #[error("shards {missing:?} of {count} are missing")]
+    Missing {
+        /// The missing shards (0-based).
+        missing: Vec<usize>,
+        /// Shards of the run.
+        count: usize,
+    },
+    /// A shard folder's `shard.json` describes another shard.
+    #[error("{} describes shard {index}/{count}", path.display())]
+    WrongShard {
+        /// The shard folder.
+        path: PathBuf,
+        /// The shard it describes.
+        index: usize,
+        /// The shard count it describes.
+        count: usize,
+    },
+    /// A shard was run on another episode selection.
+    #[error("shard {index}/{count} was run on another episode selection")]
+    OtherSelection {
+        /// The shard.
+        index: usize,
+        /// Shards of the run.
+        count: usize,
+    },
+    /// A shard was run with other settings.
+    #[error("shard {index}/{count} was run with other settings (method, K, camera or thresholds)")]
+    OtherSettings {
+        /// The shard.
+        index: usize,
+        /// Shards of the run.
+        count: usize,
+    },
+    /// An episode is in more than one shard.
+    #[error("episode {0} is in more than one shard")]
+    Duplicate(i64),
+    /// The shards hold another number of episodes than the selection.
+    #[error("the shards hold {held} episodes, the selection has {selected}")]
+    Coverage {
+        /// Episodes the shards hold.
+        held: usize,
+        /// Episodes of the selection.
+        selected: usize,
+    },
+    /// A shard's episodes ended early.
+    #[error("shard {shard} ended before episode {episode}")]
+    EndedEarly {
+        /// The shard.
+        shard: usize,
+        /// The episode expected next.
+        episode: i64,
+    },
+    /// A shard's episodes are out of order.
+    #[error("shard {shard}: expected episode {expected}, found {found}")]
+    Order {
+        /// The shard.
+        shard: usize,
+        /// The episode expected.
+        expected: i64,
+        /// The episode found.
+        found: i64,
+    },
+}
+
+/// Why a camera fit failed.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum FitProblem {
+    /// The points and the pixels differ in number.
+    #[error("points and pixels differ in number")]
+    CountMismatch,
+    /// Too few correspondences for the fit.
+    #[error(
+        "{found} correspondences; at least {needed} pointed frames are needed {}",
+        if *intrinsics_known { "with known intrinsics" } else { "without intrinsics" }
+    )]
+    TooFewPoints {
+        /// Correspondences given.
+        found: usize,
+        /// Correspondences needed.
+        needed: usize,
+        /// Whether the intrinsics were known (only the pose fitted).
+        intrinsics_known: bool,
+    },
+    /// The end-effector positions do not span the space the fit needs.
+    #[error(
+        "the end-effector positions are (nearly) {}",
+        if *intrinsics_known {
+            "collinear; a camera cannot be fitted"
+        } else {
+            "collinear or coplanar; a camera cannot be fitted without intrinsics"
+        }
+    )]
+    Degenerate {
+        /// Whether the intrinsics were known (only the pose fitted).
+        intrinsics_known: bool,
+    },
+    /// The known intrinsics are invalid.
+    #[error("the known intrinsics are invalid")]
+    Intrinsics(#[source] tracekit_schema::Error),
+    /// RANSAC found no pose for known intrinsics.
+    #[error("no pose explains the points (RANSAC found none)")]
+    NoPose,
+    /// Too few points agree with the best pose.
+    #[error("too few points agree with any pose")]
+    TooFewInliers,
+    /// RANSAC found no full camera.
+    #[error("no camera explains the points (RANSAC found no model)")]
+    NoModel,
+    /// An episode to project was not part of the fit.
+    #[error("episode {0} was not part of the fit")]
+    EpisodeNotFitted(i64),
 }

@@ -33,7 +33,7 @@ use tracekit_schema::{
     Camera, CameraMeta, DatasetReader, ImageFlip, Pose, Step, StepProjection, format,
 };
 
-use crate::error::{Error, Result};
+use crate::error::{Error, FitProblem, Result, StateProblem};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 use crate::pnp::{CameraFromBase, p3p};
 
@@ -44,11 +44,14 @@ pub struct FitOptions {
     /// episodes, at least `min_frames_per_episode` each. 0 = every frame. Methods that need no
     /// images (imported points) are always asked for every frame.
     pub frames: usize,
+    /// Fewest frames pointed at per episode.
     pub min_frames_per_episode: usize,
     /// A correspondence is an inlier when it reprojects within this many pixels (widened to
     /// three times the measured noise, at most three times this value).
     pub inlier_px: f64,
+    /// RANSAC iterations (at least 1).
     pub iterations: usize,
+    /// Seed of the RANSAC sampling.
     pub seed: u64,
     /// Below this inlier ratio the fit is poor and raw points are kept everywhere.
     pub min_inlier_ratio: f64,
@@ -73,6 +76,7 @@ impl Default for FitOptions {
 }
 
 impl FitOptions {
+    /// 400 frames, 4 px inliers, 2000 iterations, seed 0, up to 8 cameras, the dataset's intrinsics.
     pub fn new() -> FitOptions {
         FitOptions {
             frames: 400,
@@ -88,22 +92,27 @@ impl FitOptions {
             intrinsics: None,
         }
     }
+    /// Frames pointed at over the whole dataset (0: every frame).
     pub fn frames(mut self, frames: usize) -> Self {
         self.frames = frames;
         self
     }
+    /// Inlier threshold, pixels.
     pub fn inlier_px(mut self, px: f64) -> Self {
         self.inlier_px = px;
         self
     }
+    /// RANSAC iterations (at least 1).
     pub fn iterations(mut self, n: usize) -> Self {
         self.iterations = n.max(1);
         self
     }
+    /// Seed of the RANSAC sampling.
     pub fn seed(mut self, seed: u64) -> Self {
         self.seed = seed;
         self
     }
+    /// Inlier ratio below which the fit is poor.
     pub fn min_inlier_ratio(mut self, r: f64) -> Self {
         self.min_inlier_ratio = r;
         self
@@ -113,6 +122,7 @@ impl FitOptions {
         self.use_intrinsics = yes;
         self
     }
+    /// Whether a disagreeing focal length is refined (known intrinsics only).
     pub fn refine_focal(mut self, yes: bool) -> Self {
         self.refine_focal = yes;
         self
@@ -147,13 +157,17 @@ pub enum FitModel {
 /// A camera fitted to correspondences, with its residuals.
 #[derive(Clone, Debug)]
 pub struct CameraFit {
+    /// The fitted camera, with its pose (`base_from_camera`).
     pub camera: Camera,
+    /// What was fitted.
     pub model: FitModel,
     /// Fitted focal length over the given one (1 unless [`FitModel::ExtrinsicFocal`]).
     pub focal_scale: f64,
     /// Per correspondence: reprojection error in pixels (infinite when behind the camera).
     pub residuals_px: Vec<f64>,
+    /// Per correspondence: whether it is an inlier.
     pub inliers: Vec<bool>,
+    /// Share of the correspondences that are inliers.
     pub inlier_ratio: f64,
     /// Root mean square reprojection error of the inliers.
     pub rmse_px: f64,
@@ -211,7 +225,7 @@ fn normaliser3(pts: &[Vector3<f64>]) -> nalgebra::Matrix4<f64> {
 
 /// The normalised DLT: the 3x4 projection minimising the algebraic error, or None when the
 /// points are degenerate.
-pub fn dlt(pts: &[Vector3<f64>], px: &[[f64; 2]]) -> Option<Matrix3x4<f64>> {
+pub(crate) fn dlt(pts: &[Vector3<f64>], px: &[[f64; 2]]) -> Option<Matrix3x4<f64>> {
     if pts.len() < 6 || pts.len() != px.len() {
         return None;
     }
@@ -488,20 +502,20 @@ fn needed_iterations(inliers: usize, n: usize, k: i32) -> usize {
 }
 
 /// Fewest correspondences of a fit with known intrinsics.
-pub const MIN_POINTS_EXTRINSIC: usize = 6;
+pub(crate) const MIN_POINTS_EXTRINSIC: usize = 6;
 /// Fewest correspondences of a full (DLT) fit.
-pub const MIN_POINTS_FULL: usize = 12;
+pub(crate) const MIN_POINTS_FULL: usize = 12;
 
 /// Fit a camera to base-frame points and their stored-image pixels: the extrinsic only when
 /// `intrinsics` is given (its pose, if any, is ignored), else the full camera.
-pub fn fit_points(
+pub(crate) fn fit_points(
     pts: &[Vector3<f64>],
     px: &[[f64; 2]],
     width: u32,
     height: u32,
     intrinsics: Option<&Camera>,
     opts: &FitOptions,
-) -> Result<CameraFit, String> {
+) -> Result<CameraFit, FitProblem> {
     match intrinsics {
         Some(known) => fit_extrinsic(pts, px, known, opts),
         None => fit_camera(pts, px, width, height, opts),
@@ -515,22 +529,24 @@ pub fn fit_extrinsic(
     px: &[[f64; 2]],
     known: &Camera,
     opts: &FitOptions,
-) -> Result<CameraFit, String> {
+) -> Result<CameraFit, FitProblem> {
     if pts.len() != px.len() {
-        return Err("points and pixels differ in number".into());
+        return Err(FitProblem::CountMismatch);
     }
     let n = pts.len();
     if n < MIN_POINTS_EXTRINSIC {
-        return Err(format!(
-            "{n} correspondences; at least {MIN_POINTS_EXTRINSIC} pointed frames are needed with known intrinsics"
-        ));
+        return Err(FitProblem::TooFewPoints {
+            found: n,
+            needed: MIN_POINTS_EXTRINSIC,
+            intrinsics_known: true,
+        });
     }
-    known.check().map_err(|e| e.to_string())?;
+    known.check().map_err(FitProblem::Intrinsics)?;
     let e = spread(pts);
     if e[2] <= 0.0 || (e[1] / e[2]).sqrt() < 1e-3 {
-        return Err(
-            "the end-effector positions are (nearly) collinear; a camera cannot be fitted".into(),
-        );
+        return Err(FitProblem::Degenerate {
+            intrinsics_known: true,
+        });
     }
     let local = Camera {
         base_from_camera: None,
@@ -572,8 +588,7 @@ pub fn fit_extrinsic(
             }
         }
     }
-    let (_, pose) =
-        best.ok_or_else(|| "no pose explains the points (RANSAC found none)".to_string())?;
+    let (_, pose) = best.ok_or(FitProblem::NoPose)?;
     let rv = pose.rotation.scaled_axis();
     let t = pose.translation;
     let start = vec![rv.x, rv.y, rv.z, t.x, t.y, t.z];
@@ -583,8 +598,7 @@ pub fn fit_extrinsic(
             .project_camera(&(rot * x + Vector3::new(p[3], p[4], p[5])))
             .map(|q| [q.x, q.y])
     };
-    let (prm, thr) = refine(start, six, pts, px, opts, 4)
-        .ok_or_else(|| "too few points agree with any pose".to_string())?;
+    let (prm, thr) = refine(start, six, pts, px, opts, 4).ok_or(FitProblem::TooFewInliers)?;
     let with_pose = |p: &[f64], scale: f64| {
         let mut cam = local.with_base_from_camera(pose_of(&p[0..3], &p[3..6]));
         cam.intrinsics.fx *= scale;
@@ -652,23 +666,23 @@ pub fn fit_camera(
     width: u32,
     height: u32,
     opts: &FitOptions,
-) -> Result<CameraFit, String> {
+) -> Result<CameraFit, FitProblem> {
     if pts.len() != px.len() {
-        return Err("points and pixels differ in number".into());
+        return Err(FitProblem::CountMismatch);
     }
     if pts.len() < MIN_POINTS_FULL {
-        return Err(format!(
-            "{} correspondences; at least {MIN_POINTS_FULL} pointed frames are needed without intrinsics",
-            pts.len()
-        ));
+        return Err(FitProblem::TooFewPoints {
+            found: pts.len(),
+            needed: MIN_POINTS_FULL,
+            intrinsics_known: false,
+        });
     }
     // Degenerate geometry: the end effector must move in all three directions.
     let e = spread(pts);
     if e[2] <= 0.0 || (e[0] / e[2]).sqrt() < 1e-3 {
-        return Err(
-            "the end-effector positions are (nearly) collinear or coplanar; a camera cannot be fitted without intrinsics"
-                .into(),
-        );
+        return Err(FitProblem::Degenerate {
+            intrinsics_known: false,
+        });
     }
     let mut best: Option<CameraFit> = None;
     // A noisy pointer leaves too few 6-point samples within the first band: then once more
@@ -699,7 +713,7 @@ pub fn fit_camera(
             }
         }
     }
-    best.ok_or_else(|| "no camera explains the points (RANSAC found no model)".to_string())
+    best.ok_or(FitProblem::NoModel)
 }
 
 /// The full fit with pixels `px` already mapped into the pinhole image of `flip`; `stored`
@@ -773,13 +787,17 @@ fn fit_oriented(
 /// Per-episode outcome of the check.
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeCheck {
+    /// The episode.
     pub episode: i64,
     /// Frames pointed at during the fit, and how many had a point.
     pub frames: usize,
+    /// Of those frames, the ones with a point.
     pub pointed: usize,
     /// The camera (index into [`FitReport::cameras`]) whose group the episode is in.
     pub camera: Option<usize>,
+    /// Share of the pointed frames that are inliers of the camera.
     pub inlier_ratio: f64,
+    /// Median reprojection error of its pointed frames, pixels.
     pub median_px: f64,
     /// The episode keeps the inner method's raw points.
     pub fallback: bool,
@@ -791,18 +809,27 @@ pub struct EpisodeCheck {
 /// One fitted camera and the group of consecutive episodes it explains.
 #[derive(Clone, Debug, Serialize)]
 pub struct CameraGroup {
+    /// The fitted camera, with its pose (`base_from_camera`).
     pub camera: Camera,
+    /// What was fitted.
     pub model: FitModel,
+    /// Fitted focal length over the given one (1 unless [`FitModel::ExtrinsicFocal`]).
     pub focal_scale: f64,
     /// The episodes projected with this camera (fallback episodes of the group excluded).
     pub episodes: Vec<i64>,
-    /// First and last episode of the group.
+    /// First episode of the group.
     pub first_episode: i64,
+    /// Last episode of the group.
     pub last_episode: i64,
+    /// Correspondences of the group.
     pub correspondences: usize,
+    /// Inlier correspondences.
     pub inliers: usize,
+    /// Share of the correspondences that are inliers.
     pub inlier_ratio: f64,
+    /// Root mean square reprojection error of the inliers, pixels.
     pub rmse_px: f64,
+    /// Median reprojection error of all correspondences, pixels.
     pub median_px: f64,
     /// Good enough to project its episodes.
     pub good: bool,
@@ -813,19 +840,27 @@ pub struct CameraGroup {
 /// What the fit found, for the summary and `annotation.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct FitReport {
+    /// The fitted camera's name in `dataset.json`.
     pub camera_name: String,
     /// Whether known intrinsics were used (only the extrinsic fitted).
     pub intrinsics_known: bool,
+    /// Correspondences over all groups.
     pub correspondences: usize,
+    /// Inlier correspondences over all groups.
     pub inliers: usize,
+    /// Share of the correspondences that are inliers.
     pub inlier_ratio: f64,
+    /// Root mean square reprojection error of the inliers, pixels.
     pub rmse_px: f64,
+    /// Median reprojection error of all correspondences, pixels.
     pub median_px: f64,
     /// At least one camera was good enough to project its episodes.
     pub good: bool,
     /// One camera per group of consecutive episodes (one for a camera that never moved).
     pub cameras: Vec<CameraGroup>,
+    /// The check of every episode, in episode order.
     pub episodes: Vec<EpisodeCheck>,
+    /// How long the fit took.
     pub fit_secs: f64,
     /// How long the inner method took on the fit frames.
     pub pointing_secs: f64,
@@ -889,23 +924,9 @@ fn position(step: &Step, episode: i64, frame: i64) -> Result<Vector3<f64>> {
         Err(Error::BadState {
             episode,
             frame,
-            message: "the end-effector position is not finite".into(),
+            problem: StateProblem::Position,
         })
     }
-}
-
-fn third_view(reader: &DatasetReader) -> Result<(CameraMeta, usize)> {
-    let meta = reader.meta();
-    let cam = meta.third_view().ok_or_else(|| Error::NoCamera {
-        dataset: reader.dir().to_path_buf(),
-        message: "no camera of role third_view to fit".into(),
-    })?;
-    let index = meta
-        .cameras
-        .iter()
-        .position(|c| c.name == cam.name)
-        .unwrap_or(0);
-    Ok((cam.clone(), index))
 }
 
 /// Intrinsics for the fit, scaled to the stored image size when a calibration was made at
@@ -954,7 +975,7 @@ impl Fitter<'_> {
             .unzip()
     }
 
-    fn fit(&self, start: usize, end: usize) -> Result<CameraFit, String> {
+    fn fit(&self, start: usize, end: usize) -> Result<CameraFit, FitProblem> {
         let (pts, px) = self.pairs(start, end);
         fit_points(
             &pts,
@@ -1075,7 +1096,8 @@ impl FitMethod {
         inner: &dyn PointMethod,
         opts: &FitOptions,
     ) -> Result<FitMethod> {
-        let (camera, camera_index) = third_view(reader)?;
+        let (camera_index, camera) = crate::stage::pick_camera(reader, None)?;
+        let camera = camera.clone();
         let projection = if inner.needs_images() {
             StepProjection::cameras(&[camera.name.as_str()])
         } else {
@@ -1088,9 +1110,9 @@ impl FitMethod {
         } else {
             opts.frames
         };
-        let fit_err = |message: String| Error::Fit {
+        let fit_err = |problem: FitProblem| Error::Fit {
             camera: camera.name.clone(),
-            message,
+            problem,
         };
         let t_point = Instant::now();
         let mut sampled: Vec<Sampled> = records
@@ -1124,10 +1146,11 @@ impl FitMethod {
                 };
                 let points = inner.points(&input)?;
                 if points.len() != sub_steps.len() {
-                    return Err(Error::Method {
+                    return Err(Error::PointCount {
                         method: inner.name().to_string(),
                         episode: record.episode_index,
-                        message: format!("{} points for {} frames", points.len(), sub_steps.len()),
+                        points: points.len(),
+                        frames: sub_steps.len(),
                     });
                 }
                 let mut pairs = Vec::new();
@@ -1383,7 +1406,7 @@ impl PointMethod for FitMethod {
         let Some(camera) = self.camera_of(ep) else {
             return Err(Error::Fit {
                 camera: self.report.camera_name.clone(),
-                message: format!("episode {ep} was not part of the fit"),
+                problem: FitProblem::EpisodeNotFitted(ep),
             });
         };
         episode
@@ -1588,6 +1611,7 @@ mod tests {
         assert!(
             fit_camera(&pts, &px, 320, 240, &FitOptions::new())
                 .unwrap_err()
+                .to_string()
                 .contains("12")
         );
         let flat: Vec<Vector3<f64>> = (0..40)
@@ -1597,6 +1621,7 @@ mod tests {
         assert!(
             fit_camera(&flat, &px, 320, 240, &FitOptions::new())
                 .unwrap_err()
+                .to_string()
                 .contains("coplanar")
         );
     }

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use tracekit_schema::{DatasetReader, StepProjection};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ImageProblem, Result};
 
 /// Which frames of each episode to write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -33,7 +33,9 @@ pub enum FrameChoice {
 /// Options of [`write_frames`].
 #[derive(Clone, Debug)]
 pub struct FramesOptions {
+    /// The camera's name; default: the first third-view camera.
     pub camera: Option<String>,
+    /// Which frames of each episode.
     pub choice: FrameChoice,
     /// Episode indices (default: all).
     pub episodes: Option<Vec<i64>>,
@@ -54,14 +56,17 @@ impl FramesOptions {
             episodes: None,
         }
     }
+    /// The camera's name (`None`: the first third-view camera).
     pub fn camera(mut self, camera: Option<String>) -> Self {
         self.camera = camera;
         self
     }
+    /// Which frames of each episode.
     pub fn choice(mut self, choice: FrameChoice) -> Self {
         self.choice = choice;
         self
     }
+    /// Episode indices (`None`: all).
     pub fn episodes(mut self, episodes: Option<Vec<i64>>) -> Self {
         self.episodes = episodes;
         self
@@ -70,7 +75,7 @@ impl FramesOptions {
 
 /// One row of `frames.jsonl`.
 #[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
-pub struct FrameRow {
+pub(crate) struct FrameRow {
     pub episode: i64,
     pub frame: i64,
     /// The file stem of the episode's source recording.
@@ -85,10 +90,15 @@ pub struct FrameRow {
 /// What [`write_frames`] wrote.
 #[derive(Clone, Debug, Serialize)]
 pub struct FramesSummary {
+    /// The camera's name.
     pub camera: String,
+    /// Episodes written.
     pub episodes: usize,
+    /// Frames written.
     pub frames: usize,
+    /// Bytes of the images written.
     pub bytes: u64,
+    /// The output folder.
     pub out: PathBuf,
 }
 
@@ -103,7 +113,11 @@ const TIME_WEIGHT_M: f64 = 0.05;
 /// frame order), each the farthest from the picks so far and from `earlier` (positions picked
 /// in other episodes). The first pick without `earlier` is the frame farthest from the episode's
 /// mean position. Returned in frame order.
-pub fn farthest_frames(positions: &[[f64; 3]], n: usize, earlier: &[[f64; 3]]) -> Vec<usize> {
+pub(crate) fn farthest_frames(
+    positions: &[[f64; 3]],
+    n: usize,
+    earlier: &[[f64; 3]],
+) -> Vec<usize> {
     let len = positions.len();
     if n >= len {
         return (0..len).collect();
@@ -172,10 +186,7 @@ pub fn write_frames(
     let (camera_index, camera) = crate::stage::pick_camera(reader, opts.camera.as_deref())?;
     match opts.choice {
         FrameChoice::PerEpisode(0) | FrameChoice::Every(0) => {
-            return Err(Error::Option {
-                option: "--per-episode/--every",
-                message: "must be at least 1".into(),
-            });
+            return Err(Error::ZeroFrames);
         }
         _ => {}
     }
@@ -187,12 +198,8 @@ pub fn write_frames(
             .next()
             .is_none();
         if !empty {
-            return Err(Error::Option {
-                option: "--out",
-                message: format!(
-                    "{} exists and is not empty: choose a new folder",
-                    out.display()
-                ),
+            return Err(Error::OutputNotEmpty {
+                path: out.to_path_buf(),
             });
         }
     }
@@ -250,7 +257,7 @@ pub fn write_frames(
                         episode: ep,
                         frame: i as i64,
                         camera: camera.name.clone(),
-                        message: "no stored image".into(),
+                        source: ImageProblem::Missing,
                     });
                 };
                 let file = format!("images/ep{ep:06}_f{i:06}.{ext}");
@@ -274,9 +281,9 @@ pub fn write_frames(
         }
         let mut text = String::new();
         for row in &rows {
-            let line = serde_json::to_string(row).map_err(|e| Error::Option {
-                option: "--out",
-                message: format!("serialising a frame row: {e}"),
+            let line = serde_json::to_string(row).map_err(|source| Error::Json {
+                path: out.join(FRAMES_JSONL),
+                source,
             })?;
             text.push_str(&line);
             text.push('\n');

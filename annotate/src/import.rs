@@ -43,19 +43,23 @@ pub enum PointUnits {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ImportFormat {
+    /// Comma-separated values with a header row.
     Csv,
+    /// One JSON object per line.
     Jsonl,
 }
 
 /// Options of [`ImportedPoints::load`].
 #[derive(Clone, Debug, Default)]
 pub struct ImportOptions {
+    /// Units of plain x, y values.
     pub units: PointUnits,
     /// The format; by default from the extension (`.csv`; `.jsonl`, `.ndjson`, `.json`).
     pub format: Option<ImportFormat>,
 }
 
 impl ImportOptions {
+    /// Pixels, the format from the extension.
     pub fn new() -> ImportOptions {
         ImportOptions::default()
     }
@@ -74,6 +78,7 @@ impl ImportOptions {
 /// Which episode a row names.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum EpisodeKey {
+    /// The dataset's episode index.
     Index(i64),
     /// A source recording's name (its path, file name or file stem).
     Name(String),
@@ -91,6 +96,7 @@ impl std::fmt::Display for EpisodeKey {
 /// The scale a coordinate is expressed in: value / scale * image size = pixels.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Scale {
+    /// Pixels of the stored image.
     Pixels,
     /// Fraction of the image size (1 = normalised, 100 = percent, 1000 = Molmo2).
     Of(f64),
@@ -101,11 +107,15 @@ pub enum Scale {
 pub struct ImportedRow {
     /// 1-based line in the file.
     pub line: usize,
+    /// The episode it names.
     pub episode: EpisodeKey,
+    /// The frame within the episode.
     pub frame: i64,
     /// None: the row says the gripper is not in this frame.
     pub point: Option<[f64; 2]>,
+    /// What the coordinates are expressed in.
     pub scale: Scale,
+    /// The score given, if any (0..1).
     pub score: Option<f32>,
 }
 
@@ -122,7 +132,9 @@ impl ImportedRow {
 /// Rows that refer to nothing in a dataset, and rows that repeat a frame.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ImportReport {
+    /// Rows read.
     pub rows: usize,
+    /// Rows matched to a frame of the dataset.
     pub matched: usize,
     /// (line, episode as written) of rows naming no episode of the dataset.
     pub unknown_episodes: Vec<(usize, String)>,
@@ -445,7 +457,7 @@ impl PointMethod for ImportedPoints {
 
 /// A point parsed from a Molmo / Molmo2 answer, in its own scale.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AnswerPoint {
+pub(crate) struct AnswerPoint {
     pub x: f64,
     pub y: f64,
     pub scale: Scale,
@@ -457,7 +469,7 @@ fn re(cell: &'static OnceLock<Regex>, pattern: &str) -> &'static Regex {
 
 /// Parse the first point of a raw Molmo (`<point x y>`, `<points x1 y1 ...>`, percent) or
 /// Molmo2 (`<points coords="...">`, 0..1000) answer. `Ok(None)`: the answer has no point.
-pub fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
+pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
     static TAG: OnceLock<Regex> = OnceLock::new();
     static ATTR: OnceLock<Regex> = OnceLock::new();
     let tag = re(&TAG, r#"(?s)<(points?|tracks?)\b([^>]*)>"#);

@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 
 /// A candidate pose: `x_camera = rotation * x_base + translation`.
 #[derive(Clone, Copy, Debug)]
-pub struct CameraFromBase {
+pub(crate) struct CameraFromBase {
     pub rotation: Rotation3<f64>,
     pub translation: Vector3<f64>,
 }
@@ -90,7 +90,10 @@ fn quartic_roots(c: [f64; 5]) -> Vec<f64> {
 }
 
 /// Rotation and translation with `cam_i = R base_i + t` in the least-squares sense (Kabsch).
-pub fn absolute_orientation(base: &[Vector3<f64>], cam: &[Vector3<f64>]) -> Option<CameraFromBase> {
+pub(crate) fn absolute_orientation(
+    base: &[Vector3<f64>],
+    cam: &[Vector3<f64>],
+) -> Option<CameraFromBase> {
     let n = base.len() as f64;
     if base.len() < 3 || base.len() != cam.len() {
         return None;
@@ -118,7 +121,7 @@ pub fn absolute_orientation(base: &[Vector3<f64>], cam: &[Vector3<f64>]) -> Opti
 
 /// Up to four poses that put `base[i]` on the ray `bearing[i]` (unit vectors in the camera
 /// frame), in front of the camera.
-pub fn p3p(base: &[Vector3<f64>; 3], bearing: &[Vector3<f64>; 3]) -> Vec<CameraFromBase> {
+pub(crate) fn p3p(base: &[Vector3<f64>; 3], bearing: &[Vector3<f64>; 3]) -> Vec<CameraFromBase> {
     let aa = (base[1] - base[2]).norm_squared();
     let bb = (base[0] - base[2]).norm_squared();
     let cc = (base[0] - base[1]).norm_squared();

@@ -24,73 +24,141 @@ use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 
 use crate::card::{CardError, FrameTransform, Layout, METADATA_KEY, ModelCard};
-use crate::error::Error;
+use crate::error::{Error, ImageProblem};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// Errors of the ONNX pointer; every variant names the model (and the tensor, where one is
-/// involved).
+/// involved). The `message` fields hold ONNX Runtime's own text, or what is wrong with a
+/// tensor's type, shape or values.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum PointerError {
+    /// ONNX Runtime's shared library was not found.
     #[error(
-        "ONNX Runtime's shared library (libonnxruntime.so.*) was not found; looked in {searched}. \
-         Run scripts/setup.sh to make the project's .venv, or set ORT_DYLIB_PATH"
+        "ONNX Runtime's shared library (libonnxruntime.so.*) was not found; looked in {}. \
+         Run scripts/setup.sh to make the project's .venv, or set ORT_DYLIB_PATH",
+        searched.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ")
     )]
-    RuntimeNotFound { searched: String },
+    RuntimeNotFound {
+        /// The virtual environments searched.
+        searched: Vec<PathBuf>,
+    },
+    /// ONNX Runtime's library was found but did not load.
     #[error("cannot load ONNX Runtime from {path}: {message}")]
-    RuntimeLoad { path: String, message: String },
+    RuntimeLoad {
+        /// The library, or `ONNX Runtime` when the first attempt of the process failed.
+        path: String,
+        /// ONNX Runtime's error.
+        message: String,
+    },
+    /// The model file does not exist.
+    #[error("cannot load model {model}: no such file")]
+    ModelMissing {
+        /// The model file.
+        model: String,
+    },
+    /// ONNX Runtime could not load the model.
     #[error("cannot load model {model}: {message}")]
-    ModelLoad { model: String, message: String },
+    ModelLoad {
+        /// The model file.
+        model: String,
+        /// ONNX Runtime's error.
+        message: String,
+    },
+    /// No card was given, none lies beside the model and the model embeds none.
     #[error(
-        "model {model} has no card: give one with --card, put {beside} beside it, or embed it \
-         as ONNX metadata '{METADATA_KEY}'"
+        "model {model} has no card: put {beside} beside it, or embed it as ONNX metadata \
+         '{METADATA_KEY}'"
     )]
-    NoCard { model: String, beside: String },
+    NoCard {
+        /// The model file.
+        model: String,
+        /// Where a card beside the model is looked for.
+        beside: String,
+    },
+    /// The model's card is unreadable or wrong.
     #[error("model {model}: {source}")]
     Card {
+        /// The model file.
         model: String,
+        /// What is wrong with the card.
         #[source]
         source: CardError,
     },
+    /// The model has an input its card does not describe.
     #[error(
         "model {model} has input '{tensor}' that its card does not describe (the card feeds '{card_input}')"
     )]
     UndescribedInput {
+        /// The model file.
         model: String,
+        /// The model's input.
         tensor: String,
+        /// The input the card names.
         card_input: String,
     },
+    /// The card names a tensor the model does not have.
     #[error("model {model} has no {what} '{tensor}' named by its card (it has: {available})")]
     MissingTensor {
+        /// The model file.
         model: String,
+        /// `input` or `output`.
         what: &'static str,
+        /// The tensor the card names.
         tensor: String,
+        /// The model's tensors of that kind, comma-separated.
         available: String,
     },
+    /// A tensor has another type or shape than the card says, or could not be read.
     #[error("model {model}, tensor '{tensor}': {message}")]
     Tensor {
+        /// The model file.
         model: String,
+        /// The tensor.
         tensor: String,
+        /// What is wrong.
         message: String,
     },
+    /// An output is NaN or infinite.
     #[error("model {model}, output '{tensor}' is not finite (NaN or infinity) for frame {frame}")]
     NonFinite {
+        /// The model file.
         model: String,
+        /// The output.
         tensor: String,
+        /// The position of the frame among the images given.
         frame: usize,
     },
+    /// Running the model failed.
     #[error("model {model}: inference failed: {message}")]
-    Inference { model: String, message: String },
-    #[error("frame {frame}: cannot decode the image: {message}")]
-    Image { frame: usize, message: String },
+    Inference {
+        /// The model file.
+        model: String,
+        /// ONNX Runtime's error.
+        message: String,
+    },
+    /// An image could not be decoded.
+    #[error("frame {frame}: cannot decode the image")]
+    Image {
+        /// The position of the frame among the images given.
+        frame: usize,
+        /// The decoder's error.
+        #[source]
+        source: image::ImageError,
+    },
 }
 
+/// `Result` with [`PointerError`] as the default error type.
 pub type Result<T, E = PointerError> = std::result::Result<T, E>;
 
 /// Options of [`PointerMethod::load`].
 #[derive(Clone, Debug)]
 pub struct PointerOptions {
+    /// The card file (`None`: beside the model, else the model's metadata).
     pub card: Option<PathBuf>,
+    /// Frames per inference call.
     pub batch: usize,
+    /// Inference workers (0: one per core).
     pub threads: usize,
 }
 
@@ -132,7 +200,9 @@ impl PointerOptions {
 /// One frame's answer: the point in frame pixels (None = no gripper found) and the score.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Detection {
+    /// The point in pixels of the frame as stored (`None`: no gripper found).
     pub point_px: Option<[f64; 2]>,
+    /// The model's score.
     pub score: f32,
 }
 
@@ -140,9 +210,13 @@ pub struct Detection {
 /// wall time of the call.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct PointerTimings {
+    /// Frames pointed at.
     pub frames: usize,
+    /// Decoding and preparing frames, summed over the workers.
     pub decode: Duration,
+    /// Inside ONNX Runtime, summed over the workers.
     pub inference: Duration,
+    /// Wall time of the call.
     pub wall: Duration,
 }
 
@@ -176,7 +250,7 @@ fn find_in_venv(venv: &Path) -> Option<PathBuf> {
 }
 
 /// Path of ONNX Runtime's shared library, found without configuration.
-pub fn runtime_library() -> Result<PathBuf> {
+pub(crate) fn runtime_library() -> Result<PathBuf> {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return Ok(PathBuf::from(p));
     }
@@ -186,13 +260,7 @@ pub fn runtime_library() -> Result<PathBuf> {
             return Ok(p);
         }
     }
-    Err(PointerError::RuntimeNotFound {
-        searched: venvs
-            .iter()
-            .map(|v| v.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
-    })
+    Err(PointerError::RuntimeNotFound { searched: venvs })
 }
 
 /// The process-wide ONNX Runtime environment, loading the library on first use.
@@ -246,10 +314,7 @@ impl PointerMethod {
     pub fn load(model: &Path, opts: &PointerOptions) -> Result<PointerMethod> {
         let name = model.display().to_string();
         if !model.is_file() {
-            return Err(PointerError::ModelLoad {
-                model: name,
-                message: "no such file".into(),
-            });
+            return Err(PointerError::ModelMissing { model: name });
         }
         let env = environment()?;
         let load_err = |message: String| PointerError::ModelLoad {
@@ -626,10 +691,7 @@ struct Batch {
 fn decode_image(bytes: &[u8], frame: usize) -> Result<RgbImage> {
     image::load_from_memory(bytes)
         .map(|img| img.to_rgb8())
-        .map_err(|e| PointerError::Image {
-            frame,
-            message: e.to_string(),
-        })
+        .map_err(|source| PointerError::Image { frame, source })
 }
 
 /// Check the card against the graph; returns the usable batch size and a fixed input size the
@@ -748,33 +810,23 @@ fn check_card(
 impl PointerError {
     /// The error in the annotation stage's terms, placed at `episode`'s frame `frame`.
     fn into_stage(self, model: &str, episode: &EpisodeInput<'_>, frames: &[i64]) -> Error {
+        let frame_of = |frame: usize| frames.get(frame).copied().unwrap_or(frame as i64);
         match self {
-            PointerError::Image { frame, message } => Error::Image {
+            PointerError::Image { frame, source } => Error::Image {
                 episode: episode.episode_index(),
-                frame: frames.get(frame).copied().unwrap_or(frame as i64),
+                frame: frame_of(frame),
                 camera: episode.camera.name.clone(),
-                message,
+                source: ImageProblem::Decode(source),
             },
-            PointerError::NonFinite { tensor, frame, .. } => Error::Model {
+            PointerError::NonFinite { tensor, frame, .. } => Error::ModelNotFinite {
                 model: PathBuf::from(model),
-                tensor: Some(tensor),
-                message: format!(
-                    "output is not finite (NaN or infinity) for episode {} frame {}",
-                    episode.episode_index(),
-                    frames.get(frame).copied().unwrap_or(frame as i64)
-                ),
+                tensor,
+                episode: episode.episode_index(),
+                frame: frame_of(frame),
             },
-            PointerError::Tensor {
-                tensor, message, ..
-            } => Error::Model {
-                model: PathBuf::from(model),
-                tensor: Some(tensor),
-                message,
-            },
-            other => Error::Model {
-                model: PathBuf::from(model),
-                tensor: None,
-                message: other.to_string(),
+            source => Error::Pointer {
+                episode: episode.episode_index(),
+                source: Box::new(source),
             },
         }
     }
@@ -797,7 +849,7 @@ impl PointMethod for PointerMethod {
                     episode: episode.episode_index(),
                     frame: episode.frame_indices.get(i).copied().unwrap_or(i as i64),
                     camera: episode.camera.name.clone(),
-                    message: "the step has no image bytes for this camera".into(),
+                    source: ImageProblem::Missing,
                 });
             };
             images.push(image.bytes.as_slice());

@@ -13,7 +13,7 @@ use std::path::Path;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use tracekit_schema::{Camera, CameraMeta, Pose, Step};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, StateProblem};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// Settings of [`Projection`].
@@ -24,6 +24,7 @@ pub struct ProjectionOptions {
 }
 
 impl ProjectionOptions {
+    /// No tool offset: the end-effector position itself is projected.
     pub fn new() -> Self {
         Self::default()
     }
@@ -61,18 +62,16 @@ impl Projection {
         };
         calibration.check()?;
         if calibration.width != camera.width || calibration.height != camera.height {
-            return Err(Error::NoCamera {
+            return Err(Error::CalibrationSize {
                 dataset: dataset.to_path_buf(),
-                message: format!(
-                    "camera `{}` stores {}x{} images but its calibration is for {}x{}",
-                    camera.name, camera.width, camera.height, calibration.width, calibration.height
-                ),
+                camera: camera.name.clone(),
+                image: (camera.width, camera.height),
+                calibration: (calibration.width, calibration.height),
             });
         }
         if options.tool_offset.iter().any(|v| !v.is_finite()) {
-            return Err(Error::Option {
-                option: "--tool-offset",
-                message: format!("{:?} is not finite", options.tool_offset),
+            return Err(Error::ToolOffsetNotFinite {
+                offset: options.tool_offset,
             });
         }
         Ok(Self::from_camera(calibration, base_from_camera, options))
@@ -118,16 +117,11 @@ impl Projection {
     }
 
     fn point_of(&self, episode: i64, frame: i64, step: &Step) -> Result<FramePoint> {
-        let tool = self
-            .tool_point(&step.state)
-            .ok_or_else(|| Error::BadState {
-                episode,
-                frame,
-                message: format!(
-                    "observation.state {:?} has a non-finite position or a zero quaternion",
-                    step.state
-                ),
-            })?;
+        let tool = self.tool_point(&step.state).ok_or(Error::BadState {
+            episode,
+            frame,
+            problem: StateProblem::Pose(step.state),
+        })?;
         Ok(match self.project(&tool) {
             Some(px) => FramePoint::found(px, 1.0),
             None => FramePoint::missing(),
@@ -160,23 +154,23 @@ impl PointMethod for Projection {
 
 /// Parses `x,y,z` (metres).
 pub fn parse_tool_offset(text: &str) -> Result<[f64; 3]> {
-    let bad = |message: String| Error::Option {
-        option: "--tool-offset",
-        message,
-    };
     let values: Vec<f64> = text
         .split(',')
         .map(|v| {
             v.trim()
                 .parse::<f64>()
-                .map_err(|e| bad(format!("`{text}`: `{v}` is not a number ({e})")))
+                .map_err(|source| Error::ToolOffsetNumber {
+                    text: text.to_string(),
+                    value: v.to_string(),
+                    source,
+                })
         })
         .collect::<Result<_>>()?;
     match values[..] {
         [x, y, z] if [x, y, z].iter().all(|v| v.is_finite()) => Ok([x, y, z]),
-        _ => Err(bad(format!(
-            "`{text}`: expected three finite numbers x,y,z"
-        ))),
+        _ => Err(Error::ToolOffsetShape {
+            text: text.to_string(),
+        }),
     }
 }
 
@@ -335,19 +329,18 @@ mod tests {
     }
 
     #[test]
-    fn missing_calibration_names_the_camera_and_the_alternatives() {
+    fn missing_calibration_names_the_camera() {
         let err = Projection::new(
             Path::new("/data/ds"),
             &meta(None),
             &ProjectionOptions::new(),
         )
-        .unwrap_err()
-        .to_string();
+        .unwrap_err();
+        assert!(matches!(err, Error::MissingCalibration { .. }), "{err}");
+        let err = err.to_string();
         assert!(err.contains("`third_view`"), "{err}");
-        assert!(
-            err.contains("--method model") && err.contains("--method fit"),
-            "{err}"
-        );
+        // The alternatives are the command line's to name.
+        assert!(!err.contains("--method"), "{err}");
         let mut no_extrinsic = overhead(ImageFlip::None, None);
         no_extrinsic.base_from_camera = None;
         let err = Projection::new(

@@ -20,7 +20,7 @@
 //!    (kept, not removed); the episode is flagged when their share exceeds
 //!    `low_confidence_fraction`.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, PointProblem, Result};
 use crate::method::FramePoint;
 pub use tracekit_schema::annotations::EpisodeQuality;
 
@@ -55,29 +55,36 @@ impl Default for QualityOptions {
 }
 
 impl QualityOptions {
+    /// The default thresholds.
     pub fn new() -> Self {
         Self::default()
     }
+    /// Points below this confidence count as low confidence.
     pub fn min_confidence(mut self, value: f32) -> Self {
         self.min_confidence = value;
         self
     }
+    /// Share of low-confidence points above which the episode is flagged.
     pub fn low_confidence_fraction(mut self, value: f64) -> Self {
         self.low_confidence_fraction = value;
         self
     }
+    /// Longest run of unknown frames filled by interpolation (0: never fill).
     pub fn max_gap(mut self, frames: usize) -> Self {
         self.max_gap = frames;
         self
     }
+    /// Per-frame displacement always allowed, as a fraction of the image diagonal.
     pub fn jump_floor(mut self, fraction_of_diagonal: f64) -> Self {
         self.jump_floor = fraction_of_diagonal;
         self
     }
+    /// Multiple of the end-effector-predicted displacement allowed on top of the floor.
     pub fn jump_factor(mut self, factor: f64) -> Self {
         self.jump_factor = factor;
         self
     }
+    /// Whether outlier bursts are rejected before gap filling.
     pub fn reject_outliers(mut self, on: bool) -> Self {
         self.reject_outliers = on;
         self
@@ -86,7 +93,7 @@ impl QualityOptions {
 
 /// A checked point, as stored in `points.parquet`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CheckedPoint {
+pub(crate) struct CheckedPoint {
     /// `None` when the frame has no (in-image) gripper pixel.
     pub point_px: Option<[f32; 2]>,
     pub confidence: f32,
@@ -96,7 +103,7 @@ pub struct CheckedPoint {
 
 /// What the checks produced for one episode.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Checked {
+pub(crate) struct Checked {
     pub points: Vec<CheckedPoint>,
     pub quality: EpisodeQuality,
 }
@@ -110,7 +117,7 @@ enum State {
 
 /// Runs the checks on one episode's raw points. `ee_positions` are the end effector's base
 /// frame positions per frame (from `observation.state`), `width`/`height` the stored image.
-pub fn check_episode(
+pub(crate) fn check_episode(
     episode_index: i64,
     method: &str,
     raw: &[FramePoint],
@@ -121,14 +128,11 @@ pub fn check_episode(
 ) -> Result<Checked> {
     let n = raw.len();
     if ee_positions.len() != n {
-        return Err(Error::Method {
+        return Err(Error::PointCount {
             method: method.to_string(),
             episode: episode_index,
-            message: format!(
-                "{} points for {} end-effector positions",
-                n,
-                ee_positions.len()
-            ),
+            points: n,
+            frames: ee_positions.len(),
         });
     }
     let (w, h) = (f64::from(width), f64::from(height));
@@ -143,23 +147,22 @@ pub fn check_episode(
     let mut confidence = Vec::with_capacity(n);
     for (frame, p) in raw.iter().enumerate() {
         if !(0.0..=1.0).contains(&p.confidence) {
-            return Err(Error::Method {
+            return Err(Error::BadPoint {
                 method: method.to_string(),
                 episode: episode_index,
-                message: format!(
-                    "frame {frame}: confidence {} is not in [0, 1]",
-                    p.confidence
-                ),
+                frame,
+                problem: PointProblem::Confidence(p.confidence),
             });
         }
         confidence.push(p.confidence);
         state.push(match p.point_px {
             None => State::Unknown,
             Some([x, y]) if !x.is_finite() || !y.is_finite() => {
-                return Err(Error::Method {
+                return Err(Error::BadPoint {
                     method: method.to_string(),
                     episode: episode_index,
-                    message: format!("frame {frame}: non-finite point ({x}, {y})"),
+                    frame,
+                    problem: PointProblem::NotFinite { x, y },
                 });
             }
             Some([x, y]) if x >= -0.5 && y >= -0.5 && x < w - 0.5 && y < h - 0.5 => {

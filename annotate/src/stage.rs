@@ -40,9 +40,9 @@ use tracekit_schema::annotations::{
     self, AnnotationMeta, Annotations, AnnotationsWriter, EpisodePoints, EpisodeQuality,
 };
 use tracekit_schema::format::ANNOTATIONS_DIR;
-use tracekit_schema::{CameraMeta, CameraRole, DatasetReader, Step, StepProjection};
+use tracekit_schema::{CameraMeta, DatasetReader, Step, StepProjection};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, MergeProblem, Result, StaleProblem};
 use crate::method::{EpisodeInput, PointMethod};
 use crate::quality::{QualityOptions, check_episode};
 use crate::trace::{build_traces, check_points};
@@ -67,6 +67,7 @@ pub struct StageOptions {
     pub episodes: Option<Vec<i64>>,
     /// Only this part of the selection.
     pub shard: Option<Shard>,
+    /// Thresholds of the quality checks.
     pub quality: QualityOptions,
     /// Worker threads; default: rayon's (all cores).
     pub threads: Option<usize>,
@@ -86,29 +87,36 @@ impl Default for StageOptions {
 }
 
 impl StageOptions {
+    /// K = 5, the first third-view camera, every episode, default quality checks.
     pub fn new() -> Self {
         Self::default()
     }
+    /// Points per trace (K, 2 to [`crate::MAX_TRACE_POINTS`]).
     pub fn points(mut self, k: usize) -> Self {
         self.points = k;
         self
     }
+    /// The camera to annotate.
     pub fn camera(mut self, name: impl Into<String>) -> Self {
         self.camera = Some(name.into());
         self
     }
+    /// Only these episodes.
     pub fn episodes(mut self, episodes: Vec<i64>) -> Self {
         self.episodes = Some(episodes);
         self
     }
+    /// Only this part of the selection.
     pub fn shard(mut self, shard: Shard) -> Self {
         self.shard = Some(shard);
         self
     }
+    /// Thresholds of the quality checks.
     pub fn quality(mut self, quality: QualityOptions) -> Self {
         self.quality = quality;
         self
     }
+    /// Worker threads (episodes in parallel).
     pub fn threads(mut self, threads: usize) -> Self {
         self.threads = Some(threads);
         self
@@ -131,20 +139,31 @@ impl Progress for () {}
 pub struct Summary {
     /// Where the annotation files are.
     pub output: PathBuf,
+    /// The method's name (`projection`, `model`, ...).
     pub method: String,
+    /// Points per trace.
     pub k: usize,
+    /// The annotated camera.
     pub camera: String,
+    /// The shard this run was, if any.
     pub shard: Option<Shard>,
+    /// Episodes annotated.
     pub episodes: usize,
     /// Episodes taken over from an interrupted run.
     pub resumed_episodes: usize,
+    /// Frames annotated.
     pub frames: u64,
     /// Frames with a gripper pixel (including filled ones).
     pub valid_frames: u64,
+    /// `valid_frames / frames`.
     pub valid_fraction: f64,
+    /// Frames whose pixel was filled by interpolation.
     pub filled_frames: u64,
+    /// Frames whose pixel fell outside the image.
     pub outside_frames: u64,
+    /// Frames dropped as jumps.
     pub jump_frames: u64,
+    /// Frames below the confidence threshold.
     pub low_confidence_frames: u64,
     /// Flagged episodes and their flags.
     pub flagged: BTreeMap<i64, Vec<String>>,
@@ -222,24 +241,22 @@ pub(crate) fn pick_camera<'a>(
     reader: &'a DatasetReader,
     name: Option<&str>,
 ) -> Result<(usize, &'a CameraMeta)> {
-    let cameras = &reader.meta().cameras;
+    let meta = reader.meta();
     let found = match name {
-        Some(name) => cameras.iter().position(|c| c.name == name),
-        None => cameras.iter().position(|c| c.role == CameraRole::ThirdView),
+        Some(name) => meta.cameras.iter().position(|c| c.name == name),
+        None => meta.third_view_index(),
     };
     found
-        .map(|i| (i, &cameras[i]))
-        .ok_or_else(|| Error::NoCamera {
-            dataset: reader.dir().to_path_buf(),
-            message: match name {
-                Some(name) => format!(
-                    "no camera `{name}` (cameras: {})",
-                    reader.meta().camera_names().join(", ")
-                ),
-                None => format!(
-                    "no camera with role third_view (cameras: {}); name one with --camera",
-                    reader.meta().camera_names().join(", ")
-                ),
+        .map(|i| (i, &meta.cameras[i]))
+        .ok_or_else(|| match name {
+            Some(name) => Error::NoCamera {
+                dataset: reader.dir().to_path_buf(),
+                camera: name.to_string(),
+                cameras: meta.camera_names(),
+            },
+            None => Error::NoThirdView {
+                dataset: reader.dir().to_path_buf(),
+                cameras: meta.camera_names(),
             },
         })
 }
@@ -418,10 +435,7 @@ fn annotate_parallel(
         Some(threads) => rayon::ThreadPoolBuilder::new()
             .num_threads(threads.max(1))
             .build()
-            .map_err(|e| Error::Option {
-                option: "--threads",
-                message: e.to_string(),
-            })?
+            .map_err(|source| Error::ThreadPool { threads, source })?
             .install(run),
         None => run(),
     }
@@ -490,14 +504,12 @@ fn prepare_work(work: &Path, settings: &Settings) -> Result<Settings> {
 }
 
 fn roundtrip(settings: &Settings) -> Result<Settings> {
-    let text = serde_json::to_string(settings).map_err(|e| Error::Mismatch {
+    let json = |source| Error::Json {
         path: PathBuf::from(SETTINGS_JSON),
-        message: e.to_string(),
-    })?;
-    serde_json::from_str(&text).map_err(|e| Error::Mismatch {
-        path: PathBuf::from(SETTINGS_JSON),
-        message: e.to_string(),
-    })
+        source,
+    };
+    let text = serde_json::to_string(settings).map_err(json)?;
+    serde_json::from_str(&text).map_err(json)
 }
 
 /// A finished episode's file, if it loads completely and fits the dataset and the settings.
@@ -509,28 +521,28 @@ fn load_episode(
 ) -> Result<(EpisodePoints, EpisodeQuality)> {
     let path = episode_file(work, episode);
     let (points, camera, method, kv) = annotations::read_episode_points(&path)?;
-    let mismatch = |message: String| Error::Mismatch {
+    let stale = |problem: StaleProblem| Error::StaleEpisode {
         path: path.clone(),
-        message,
+        problem,
     };
     let record = reader.episode(episode)?;
     if points.episode_index != episode || points.len() as i64 != record.length {
-        return Err(mismatch(format!(
-            "holds {} frames of episode {}, expected {} of episode {episode}",
-            points.len(),
-            points.episode_index,
-            record.length
-        )));
+        return Err(stale(StaleProblem::Frames {
+            found: points.episode_index,
+            found_frames: points.len(),
+            episode,
+            frames: record.length,
+        }));
     }
     if camera != settings.camera || method != settings.method {
-        return Err(mismatch("another camera or method".into()));
+        return Err(stale(StaleProblem::Settings));
     }
     let quality: EpisodeQuality = kv
         .get(QUALITY_KEY)
         .and_then(|q| serde_json::from_str(q).ok())
-        .ok_or_else(|| mismatch("no quality record".into()))?;
+        .ok_or_else(|| stale(StaleProblem::NoQuality))?;
     if quality.episode_index != episode || quality.frames != record.length {
-        return Err(mismatch("quality record of another episode".into()));
+        return Err(stale(StaleProblem::OtherQuality));
     }
     Ok((points, quality))
 }
@@ -566,13 +578,11 @@ fn annotate_episode(
         return Err(Error::EmptyEpisode { episode });
     }
     if steps.len() as i64 != record.length {
-        return Err(Error::Mismatch {
+        return Err(Error::StepCount {
             path: reader.dir().join(&record.steps_file),
-            message: format!(
-                "episode {episode} has {} steps, episodes.parquet says {}",
-                steps.len(),
-                record.length
-            ),
+            episode,
+            steps: steps.len(),
+            length: record.length,
         });
     }
     let frame_indices: Vec<i64> = (0..steps.len() as i64).collect();
@@ -585,10 +595,11 @@ fn annotate_episode(
     };
     let raw = method.points(&input)?;
     if raw.len() != steps.len() {
-        return Err(Error::Method {
+        return Err(Error::PointCount {
             method: method.name().to_string(),
             episode,
-            message: format!("returned {} points for {} frames", raw.len(), steps.len()),
+            points: raw.len(),
+            frames: steps.len(),
         });
     }
     let ee: Vec<[f64; 3]> = steps
@@ -617,10 +628,9 @@ fn annotate_episode(
         confidence: checked.points.iter().map(|p| p.confidence).collect(),
         filled: checked.points.iter().map(|p| p.filled).collect(),
     };
-    let quality = serde_json::to_string(&checked.quality).map_err(|e| Error::Method {
-        method: method.name().to_string(),
-        episode,
-        message: e.to_string(),
+    let quality = serde_json::to_string(&checked.quality).map_err(|source| Error::Json {
+        path: episode_file(work, episode),
+        source,
     })?;
     annotations::write_episode_points(
         &episode_file(work, episode),
@@ -643,9 +653,9 @@ fn annotate_episode(
 /// the shard folders.
 pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary> {
     let dir = reader.dir().join(ANNOTATIONS_DIR);
-    let merge_err = |message: String| Error::Merge {
+    let merge_err = |problem: MergeProblem| Error::Merge {
         dir: dir.clone(),
-        message,
+        problem,
     };
     let mut shards: BTreeMap<usize, (Shard, PathBuf)> = BTreeMap::new();
     let mut counts = BTreeSet::new();
@@ -660,49 +670,43 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
         }
     }
     let count = match counts.len() {
-        0 => return Err(merge_err(
-            "no shard folders (shard-IIIII-of-NNNNN); run `tracekit annotate --shard I/N` first"
-                .into(),
-        )),
+        0 => return Err(merge_err(MergeProblem::NoShards)),
         1 => counts.first().copied().unwrap_or(0),
         _ => {
-            return Err(merge_err(format!(
-                "shard folders of different runs: counts {counts:?}; remove the stale ones"
-            )));
+            return Err(merge_err(MergeProblem::MixedCounts {
+                counts: counts.into_iter().collect(),
+            }));
         }
     };
     let missing: Vec<usize> = (0..count).filter(|i| !shards.contains_key(i)).collect();
     if !missing.is_empty() {
-        return Err(merge_err(format!(
-            "shards {missing:?} of {count} are missing"
-        )));
+        return Err(merge_err(MergeProblem::Missing { missing, count }));
     }
     let mut opened = Vec::new();
     let mut selection: Option<Vec<i64>> = None;
     let mut settings: Option<AnnotationMeta> = None;
     for (shard, path) in shards.values() {
-        let ann = Annotations::open_dir(path).map_err(|e| {
-            merge_err(format!(
-                "shard {}/{count} is not finished ({e}); run it (again) with --shard {}/{count}",
-                shard.index, shard.index
-            ))
+        let ann = Annotations::open_dir(path).map_err(|source| Error::ShardUnfinished {
+            dir: dir.clone(),
+            index: shard.index,
+            count,
+            source,
         })?;
         let info: ShardInfo = read_json(&path.join(SHARD_JSON))?;
         if info.shard != *shard {
-            return Err(merge_err(format!(
-                "{} describes shard {}/{}",
-                path.display(),
-                info.shard.index,
-                info.shard.count
-            )));
+            return Err(merge_err(MergeProblem::WrongShard {
+                path: path.clone(),
+                index: info.shard.index,
+                count: info.shard.count,
+            }));
         }
         match &selection {
             None => selection = Some(info.selection.clone()),
             Some(s) if *s != info.selection => {
-                return Err(merge_err(format!(
-                    "shard {}/{count} was run on another episode selection",
-                    shard.index
-                )));
+                return Err(merge_err(MergeProblem::OtherSelection {
+                    index: shard.index,
+                    count,
+                }));
             }
             Some(_) => {}
         }
@@ -712,37 +716,33 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
         match &settings {
             None => settings = Some(head),
             Some(s) if *s != head => {
-                return Err(merge_err(format!(
-                    "shard {}/{count} was run with other settings (method, K, camera or thresholds)",
-                    shard.index
-                )));
+                return Err(merge_err(MergeProblem::OtherSettings {
+                    index: shard.index,
+                    count,
+                }));
             }
             Some(_) => {}
         }
         opened.push(ann);
     }
     let (Some(selection), Some(head)) = (selection, settings) else {
-        return Err(merge_err("no shards".into()));
+        return Err(merge_err(MergeProblem::NoShards));
     };
     // Which shard holds which episode; exactly once each.
     let mut owner: BTreeMap<i64, usize> = BTreeMap::new();
     for (i, ann) in opened.iter().enumerate() {
         for q in &ann.meta().episodes {
             if owner.insert(q.episode_index, i).is_some() {
-                return Err(merge_err(format!(
-                    "episode {} is in more than one shard",
-                    q.episode_index
-                )));
+                return Err(merge_err(MergeProblem::Duplicate(q.episode_index)));
             }
         }
     }
     let owned: Vec<i64> = owner.keys().copied().collect();
     if owned != selection {
-        return Err(merge_err(format!(
-            "the shards hold {} episodes, the selection has {}",
-            owned.len(),
-            selection.len()
-        )));
+        return Err(merge_err(MergeProblem::Coverage {
+            held: owned.len(),
+            selected: selection.len(),
+        }));
     }
     for e in &selection {
         reader.episode(*e)?;
@@ -755,14 +755,18 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
     let mut writer = AnnotationsWriter::create(&dir, head)?;
     for episode in &selection {
         let i = owner[episode];
-        let (points, traces, quality) = streams[i]
-            .next()
-            .ok_or_else(|| merge_err(format!("shard {i} ended before episode {episode}")))??;
+        let (points, traces, quality) = streams[i].next().ok_or_else(|| {
+            merge_err(MergeProblem::EndedEarly {
+                shard: i,
+                episode: *episode,
+            })
+        })??;
         if points.episode_index != *episode {
-            return Err(merge_err(format!(
-                "shard {i}: expected episode {episode}, found {}",
-                points.episode_index
-            )));
+            return Err(merge_err(MergeProblem::Order {
+                shard: i,
+                expected: *episode,
+                found: points.episode_index,
+            }));
         }
         writer.write_episode(&points, &traces, quality)?;
         progress.advance();

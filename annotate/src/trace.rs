@@ -20,21 +20,16 @@ pub fn trace_frame(t: usize, len: usize, k: usize, points: usize) -> usize {
     t + ((k as u128 * remaining) / (points as u128 - 1)) as usize
 }
 
-/// Checks a requested number of trace points.
-pub fn check_points(points: usize) -> Result<()> {
+/// The most points per trace.
+pub const MAX_TRACE_POINTS: usize = 1024;
+
+/// Checks a requested number of trace points (2 to [`MAX_TRACE_POINTS`]).
+pub(crate) fn check_points(points: usize) -> Result<()> {
     if points < 2 {
-        return Err(Error::Option {
-            option: "--points",
-            message: format!(
-                "a trace needs at least 2 points (the current frame and the last), got {points}"
-            ),
-        });
+        return Err(Error::TooFewTracePoints { points });
     }
-    if points > 1024 {
-        return Err(Error::Option {
-            option: "--points",
-            message: format!("{points} points per trace is more than the supported 1024"),
-        });
+    if points > MAX_TRACE_POINTS {
+        return Err(Error::TooManyTracePoints { points });
     }
     Ok(())
 }
@@ -52,9 +47,9 @@ pub fn build_traces(
     check_points(points)?;
     let len = frame_points.len();
     if len > i32::MAX as usize {
-        return Err(Error::Option {
-            option: "episode length",
-            message: format!("{len} frames do not fit the i32 trace_frames column"),
+        return Err(Error::EpisodeTooLong {
+            episode: episode_index,
+            frames: len,
         });
     }
     let (w, h) = (f64::from(width.max(1)), f64::from(height.max(1)));

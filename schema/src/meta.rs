@@ -128,9 +128,14 @@ impl DatasetMeta {
 
     /// The first third-view camera.
     pub fn third_view(&self) -> Option<&CameraMeta> {
+        self.third_view_index().map(|i| &self.cameras[i])
+    }
+
+    /// The index in `cameras` of the first third-view camera.
+    pub fn third_view_index(&self) -> Option<usize> {
         self.cameras
             .iter()
-            .find(|c| c.role == CameraRole::ThirdView)
+            .position(|c| c.role == CameraRole::ThirdView)
     }
 
     pub fn camera(&self, name: &str) -> Option<&CameraMeta> {

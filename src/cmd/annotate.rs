@@ -6,10 +6,11 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use indicatif::ProgressBar;
+use tracekit_annotate::error::{Error, MergeProblem};
 use tracekit_annotate::fit::{FitMethod, FitOptions, FitReport};
 use tracekit_annotate::import::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
 use tracekit_annotate::method::PointMethod;
-use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+use tracekit_annotate::pointer::{PointerError, PointerMethod, PointerOptions};
 use tracekit_annotate::projection::{Projection, ProjectionOptions, parse_tool_offset};
 use tracekit_annotate::quality::QualityOptions;
 use tracekit_annotate::stage::{self, Progress, Shard, StageOptions, Summary};
@@ -114,6 +115,73 @@ impl Progress for Bar {
     }
 }
 
+/// The error with the command line's advice: the flag an option error is about, or what to
+/// run or pass instead. Library errors name no flags; this is where they are added.
+pub fn hint(error: Error) -> anyhow::Error {
+    let option = match &error {
+        Error::TooFewTracePoints { .. } | Error::TooManyTracePoints { .. } => Some("--points"),
+        Error::ToolOffsetNumber { .. }
+        | Error::ToolOffsetShape { .. }
+        | Error::ToolOffsetNotFinite { .. } => Some("--tool-offset"),
+        Error::ThreadPool { .. } => Some("--threads"),
+        _ => None,
+    };
+    if let Some(option) = option {
+        return anyhow::anyhow!("invalid option {option}: {}", chain(&error));
+    }
+    let advice = match &error {
+        Error::MissingCalibration { .. } => Some(
+            "use --method model (a pointing model) or --method fit (fit the camera from \
+             pointed pixels) instead"
+                .to_string(),
+        ),
+        Error::MissingExtrinsic { .. } => Some("use --method model or --method fit".to_string()),
+        Error::NoThirdView { .. } => Some("name one with --camera".to_string()),
+        Error::Merge {
+            problem: MergeProblem::NoShards,
+            ..
+        } => Some("run `tracekit annotate --shard I/N` first".to_string()),
+        Error::Merge {
+            problem: MergeProblem::MixedCounts { .. },
+            ..
+        } => Some("remove the stale ones".to_string()),
+        Error::ShardUnfinished { index, count, .. } => {
+            Some(format!("run it (again) with --shard {index}/{count}"))
+        }
+        Error::OutputNotEmpty { .. } => Some("choose a new --out folder".to_string()),
+        Error::ZeroFrames => {
+            return anyhow::anyhow!("--per-episode and --every must be at least 1");
+        }
+        _ => None,
+    };
+    match advice {
+        Some(advice) => anyhow::anyhow!("{}; {advice}", chain(&error)),
+        None => anyhow::Error::new(error),
+    }
+}
+
+/// A pointer error with the command line's advice.
+fn pointer_hint(error: PointerError) -> anyhow::Error {
+    match &error {
+        PointerError::NoCard { .. } => {
+            anyhow::anyhow!("{}; or give one with --card", chain(&error))
+        }
+        _ => anyhow::Error::new(error),
+    }
+}
+
+/// The error and its sources, as `{:#}` prints them: a hint follows the whole chain.
+fn chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        text.push_str(": ");
+        text.push_str(&e.to_string());
+        source = e.source();
+    }
+    text
+}
+
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let reader = DatasetReader::open(&args.dataset)
@@ -121,6 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let bar = Bar(super::progress(0, "annotate", args.json));
     if args.merge {
         let summary = stage::merge(&reader, &bar)
+            .map_err(hint)
             .with_context(|| format!("merging the shards of {}", args.dataset.display()))?;
         bar.0.finish_and_clear();
         report(&summary, None, None, started, args.json)?;
@@ -145,6 +214,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let (method, import_report, fit) = build_method(&args, &reader)?;
     let summary = stage::annotate(&reader, method.as_ref(), &options, &bar)
+        .map_err(hint)
         .with_context(|| format!("annotating {}", args.dataset.display()))?;
     bar.0.finish_and_clear();
     if let Some(fit) = &fit
@@ -183,12 +253,15 @@ fn build_method(args: &Args, reader: &DatasetReader) -> anyhow::Result<Built> {
                 ImportScaleArg::Norm => PointUnits::Normalized,
             };
             let points = ImportedPoints::load(file, &ImportOptions::new().units(units))
+                .map_err(hint)
                 .with_context(|| format!("reading points {}", file.display()))?;
             let report = points
                 .report(reader)
+                .map_err(hint)
                 .with_context(|| format!("matching {} to the dataset", file.display()))?;
             report
                 .check(file, reader.dir())
+                .map_err(hint)
                 .context("importing points")?;
             if report.unmatched() > 0 {
                 tracing::warn!(
@@ -220,19 +293,20 @@ fn build_method(args: &Args, reader: &DatasetReader) -> anyhow::Result<Built> {
             opts = opts.threads(threads);
         }
         PointerMethod::load(model, &opts)
+            .map_err(pointer_hint)
             .with_context(|| format!("loading model {}", model.display()))
     };
     Ok(match args.method {
         MethodArg::Projection => match imported {
             Some((points, report)) => (Box::new(points), Some(report), None),
             None => {
-                let camera = stage::camera_of(reader, args.camera.as_deref())?;
+                let camera = stage::camera_of(reader, args.camera.as_deref()).map_err(hint)?;
                 let mut opts = ProjectionOptions::new();
                 if let Some(offset) = &args.tool_offset {
-                    opts = opts.tool_offset(parse_tool_offset(offset)?);
+                    opts = opts.tool_offset(parse_tool_offset(offset).map_err(hint)?);
                 }
                 (
-                    Box::new(Projection::new(reader.dir(), camera, &opts)?),
+                    Box::new(Projection::new(reader.dir(), camera, &opts).map_err(hint)?),
                     None,
                     None,
                 )
@@ -256,13 +330,17 @@ fn build_method(args: &Args, reader: &DatasetReader) -> anyhow::Result<Built> {
             }
             let (fit, report) = match imported {
                 Some((points, report)) => (
-                    FitMethod::prepare(reader, &points, &opts).context("fitting the camera")?,
+                    FitMethod::prepare(reader, &points, &opts)
+                        .map_err(hint)
+                        .context("fitting the camera")?,
                     Some(report),
                 ),
                 None => {
                     let inner = pointer()?;
                     (
-                        FitMethod::prepare(reader, &inner, &opts).context("fitting the camera")?,
+                        FitMethod::prepare(reader, &inner, &opts)
+                            .map_err(hint)
+                            .context("fitting the camera")?,
                         None,
                     )
                 }

@@ -59,6 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let summary = write_frames(&reader, &args.out, &options, &|n| {
         bar.set_position(n as u64)
     })
+    .map_err(super::annotate::hint)
     .with_context(|| {
         format!(
             "writing frames of {} to {}",
