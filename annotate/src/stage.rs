@@ -782,6 +782,7 @@ pub fn merge(reader: &DatasetReader, progress: &dyn Progress) -> Result<Summary>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tracekit_schema::CameraRole;
 
     /// An image method that waits for rayon work it spawns from another thread, like the
     /// ONNX pointer's decode-ahead pipeline.
