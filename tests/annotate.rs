@@ -216,7 +216,8 @@ fn missing_calibration_is_a_clear_error() {
         assert!(!String::from_utf8_lossy(&out.stderr).contains("panicked"));
     }
     // The command line names the flag an option error is about, and what to run instead.
-    let out = common::run(&["annotate", ds.to_str().unwrap(), "--points", "1"]);
+    let calibrated = make_dataset(&tmp.path().join("calibrated"), 1, true);
+    let out = common::run(&["annotate", calibrated.to_str().unwrap(), "--points", "1"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("invalid option --points") && err.contains("at least 2 points"),

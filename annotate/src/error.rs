@@ -329,15 +329,15 @@ pub enum Error {
         source: ImageProblem,
     },
 
-    /// An imported points file is malformed; the text describes the rows at fault.
-    #[error("points file {}{}: {message}", file.display(), line.map(|l| format!(" line {l}")).unwrap_or_default())]
+    /// An imported points file is malformed or gives the dataset nothing.
+    #[error("points file {}{}: {problem}", file.display(), line.map(|l| format!(" line {l}")).unwrap_or_default())]
     Import {
         /// The points file.
         file: PathBuf,
         /// The first line at fault (1-based), when one is.
         line: Option<usize>,
         /// What is wrong.
-        message: String,
+        problem: ImportProblem,
     },
 
     /// Camera fitting failed.
@@ -390,6 +390,61 @@ pub enum PointProblem {
         x: f64,
         /// y, pixels.
         y: f64,
+    },
+}
+
+/// What is wrong with an imported points file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ImportProblem {
+    /// The extension names no format this crate reads.
+    #[error("cannot tell the format from the extension: use .csv or .jsonl")]
+    UnknownFormat,
+    /// The file has no rows.
+    #[error("no rows")]
+    NoRows,
+    /// The file as a whole cannot be read (no header, an unterminated quote, ...).
+    #[error("{0}")]
+    Unreadable(String),
+    /// Rows are malformed: the first one's problem, then a few more by line.
+    #[error(
+        "{first}; {bad} of {total} rows are malformed{}{}{}",
+        if also.is_empty() { "" } else { ", also " },
+        also.iter().map(|(l, m)| format!("line {l}: {m}")).collect::<Vec<_>>().join("; "),
+        if *more > 0 { format!(" and {more} more") } else { String::new() }
+    )]
+    Malformed {
+        /// What is wrong with the first malformed row.
+        first: String,
+        /// Malformed rows.
+        bad: usize,
+        /// All rows.
+        total: usize,
+        /// (line, problem) of the next few malformed rows.
+        also: Vec<(usize, String)>,
+        /// Malformed rows not listed.
+        more: usize,
+    },
+    /// No row names a frame of the dataset.
+    #[error(
+        "no row names a frame of dataset {} (is the file for another dataset?): {}",
+        dataset.display(),
+        report.describe()
+    )]
+    NoMatch {
+        /// The dataset folder.
+        dataset: PathBuf,
+        /// How the rows matched.
+        report: Box<crate::import::ImportReport>,
+    },
+    /// Rows match frames but none holds a point.
+    #[error(
+        "no matched row holds a point (every answer says there is no gripper): {}",
+        report.describe()
+    )]
+    NoPoint {
+        /// How the rows matched.
+        report: Box<crate::import::ImportReport>,
     },
 }
 

@@ -25,7 +25,7 @@ use std::sync::OnceLock;
 use regex::Regex;
 use tracekit_schema::{DatasetReader, EpisodeRecord, format};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ImportProblem, Result};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// How plain `x`, `y` values are expressed.
@@ -196,24 +196,22 @@ impl ImportReport {
     /// An error when the file gives the dataset nothing: no row matches a frame (a file for
     /// another dataset) or no matched row holds a point.
     pub fn check(&self, file: &Path, dataset: &Path) -> Result<()> {
-        let message = if self.matched == 0 {
-            format!(
-                "no row names a frame of dataset {} (is the file for another dataset?): {}",
-                dataset.display(),
-                self.describe()
-            )
+        let problem = if self.matched == 0 {
+            ImportProblem::NoMatch {
+                dataset: dataset.to_path_buf(),
+                report: Box::new(self.clone()),
+            }
         } else if self.with_point == 0 {
-            format!(
-                "no matched row holds a point (every answer says there is no gripper): {}",
-                self.describe()
-            )
+            ImportProblem::NoPoint {
+                report: Box::new(self.clone()),
+            }
         } else {
             return Ok(());
         };
         Err(Error::Import {
             file: file.to_path_buf(),
             line: None,
-            message,
+            problem,
         })
     }
 }
@@ -247,8 +245,7 @@ impl ImportedPoints {
                     return Err(Error::Import {
                         file: path.to_path_buf(),
                         line: None,
-                        message: "cannot tell the format from the extension: use .csv or .jsonl"
-                            .into(),
+                        problem: ImportProblem::UnknownFormat,
                     });
                 }
             },
@@ -260,31 +257,19 @@ impl ImportedPoints {
         .map_err(|(line, message)| Error::Import {
             file: path.to_path_buf(),
             line,
-            message,
+            problem: ImportProblem::Unreadable(message),
         })?;
         if let Some((line, first)) = bad.first() {
-            let shown: Vec<String> = bad
-                .iter()
-                .skip(1)
-                .take(4)
-                .map(|(l, m)| format!("line {l}: {m}"))
-                .collect();
-            let more = bad.len().saturating_sub(5);
             return Err(Error::Import {
                 file: path.to_path_buf(),
                 line: Some(*line),
-                message: format!(
-                    "{first}; {} of {} rows are malformed{}{}{}",
-                    bad.len(),
-                    bad.len() + rows.len(),
-                    if shown.is_empty() { "" } else { ", also " },
-                    shown.join("; "),
-                    if more > 0 {
-                        format!(" and {more} more")
-                    } else {
-                        String::new()
-                    }
-                ),
+                problem: ImportProblem::Malformed {
+                    first: first.clone(),
+                    bad: bad.len(),
+                    total: bad.len() + rows.len(),
+                    also: bad.iter().skip(1).take(4).cloned().collect(),
+                    more: bad.len().saturating_sub(5),
+                },
             });
         }
         ImportedPoints::from_rows(path, opts.units, rows)
@@ -300,7 +285,7 @@ impl ImportedPoints {
             return Err(Error::Import {
                 file: file.to_path_buf(),
                 line: None,
-                message: "no rows".into(),
+                problem: ImportProblem::NoRows,
             });
         }
         let mut by_key = HashMap::new();

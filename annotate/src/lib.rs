@@ -46,7 +46,8 @@ pub use card::{
     Layout, METADATA_KEY, ModelCard, ModelInfo, OutputSpec, Resize,
 };
 pub use error::{
-    Error, FitProblem, ImageProblem, MergeProblem, PointProblem, Result, StaleProblem, StateProblem,
+    Error, FitProblem, ImageProblem, ImportProblem, MergeProblem, PointProblem, Result,
+    StaleProblem, StateProblem,
 };
 pub use fit::{
     CameraFit, CameraGroup, EpisodeCheck, FitMethod, FitModel, FitOptions, FitReport, fit_camera,
