@@ -57,6 +57,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .choice(choice)
         .episodes(episodes);
     let summary = write_frames(&reader, &args.out, &options, &super::Bar(bar.clone()))
+        .map_err(super::annotate::hint)
         .with_context(|| {
             format!(
                 "writing frames of {} to {}",
