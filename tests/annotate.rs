@@ -4,10 +4,10 @@
 
 use std::path::{Path, PathBuf};
 
-use tracekit_annotate::error::Error;
-use tracekit_annotate::method::{EpisodeInput, FramePoint, PointMethod};
-use tracekit_annotate::projection::{Projection, ProjectionOptions};
-use tracekit_annotate::stage::{self, StageOptions};
+use tracekit_annotate::Error;
+use tracekit_annotate::StageOptions;
+use tracekit_annotate::{EpisodeInput, FramePoint, PointMethod};
+use tracekit_annotate::{Projection, ProjectionOptions};
 use tracekit_schema::annotations::{
     Annotations, AnnotationsWriter, EpisodeTraces, validate_annotations,
 };
@@ -245,10 +245,7 @@ impl PointMethod for FailOn {
     fn needs_images(&self) -> bool {
         false
     }
-    fn points(
-        &self,
-        episode: &EpisodeInput<'_>,
-    ) -> tracekit_annotate::error::Result<Vec<FramePoint>> {
+    fn points(&self, episode: &EpisodeInput<'_>) -> tracekit_annotate::Result<Vec<FramePoint>> {
         if episode.episode_index() == self.episode {
             return Err(Error::Method {
                 method: "projection".into(),
@@ -264,7 +261,7 @@ impl PointMethod for FailOn {
 }
 
 fn projection(reader: &DatasetReader) -> Projection {
-    let camera = stage::camera_of(reader, None).unwrap();
+    let camera = tracekit_annotate::camera_of(reader, None).unwrap();
     Projection::new(reader.dir(), camera, &ProjectionOptions::new()).unwrap()
 }
 
@@ -277,7 +274,7 @@ fn an_interrupted_run_resumes_to_the_same_files() {
 
     let reader = DatasetReader::open(&fresh).unwrap();
     let options = StageOptions::new().threads(2);
-    stage::annotate(&reader, &projection(&reader), &options, &()).unwrap();
+    tracekit_annotate::annotate(&reader, &projection(&reader), &options, &()).unwrap();
     let expected = annotation_files(&fresh);
 
     let reader = DatasetReader::open(&resumed).unwrap();
@@ -285,7 +282,8 @@ fn an_interrupted_run_resumes_to_the_same_files() {
         inner: projection(&reader),
         episode: 6,
     };
-    let err = stage::annotate(&reader, &failing, &StageOptions::new().threads(1), &()).unwrap_err();
+    let err = tracekit_annotate::annotate(&reader, &failing, &StageOptions::new().threads(1), &())
+        .unwrap_err();
     assert!(err.to_string().contains("episode 6"), "{err}");
     // No annotation files yet; finished episodes kept in the work folder.
     assert!(!resumed.join("annotations/points.parquet").exists());
@@ -308,16 +306,17 @@ fn an_interrupted_run_resumes_to_the_same_files() {
     std::fs::write(work.join(".ep-00000007.parquet.999.tmp"), b"half").unwrap();
     std::fs::write(&damaged, b"PAR1 not really").unwrap();
 
-    let summary = stage::annotate(&reader, &projection(&reader), &options, &()).unwrap();
+    let summary =
+        tracekit_annotate::annotate(&reader, &projection(&reader), &options, &()).unwrap();
     assert_eq!(summary.resumed_episodes, intact);
     assert!(summary.resumed_episodes >= 1);
     assert_eq!(annotation_files(&resumed), expected);
     assert!(!work.exists(), "the work folder is removed at the end");
 
     // Other settings do not reuse stale work: a run with K = 4 after an interrupted K = 5 run.
-    let err = stage::annotate(&reader, &failing, &StageOptions::new(), &());
+    let err = tracekit_annotate::annotate(&reader, &failing, &StageOptions::new(), &());
     assert!(err.is_err());
-    let summary = stage::annotate(
+    let summary = tracekit_annotate::annotate(
         &reader,
         &projection(&reader),
         &StageOptions::new().points(4),
@@ -370,7 +369,7 @@ fn validation_finds_inconsistent_annotations() {
     let tmp = tempfile::tempdir().unwrap();
     let ds = make_dataset(&tmp.path().join("ds"), 3, true);
     let reader = DatasetReader::open(&ds).unwrap();
-    stage::annotate(&reader, &projection(&reader), &StageOptions::new(), &()).unwrap();
+    tracekit_annotate::annotate(&reader, &projection(&reader), &StageOptions::new(), &()).unwrap();
     assert_eq!(validate_annotations(&reader), []);
 
     // Rewrite the annotations with a wrong mask, a frame past the end, and one episode missing.

@@ -5,10 +5,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use tracekit_annotate::fit::{FitOptions, fit_camera};
-use tracekit_annotate::import::{ImportOptions, ImportedPoints, PointUnits};
-use tracekit_annotate::method::{EpisodeInput, PointMethod};
-use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+use tracekit_annotate::{EpisodeInput, PointMethod};
+use tracekit_annotate::{FitOptions, fit_camera};
+use tracekit_annotate::{ImportOptions, ImportedPoints, PointUnits};
+use tracekit_annotate::{PointerMethod, PointerOptions};
 use tracekit_schema::{DatasetReader, Pose, StepProjection};
 
 use crate::common;

@@ -215,7 +215,7 @@ fn a_pointer_trained_on_fit_labels_from_noisy_points_reads_the_other_gripper() {
 
 /// The model in plain onnxruntime (Python) gives the same heatmap peaks as through tracekit.
 fn onnxruntime_agrees(model: &Path) {
-    use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+    use tracekit_annotate::{PointerMethod, PointerOptions};
     let set = held_out();
     let reader = DatasetReader::open(&set.dataset).unwrap();
     let steps = reader

@@ -8,10 +8,10 @@
 
 use std::time::Instant;
 
-use tracekit_annotate::method::{EpisodeInput, PointMethod};
-use tracekit_annotate::projection::{Projection, ProjectionOptions};
-use tracekit_annotate::stage::{self, StageOptions};
-use tracekit_annotate::trace::build_traces;
+use tracekit_annotate::build_traces;
+use tracekit_annotate::{self, StageOptions};
+use tracekit_annotate::{EpisodeInput, PointMethod};
+use tracekit_annotate::{Projection, ProjectionOptions};
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, DatasetMeta, DatasetReader, DatasetWriter, EncodedImage,
     Episode, Pose, Step, StepProjection, WriterOptions,

@@ -16,8 +16,8 @@ use std::time::Instant;
 
 use image::{Rgb, RgbImage};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
-use tracekit_annotate::fit::{FitOptions, fit_camera, fit_extrinsic};
-use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+use tracekit_annotate::{FitOptions, fit_camera, fit_extrinsic};
+use tracekit_annotate::{PointerMethod, PointerOptions};
 use tracekit_schema::{Camera, Pose};
 
 /// A tabletop-like 320x240 frame: a wood-toned gradient with noise, a few boxes, and the
@@ -58,7 +58,7 @@ fn frame(k: usize) -> Vec<u8> {
 }
 
 /// The frames as the card prepares them (resized, normalised; NCHW float32) in a .npy file.
-fn write_npy(path: &Path, frames: &[RgbImage], card: &tracekit_annotate::card::ModelCard) {
+fn write_npy(path: &Path, frames: &[RgbImage], card: &tracekit_annotate::ModelCard) {
     let (fw, fh) = frames[0].dimensions();
     let (w, h) = card.input_size(fw, fh);
     let header = format!(

@@ -27,19 +27,19 @@
 
 #![warn(missing_docs)]
 
-pub mod card;
-pub mod error;
-pub mod fit;
-pub mod frames;
-pub mod import;
+mod card;
+mod error;
+mod fit;
+mod frames;
+mod import;
 mod lm;
-pub mod method;
-pub mod pnp;
-pub mod pointer;
-pub mod projection;
-pub mod quality;
-pub mod stage;
-pub mod trace;
+mod method;
+mod pnp;
+mod pointer;
+mod projection;
+mod quality;
+mod stage;
+mod trace;
 
 pub use card::{
     CardError, ColorOrder, FrameTransform, HeatmapDecode, HeatmapLayout, InputSpec, KeypointOrder,

@@ -31,7 +31,7 @@
 //!   may parallelise inside the episode (rayon decoding, batched inference) and block on it.
 //!
 //! ```
-//! use tracekit_annotate::method::{EpisodeInput, FramePoint, PointMethod};
+//! use tracekit_annotate::{EpisodeInput, FramePoint, PointMethod};
 //!
 //! /// Points at the image centre in every frame (a toy method).
 //! struct Centre;
@@ -39,7 +39,7 @@
 //! impl PointMethod for Centre {
 //!     fn name(&self) -> &str { "centre" }
 //!     fn needs_images(&self) -> bool { false }
-//!     fn points(&self, episode: &EpisodeInput<'_>) -> tracekit_annotate::error::Result<Vec<FramePoint>> {
+//!     fn points(&self, episode: &EpisodeInput<'_>) -> tracekit_annotate::Result<Vec<FramePoint>> {
 //!         let (w, h) = (episode.camera.width as f64, episode.camera.height as f64);
 //!         Ok(episode.steps.iter().map(|_| FramePoint::found([w / 2.0, h / 2.0], 1.0)).collect())
 //!     }

@@ -6,11 +6,11 @@
 //! built from, else a `.venv` beside or above the executable.
 //!
 //! ```no_run
-//! use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+//! use tracekit_annotate::{PointerMethod, PointerOptions};
 //! let pointer = PointerMethod::load("models/gripper_pointer.onnx".as_ref(), &PointerOptions::new())?;
 //! let jpeg = std::fs::read("frame.jpg").unwrap();
 //! let points = pointer.point_images(&[jpeg])?;
-//! # Ok::<(), tracekit_annotate::pointer::PointerError>(())
+//! # Ok::<(), tracekit_annotate::PointerError>(())
 //! ```
 
 use std::path::{Path, PathBuf};

@@ -5,14 +5,14 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use tracekit_annotate::error::{Error, MergeProblem};
-use tracekit_annotate::fit::{FitMethod, FitOptions, FitReport};
-use tracekit_annotate::import::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
-use tracekit_annotate::method::PointMethod;
-use tracekit_annotate::pointer::{PointerError, PointerMethod, PointerOptions};
-use tracekit_annotate::projection::{Projection, ProjectionOptions, parse_tool_offset};
-use tracekit_annotate::quality::QualityOptions;
-use tracekit_annotate::stage::{self, Shard, StageOptions, Summary};
+use tracekit_annotate::PointMethod;
+use tracekit_annotate::QualityOptions;
+use tracekit_annotate::{Error, MergeProblem};
+use tracekit_annotate::{FitMethod, FitOptions, FitReport};
+use tracekit_annotate::{ImportOptions, ImportReport, ImportedPoints, PointUnits};
+use tracekit_annotate::{PointerError, PointerMethod, PointerOptions};
+use tracekit_annotate::{Projection, ProjectionOptions, parse_tool_offset};
+use tracekit_annotate::{Shard, StageOptions, Summary};
 use tracekit_schema::DatasetReader;
 
 /// Which gripper-pixel method to run.
@@ -174,7 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("opening dataset {}", args.dataset.display()))?;
     let bar = super::Bar(super::progress(0, "annotate", args.json));
     if args.merge {
-        let summary = stage::merge(&reader, &bar)
+        let summary = tracekit_annotate::merge(&reader, &bar)
             .map_err(hint)
             .with_context(|| format!("merging the shards of {}", args.dataset.display()))?;
         bar.0.finish_and_clear();
@@ -199,7 +199,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
 
     let (method, import_report, fit) = build_method(&args, &reader)?;
-    let summary = stage::annotate(&reader, method.as_ref(), &options, &bar)
+    let summary = tracekit_annotate::annotate(&reader, method.as_ref(), &options, &bar)
         .map_err(hint)
         .with_context(|| format!("annotating {}", args.dataset.display()))?;
     bar.0.finish_and_clear();
@@ -286,7 +286,8 @@ fn build_method(args: &Args, reader: &DatasetReader) -> anyhow::Result<Built> {
         MethodArg::Projection => match imported {
             Some((points, report)) => (Box::new(points), Some(report), None),
             None => {
-                let camera = stage::camera_of(reader, args.camera.as_deref()).map_err(hint)?;
+                let camera =
+                    tracekit_annotate::camera_of(reader, args.camera.as_deref()).map_err(hint)?;
                 let mut opts = ProjectionOptions::new();
                 if let Some(offset) = &args.tool_offset {
                     opts = opts.tool_offset(parse_tool_offset(offset).map_err(hint)?);

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use tracekit_annotate::frames::{FrameChoice, FramesOptions, write_frames};
+use tracekit_annotate::{FrameChoice, FramesOptions, write_frames};
 use tracekit_schema::DatasetReader;
 
 /// Arguments of `tracekit frames`.
@@ -79,10 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             summary.camera,
             summary.bytes as f64 / 1e6,
             secs,
-            summary
-                .out
-                .join(tracekit_annotate::frames::FRAMES_JSONL)
-                .display()
+            summary.out.join(tracekit_annotate::FRAMES_JSONL).display()
         ));
     }
     Ok(ExitCode::SUCCESS)

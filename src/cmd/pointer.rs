@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+use tracekit_annotate::{PointerMethod, PointerOptions};
 use tracekit_pointer::{Error, ErrorStats, Selection, TrainOptions};
 use tracekit_schema::StepProjection;
 
