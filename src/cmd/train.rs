@@ -247,43 +247,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             query_every: args.query_every,
             seed: args.seed,
         }));
-    let trained = variants
-        .iter()
-        .map(|v| v.training())
-        .fold(Vec::new(), |mut acc, v| {
-            if !acc.contains(&v) {
-                acc.push(v);
-            }
-            acc
-        })
-        .len();
-    let rollouts = if simulator.is_some() {
-        2 * args.rollouts * variants.len()
-    } else {
-        0
-    };
-    let bar = super::progress((args.steps * trained + rollouts) as u64, "train", args.json);
+    let bar = super::progress(0, "train", args.json);
     let envs = simulator.as_deref();
-    let summary = tracekit_trainer::run_with(
-        &options,
-        envs,
-        &mut |variant, m| {
-            bar.inc(1);
-            if m.step % 10 == 0 {
-                bar.set_message(format!("{variant} {:.3}", m.loss));
-            }
-        },
-        &mut |variant, r| {
-            bar.inc(1);
-            bar.set_message(format!(
-                "{variant} rollout: {} in {} steps",
-                if r.success { "success" } else { "failure" },
-                r.env_steps
-            ));
-        },
-    )
-    .map_err(hint)
-    .with_context(|| format!("training on {}", args.shards.display()))?;
+    let summary = tracekit_trainer::run_with(&options, envs, &super::Bar(bar.clone()))
+        .map_err(hint)
+        .with_context(|| format!("training on {}", args.shards.display()))?;
     bar.finish_and_clear();
     if args.json {
         super::say(serde_json::to_string_pretty(&summary)?);

@@ -8,7 +8,7 @@
 //!     .variants(vec![Variant::Ours])
 //!     .train_options(TrainOptions::new().steps(300))
 //!     .check(true);
-//! let summary = run(&options, &mut |_, _| {})?;
+//! let summary = run(&options, &())?;
 //! assert!(summary.passed);
 //! # Ok::<(), tracekit_trainer::Error>(())
 //! ```

@@ -10,9 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::batch::SequencePlan;
 use crate::checkpoint::{self, write_atomic};
-use crate::closed_loop::{
-    self, ClosedLoopOptions, ClosedLoopRun, Environments, Rate, RolloutResult, Row,
-};
+use crate::closed_loop::{self, ClosedLoopOptions, ClosedLoopRun, Environments, Rate, Row};
 use crate::data::{LoadOptions, TrainingData};
 use crate::error::OptionsProblem;
 use crate::eval::{Errors, evaluate};
@@ -20,6 +18,7 @@ use crate::manifest::Split;
 use crate::model::Variant;
 use crate::train::{StepMetrics, TrainOptions, Trained, train};
 use crate::{Error, Result};
+use tracekit_schema::Progress;
 use tracekit_schema::rng::Rng;
 
 /// The training loss must end below this fraction of the mean predictor's.
@@ -465,21 +464,19 @@ fn trained_variants(requested: &[Variant]) -> Vec<Variant> {
     out
 }
 
-/// Run. `on_step` sees (trained variant, step metrics) for progress display.
-pub fn run(
-    options: &RunOptions,
-    on_step: &mut dyn FnMut(Variant, &StepMetrics),
-) -> Result<RunSummary> {
-    run_with(options, None, on_step, &mut |_, _| {})
+/// Run. `progress` counts training steps (of every trained model); see [`run_with`].
+pub fn run(options: &RunOptions, progress: &dyn Progress) -> Result<RunSummary> {
+    run_with(options, None, progress)
 }
 
-/// Run, with `envs` for the closed-loop evaluation when the options ask for it;
-/// `on_rollout` sees (row, rollout result) of every closed-loop rollout.
+/// Run, with `envs` for the closed-loop evaluation when the options ask for it. `progress`
+/// counts training steps of every trained model and then closed-loop rollouts of every row
+/// (the oracle's not included); its message is the variant and its loss every 10 steps, then
+/// each rollout's outcome.
 pub fn run_with(
     options: &RunOptions,
     envs: Option<&dyn Environments>,
-    on_step: &mut dyn FnMut(Variant, &StepMetrics),
-    on_rollout: &mut dyn FnMut(Variant, &RolloutResult),
+    progress: &dyn Progress,
 ) -> Result<RunSummary> {
     let start = Instant::now();
     let data = LoadOptions::new()
@@ -528,13 +525,26 @@ pub fn run_with(
         write_json(&rows_path, &closed_rows)?;
     }
     let trained_list = trained_variants(&options.variants);
+    let rollouts = match (&options.closed_loop, &closed) {
+        (Some(cl), Some(_)) => 2 * cl.rollouts * options.variants.len(),
+        _ => 0,
+    };
+    progress.start(
+        (options.train.steps * trained_list.len() + rollouts) as u64,
+        0,
+    );
     let several = trained_list.len() > 1;
     let mut models = Vec::new();
     let mut comparison = BTreeMap::new();
     let shape = options.train.shape();
     for &tv in &trained_list {
         let opts = options.train.clone().variant(tv);
-        let trained: Trained = train(&data, &pools.train, &opts, &mut |m| on_step(tv, m))?;
+        let trained: Trained = train(&data, &pools.train, &opts, &mut |m| {
+            progress.advance(1);
+            if m.step % 10 == 0 {
+                progress.message(&format!("{tv} {:.3}", m.loss));
+            }
+        })?;
         let dir = if several {
             options.out.join(tv.name())
         } else {
@@ -575,7 +585,14 @@ pub fn run_with(
                             c.envs,
                             shape,
                             c.query_every,
-                            &mut |r| on_rollout(v, r),
+                            &mut |r| {
+                                progress.advance(1);
+                                progress.message(&format!(
+                                    "{v} rollout: {} in {} steps",
+                                    if r.success { "success" } else { "failure" },
+                                    r.env_steps
+                                ));
+                            },
                         )?;
                     closed_cost.0 += env_steps;
                     closed_cost.1 += policy_steps;
@@ -675,7 +692,7 @@ mod tests {
         let options = RunOptions::new(dir.path(), &out)
             .train_options(TrainOptions::new().steps(200))
             .check(true);
-        let summary = run(&options, &mut |_, _| {}).unwrap();
+        let summary = run(&options, &()).unwrap();
         eprintln!("{}", serde_json::to_string_pretty(&summary).unwrap());
         assert!(summary.passed);
         assert!(out.join("metrics.jsonl").is_file());
