@@ -215,7 +215,7 @@ fn a_pointer_trained_on_fit_labels_from_noisy_points_reads_the_other_gripper() {
 
 /// The model in plain onnxruntime (Python) gives the same heatmap peaks as through tracekit.
 fn onnxruntime_agrees(model: &Path) {
-    use tracekit_annotate::pointer::{PointerMethod, PointerOptions};
+    use tracekit_annotate::{PointerMethod, PointerOptions};
     let set = held_out();
     let reader = DatasetReader::open(&set.dataset).unwrap();
     let steps = reader
@@ -274,7 +274,11 @@ fn bad_input_is_refused_before_training() {
         assert!(!r.status.success() && err.contains(want), "{args:?}: {err}");
         assert!(!out.exists(), "nothing is written");
     };
-    fails(&["pointer", "train", ds, "--out", o], "has no annotations");
+    // The library says what is missing, the command what to run.
+    fails(
+        &["pointer", "train", ds, "--out", o],
+        "has no annotations to learn from; run `tracekit annotate` with --method projection, fit or --import-points first",
+    );
     // Points on 10 frames only.
     let pts = dir.path().join("pts.csv");
     let mut csv = String::from("episode,frame,x,y\n");

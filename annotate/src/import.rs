@@ -25,7 +25,7 @@ use std::sync::OnceLock;
 use regex::Regex;
 use tracekit_schema::{DatasetReader, EpisodeRecord, format};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ImportProblem, Result};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// How plain `x`, `y` values are expressed.
@@ -43,19 +43,23 @@ pub enum PointUnits {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ImportFormat {
+    /// Comma-separated values with a header row.
     Csv,
+    /// One JSON object per line.
     Jsonl,
 }
 
 /// Options of [`ImportedPoints::load`].
 #[derive(Clone, Debug, Default)]
 pub struct ImportOptions {
+    /// Units of plain x, y values.
     pub units: PointUnits,
     /// The format; by default from the extension (`.csv`; `.jsonl`, `.ndjson`, `.json`).
     pub format: Option<ImportFormat>,
 }
 
 impl ImportOptions {
+    /// Pixels, the format from the extension.
     pub fn new() -> ImportOptions {
         ImportOptions::default()
     }
@@ -74,6 +78,7 @@ impl ImportOptions {
 /// Which episode a row names.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum EpisodeKey {
+    /// The dataset's episode index.
     Index(i64),
     /// A source recording's name (its path, file name or file stem).
     Name(String),
@@ -91,6 +96,7 @@ impl std::fmt::Display for EpisodeKey {
 /// The scale a coordinate is expressed in: value / scale * image size = pixels.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Scale {
+    /// Pixels of the stored image.
     Pixels,
     /// Fraction of the image size (1 = normalised, 100 = percent, 1000 = Molmo2).
     Of(f64),
@@ -101,11 +107,15 @@ pub enum Scale {
 pub struct ImportedRow {
     /// 1-based line in the file.
     pub line: usize,
+    /// The episode it names.
     pub episode: EpisodeKey,
+    /// The frame within the episode.
     pub frame: i64,
     /// None: the row says the gripper is not in this frame.
     pub point: Option<[f64; 2]>,
+    /// What the coordinates are expressed in.
     pub scale: Scale,
+    /// The score given, if any (0..1).
     pub score: Option<f32>,
 }
 
@@ -122,7 +132,9 @@ impl ImportedRow {
 /// Rows that refer to nothing in a dataset, and rows that repeat a frame.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize)]
 pub struct ImportReport {
+    /// Rows read.
     pub rows: usize,
+    /// Rows matched to a frame of the dataset.
     pub matched: usize,
     /// (line, episode as written) of rows naming no episode of the dataset.
     pub unknown_episodes: Vec<(usize, String)>,
@@ -184,24 +196,22 @@ impl ImportReport {
     /// An error when the file gives the dataset nothing: no row matches a frame (a file for
     /// another dataset) or no matched row holds a point.
     pub fn check(&self, file: &Path, dataset: &Path) -> Result<()> {
-        let message = if self.matched == 0 {
-            format!(
-                "no row names a frame of dataset {} (is the file for another dataset?): {}",
-                dataset.display(),
-                self.describe()
-            )
+        let problem = if self.matched == 0 {
+            ImportProblem::NoMatch {
+                dataset: dataset.to_path_buf(),
+                report: Box::new(self.clone()),
+            }
         } else if self.with_point == 0 {
-            format!(
-                "no matched row holds a point (every answer says there is no gripper): {}",
-                self.describe()
-            )
+            ImportProblem::NoPoint {
+                report: Box::new(self.clone()),
+            }
         } else {
             return Ok(());
         };
         Err(Error::Import {
             file: file.to_path_buf(),
             line: None,
-            message,
+            problem,
         })
     }
 }
@@ -235,8 +245,7 @@ impl ImportedPoints {
                     return Err(Error::Import {
                         file: path.to_path_buf(),
                         line: None,
-                        message: "cannot tell the format from the extension: use .csv or .jsonl"
-                            .into(),
+                        problem: ImportProblem::UnknownFormat,
                     });
                 }
             },
@@ -248,31 +257,19 @@ impl ImportedPoints {
         .map_err(|(line, message)| Error::Import {
             file: path.to_path_buf(),
             line,
-            message,
+            problem: ImportProblem::Unreadable(message),
         })?;
         if let Some((line, first)) = bad.first() {
-            let shown: Vec<String> = bad
-                .iter()
-                .skip(1)
-                .take(4)
-                .map(|(l, m)| format!("line {l}: {m}"))
-                .collect();
-            let more = bad.len().saturating_sub(5);
             return Err(Error::Import {
                 file: path.to_path_buf(),
                 line: Some(*line),
-                message: format!(
-                    "{first}; {} of {} rows are malformed{}{}{}",
-                    bad.len(),
-                    bad.len() + rows.len(),
-                    if shown.is_empty() { "" } else { ", also " },
-                    shown.join("; "),
-                    if more > 0 {
-                        format!(" and {more} more")
-                    } else {
-                        String::new()
-                    }
-                ),
+                problem: ImportProblem::Malformed {
+                    first: first.clone(),
+                    bad: bad.len(),
+                    total: bad.len() + rows.len(),
+                    also: bad.iter().skip(1).take(4).cloned().collect(),
+                    more: bad.len().saturating_sub(5),
+                },
             });
         }
         ImportedPoints::from_rows(path, opts.units, rows)
@@ -288,7 +285,7 @@ impl ImportedPoints {
             return Err(Error::Import {
                 file: file.to_path_buf(),
                 line: None,
-                message: "no rows".into(),
+                problem: ImportProblem::NoRows,
             });
         }
         let mut by_key = HashMap::new();
@@ -445,7 +442,7 @@ impl PointMethod for ImportedPoints {
 
 /// A point parsed from a Molmo / Molmo2 answer, in its own scale.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct AnswerPoint {
+pub(crate) struct AnswerPoint {
     pub x: f64,
     pub y: f64,
     pub scale: Scale,
@@ -457,7 +454,7 @@ fn re(cell: &'static OnceLock<Regex>, pattern: &str) -> &'static Regex {
 
 /// Parse the first point of a raw Molmo (`<point x y>`, `<points x1 y1 ...>`, percent) or
 /// Molmo2 (`<points coords="...">`, 0..1000) answer. `Ok(None)`: the answer has no point.
-pub fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
+pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
     static TAG: OnceLock<Regex> = OnceLock::new();
     static ATTR: OnceLock<Regex> = OnceLock::new();
     let tag = re(&TAG, r#"(?s)<(points?|tracks?)\b([^>]*)>"#);

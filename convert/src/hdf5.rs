@@ -33,7 +33,8 @@
 //! ```text
 //! LiberoWriter::create(path: &Path, options: LiberoWriteOptions) -> Result<LiberoWriter>
 //! LiberoWriteOptions::new(language_instruction).camera(third_view: Camera /* with base_from_camera */).fps(f64)
-//! writer.write_demo(&LiberoDemo { steps: Vec<LiberoStep>, success: bool }) -> Result<usize /* demo index */>
+//! writer.write_demo(&LiberoDemo { steps: Vec<LiberoStep>, success: bool, camera: Option<Camera> })
+//!     -> Result<usize /* demo index */>   // camera: this demo's, when it differs from the writer's
 //! LiberoStep { ee_pose: Pose, gripper: f64 /* 0 open..1 closed */, joints: Vec<f64>, action: [f64; 7],
 //!              agentview: image::RgbImage, eye_in_hand: image::RgbImage }  // images as the pinhole forms them
 //! writer.finish() -> Result<()>     // temp file, then rename
@@ -95,6 +96,8 @@ impl Default for LiberoOptions {
 }
 
 impl LiberoOptions {
+    /// Frames flipped vertically (as LIBERO stores them), the file's control frequency (else
+    /// 20 Hz), PNG for re-encoded frames, the task from the file.
     pub fn new() -> Self {
         Self {
             flip: ImageFlip::Vertical,
@@ -328,14 +331,17 @@ impl LiberoFile {
         })
     }
 
+    /// The demo group names (`demo_0`, ...), in index order.
     pub fn demos(&self) -> &[String] {
         &self.demos
     }
 
+    /// The task label (the option, else the file's language instruction).
     pub fn task(&self) -> &str {
         &self.task
     }
 
+    /// The frame rate, Hz.
     pub fn fps(&self) -> f64 {
         self.fps
     }
@@ -618,6 +624,7 @@ pub fn open_episodes(
 /// The pipeline's HDF5 reader (`.hdf5`, `.h5`).
 #[derive(Debug, Clone, Default)]
 pub struct Hdf5Reader {
+    /// Options of the LIBERO files it opens.
     pub options: LiberoOptions,
 }
 
@@ -658,17 +665,25 @@ pub struct LiberoStep {
     pub gripper: f64,
     /// Joint positions (any length, the same for every step; may be empty).
     pub joints: Vec<f64>,
+    /// The action (delta position xyz m, delta rotation axis-angle rad, gripper command), stored as the file's `actions`.
     pub action: [f64; 7],
     /// The third-view image as the pinhole camera forms it (the writer flips it as LIBERO stores).
     pub agentview: image::RgbImage,
+    /// The wrist image.
     pub eye_in_hand: image::RgbImage,
 }
 
 /// One demo to write.
 #[derive(Debug, Clone, Default)]
 pub struct LiberoDemo {
+    /// The steps, in order.
     pub steps: Vec<LiberoStep>,
+    /// Whether the demo succeeded.
     pub success: bool,
+    /// This demo's third-view calibration (with `base_from_camera`) when it differs from the
+    /// writer's [`LiberoWriteOptions::camera`] (a camera that moved between demos); `None`:
+    /// the writer's.
+    pub camera: Option<Camera>,
 }
 
 /// Options of [`LiberoWriter`].
@@ -682,6 +697,7 @@ pub struct LiberoWriteOptions {
 }
 
 impl LiberoWriteOptions {
+    /// Options for a file of the task `language_instruction`.
     pub fn new(language_instruction: impl Into<String>) -> Self {
         Self {
             language_instruction: language_instruction.into(),
@@ -728,6 +744,7 @@ pub struct LiberoWriter {
 }
 
 impl LiberoWriter {
+    /// A writer of the file `path`, which [`LiberoWriter::finish`] writes.
     pub fn create(path: &Path, options: LiberoWriteOptions) -> Result<Self> {
         if let Some(cam) = &options.camera
             && cam.base_from_camera.is_none()
@@ -761,6 +778,13 @@ impl LiberoWriter {
         let t = demo.steps.len();
         if t == 0 {
             return Err(read_err(&path, "a demo needs at least one step"));
+        }
+        let camera = demo.camera.as_ref().or(self.options.camera.as_ref());
+        if camera.is_some_and(|c| c.base_from_camera.is_none()) {
+            return Err(read_err(
+                &path,
+                "the agentview camera needs base_from_camera",
+            ));
         }
         let first = &demo.steps[0];
         let (aw, ah) = first.agentview.dimensions();
@@ -866,7 +890,7 @@ impl LiberoWriter {
             .with_f64_data(&rewards)
             .with_shape(&[t as u64]);
         g.set_attr("num_samples", AttrValue::I64(t as i64));
-        if let Some(cam) = &self.options.camera {
+        if let Some(cam) = camera {
             let base_from_camera = cam.base_from_camera.unwrap_or_else(Pose::identity);
             g.set_attr(
                 "model_file",
@@ -989,7 +1013,11 @@ mod tests {
                 }
             })
             .collect();
-        LiberoDemo { steps, success }
+        LiberoDemo {
+            steps,
+            success,
+            camera: None,
+        }
     }
 
     #[test]

@@ -37,36 +37,24 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Error, Result};
+use tracekit_schema::CameraRole;
 
-/// The role of a camera in the dataset.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CameraRoleName {
-    ThirdView,
-    Wrist,
-    Other,
-}
-
-impl From<CameraRoleName> for tracekit_schema::CameraRole {
-    fn from(r: CameraRoleName) -> Self {
-        match r {
-            CameraRoleName::ThirdView => Self::ThirdView,
-            CameraRoleName::Wrist => Self::Wrist,
-            CameraRoleName::Other => Self::Other,
-        }
-    }
-}
+use crate::error::{Error, ProfileProblem, Result};
 
 /// One camera: where its images and calibration come from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraProfile {
+    /// Dataset camera name (`observation.images.<name>`): letters, digits and `_`.
     pub name: String,
-    pub role: CameraRoleName,
+    /// What the camera is for; the first `third_view` is the reference clock.
+    pub role: CameraRole,
+    /// The image topic (`CompressedImage` or `Image`).
     pub topic: String,
+    /// A `CameraInfo` topic with the intrinsics.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub info_topic: Option<String>,
+    /// The camera's optical frame in `/tf_static` (default: the `CameraInfo` frame id).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub optical_frame: Option<String>,
 }
@@ -75,10 +63,13 @@ pub struct CameraProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PoseProfile {
+    /// A `PoseStamped` or `TransformStamped` topic.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub topic: Option<String>,
+    /// Parent frame of a TF transform (the base frame).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub parent: Option<String>,
+    /// Child frame of a TF transform (the end effector).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub child: Option<String>,
     /// TF topics searched for `parent` -> `child`.
@@ -94,9 +85,13 @@ fn default_tf_topics() -> Vec<String> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GripperProfile {
+    /// A `JointState` topic.
     pub topic: String,
+    /// The joint in it.
     pub joint: String,
+    /// Joint position when open (maps to 0).
     pub open: f64,
+    /// Joint position when closed (maps to 1).
     pub closed: f64,
 }
 
@@ -134,6 +129,7 @@ pub struct TaskProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutcomeProfile {
+    /// A `String` topic.
     pub topic: String,
     /// Values (case-insensitive) that mark a failed demo.
     #[serde(default = "default_failure_values")]
@@ -151,8 +147,10 @@ fn default_failure_values() -> Vec<String> {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AlignmentProfile {
+    /// Other cameras: the nearest frame within this many of their own frame periods.
     #[serde(default = "default_tolerance")]
     pub tolerance_periods: f64,
+    /// More dropped third-view frames than this fraction (0..=1) is an error.
     #[serde(default = "default_gap_fraction")]
     pub max_gap_fraction: f64,
 }
@@ -177,20 +175,29 @@ impl Default for AlignmentProfile {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Profile {
+    /// Name of the profile (errors name it).
     #[serde(default)]
     pub name: String,
+    /// Frame of poses and camera extrinsics.
     #[serde(default = "default_base_frame")]
     pub base_frame: String,
+    /// The static-TF topic for camera extrinsics.
     #[serde(default = "default_tf_static")]
     pub tf_static_topic: String,
+    /// Cameras in image order.
     pub cameras: Vec<CameraProfile>,
+    /// Where the end-effector pose comes from.
     pub ee_pose: PoseProfile,
+    /// The gripper (without it the gripper reads 0, open).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gripper: Option<GripperProfile>,
+    /// Where the task label comes from.
     #[serde(default)]
     pub task: TaskProfile,
+    /// Where the success flag comes from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outcome: Option<OutcomeProfile>,
+    /// Tolerances of time alignment.
     #[serde(default)]
     pub alignment: AlignmentProfile,
 }
@@ -208,17 +215,20 @@ pub const SYNTH_PROFILE_TOML: &str = include_str!("../../profiles/synth.toml");
 /// A topic the profile needs, and for what.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Need {
+    /// The topic.
     pub topic: String,
+    /// What it is for (`camera wrist`, `gripper`).
     pub role: String,
+    /// Whether a recording without it is refused.
     pub required: bool,
 }
 
 impl Profile {
     /// Parse a profile from TOML text; `origin` names it in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Self> {
-        let profile: Profile = toml::from_str(text).map_err(|e| Error::Profile {
+        let profile: Profile = toml::from_str(text).map_err(|e| Error::ProfileSyntax {
             path: origin.to_path_buf(),
-            reason: e.to_string(),
+            source: Box::new(e),
         })?;
         profile.check(origin)?;
         Ok(profile)
@@ -251,8 +261,8 @@ impl Profile {
             base_frame: default_base_frame(),
             tf_static_topic: default_tf_static(),
             cameras: vec![
-                camera("third_view", CameraRoleName::ThirdView),
-                camera("wrist", CameraRoleName::Wrist),
+                camera("third_view", CameraRole::ThirdView),
+                camera("wrist", CameraRole::Wrist),
             ],
             ee_pose: PoseProfile {
                 topic: Some("/ee_pose".into()),
@@ -280,23 +290,19 @@ impl Profile {
 
     /// Consistency: one third-view camera first among third views, unique names, a pose source.
     pub fn check(&self, origin: &Path) -> Result<()> {
-        let bad = |reason: String| {
+        let bad = |problem: ProfileProblem| {
             Err(Error::Profile {
                 path: origin.to_path_buf(),
-                reason,
+                problem,
             })
         };
-        if !self
-            .cameras
-            .iter()
-            .any(|c| c.role == CameraRoleName::ThirdView)
-        {
-            return bad("no camera has role \"third_view\" (the reference clock)".into());
+        if !self.cameras.iter().any(|c| c.role == CameraRole::ThirdView) {
+            return bad(ProfileProblem::NoThirdView);
         }
         let mut names: Vec<&str> = self.cameras.iter().map(|c| c.name.as_str()).collect();
         names.sort_unstable();
         if names.windows(2).any(|w| w[0] == w[1]) {
-            return bad("camera names must be unique".into());
+            return bad(ProfileProblem::DuplicateCamera);
         }
         if self.cameras.iter().any(|c| {
             c.name.is_empty()
@@ -305,7 +311,7 @@ impl Profile {
                     .chars()
                     .all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
         }) {
-            return bad("camera names must be non-empty and use only letters, digits and _".into());
+            return bad(ProfileProblem::CameraName);
         }
         match (
             &self.ee_pose.topic,
@@ -314,7 +320,7 @@ impl Profile {
         ) {
             (Some(_), None, None) | (None, Some(_), Some(_)) => {}
             _ => {
-                return bad("[ee_pose] needs either `topic` or both `parent` and `child`".into());
+                return bad(ProfileProblem::PoseSource);
             }
         }
         let task_sources = [
@@ -326,24 +332,22 @@ impl Profile {
         .filter(|b| **b)
         .count();
         if task_sources > 1 {
-            return bad("[task] takes one of `text`, `topic`, `file_regex`".into());
+            return bad(ProfileProblem::TaskSources);
         }
         if let Some(re) = &self.task.file_regex
             && let Err(e) = regex::Regex::new(re)
         {
-            return bad(format!("[task] file_regex: {e}"));
+            return bad(ProfileProblem::FileRegex(e));
         }
         if let Some(g) = &self.gripper
             && (!(g.open.is_finite() && g.closed.is_finite()) || g.open == g.closed)
         {
-            return bad("[gripper] open and closed must be finite and differ".into());
+            return bad(ProfileProblem::GripperRange);
         }
         let a = &self.alignment;
         let tolerance_ok = a.tolerance_periods > 0.0 && a.tolerance_periods.is_finite();
         if !tolerance_ok || !(0.0..=1.0).contains(&a.max_gap_fraction) {
-            return bad(
-                "[alignment] tolerance_periods must be > 0 and max_gap_fraction in [0, 1]".into(),
-            );
+            return bad(ProfileProblem::Alignment);
         }
         Ok(())
     }
@@ -352,7 +356,7 @@ impl Profile {
     pub fn reference_camera(&self) -> Option<&CameraProfile> {
         self.cameras
             .iter()
-            .find(|c| c.role == CameraRoleName::ThirdView)
+            .find(|c| c.role == CameraRole::ThirdView)
     }
 
     /// Every topic the profile reads, with its role and whether the recording must have it.

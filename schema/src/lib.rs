@@ -13,6 +13,7 @@
 //! - [`sharding`] and [`merge`]: a run split over a job array (`--shard I/N`) and the join of
 //!   a sharded convert's datasets into one, byte-identical to a one-process convert;
 //! - [`fsio`]: atomic files and JSON load/save, the one way every crate writes a file;
+//! - [`progress`]: the one progress interface of every long run;
 //! - [`rng`]: the one seeded random number generator every crate draws from;
 //! - [`validate`]: every problem of a dataset, each naming episode, frame and column.
 //!
@@ -40,6 +41,7 @@ pub mod fsio;
 pub mod geometry;
 pub mod merge;
 pub mod meta;
+pub mod progress;
 pub mod read;
 pub mod rng;
 pub mod sharding;
@@ -60,6 +62,7 @@ pub use merge::{
 pub use meta::{
     ACTION_NAMES, CameraMeta, CameraRole, CameraTiming, DatasetMeta, Provenance, STATE_NAMES,
 };
+pub use progress::Progress;
 pub use read::{
     DatasetReader, StepProjection, fixed_f32_values, fixed_values, image_columns, read_parquet,
 };

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use tracekit_annotate::frames::{FrameChoice, FramesOptions, write_frames};
+use tracekit_annotate::{FrameChoice, FramesOptions, write_frames};
 use tracekit_schema::DatasetReader;
 
 /// Arguments of `tracekit frames`.
@@ -56,16 +56,15 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .camera(args.camera.clone())
         .choice(choice)
         .episodes(episodes);
-    let summary = write_frames(&reader, &args.out, &options, &|n| {
-        bar.set_position(n as u64)
-    })
-    .with_context(|| {
-        format!(
-            "writing frames of {} to {}",
-            args.dataset.display(),
-            args.out.display()
-        )
-    })?;
+    let summary = write_frames(&reader, &args.out, &options, &super::Bar(bar.clone()))
+        .map_err(super::annotate::hint)
+        .with_context(|| {
+            format!(
+                "writing frames of {} to {}",
+                args.dataset.display(),
+                args.out.display()
+            )
+        })?;
     bar.finish_and_clear();
     let secs = started.elapsed().as_secs_f64();
     if args.json {
@@ -80,10 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             summary.camera,
             summary.bytes as f64 / 1e6,
             secs,
-            summary
-                .out
-                .join(tracekit_annotate::frames::FRAMES_JSONL)
-                .display()
+            summary.out.join(tracekit_annotate::FRAMES_JSONL).display()
         ));
     }
     Ok(ExitCode::SUCCESS)

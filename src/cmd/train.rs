@@ -6,12 +6,11 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 mod robosuite;
-use tracekit_synth::env::{ROLLOUT_SCENE_BASE, TabletopEnv};
+use tracekit_synth::{ROLLOUT_SCENE_BASE, TabletopEnv};
 use tracekit_synth::{ScenesFile, Task};
-use tracekit_trainer::closed_loop::Row;
 use tracekit_trainer::{
-    ClosedLoopOptions, Environment, Environments, Observation, Outcome, RunOptions, TrainOptions,
-    Variant,
+    ClosedLoopOptions, Environment, Environments, Error, Observation, OptionsProblem, Outcome, Row,
+    RunOptions, TrainOptions, Variant,
 };
 
 /// Arguments of `tracekit train`.
@@ -91,7 +90,7 @@ struct Tabletop {
 struct TabletopEpisode(TabletopEnv);
 
 fn env_error(e: tracekit_synth::Error) -> tracekit_trainer::Error {
-    tracekit_trainer::Error::Environment(e.to_string())
+    tracekit_trainer::Error::Environment(Box::new(e))
 }
 
 impl Tabletop {
@@ -186,6 +185,22 @@ fn table_lines(rows: &std::collections::BTreeMap<String, Row>) -> Vec<String> {
     lines
 }
 
+/// The trainer's error with what to do about it on this command line.
+fn hint(error: Error) -> anyhow::Error {
+    let hint = match &error {
+        Error::NoTraces { .. } => "annotate the dataset and export again",
+        Error::NoHeldOut { .. } => {
+            "split with a validation hold-out (`tracekit split --val-episodes`) or record more episodes per task"
+        }
+        Error::Options(OptionsProblem::NoRollouts) => {
+            return anyhow::anyhow!("--rollouts must be at least 1");
+        }
+        _ => return anyhow::Error::new(error),
+    };
+    // These errors have no source: the hint follows the message, as in other commands.
+    anyhow::anyhow!("{error}; {hint}")
+}
+
 fn fmt_opt(v: Option<f64>) -> String {
     v.map_or_else(|| "-".to_string(), |v| format!("{v:.3}"))
 }
@@ -232,42 +247,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             query_every: args.query_every,
             seed: args.seed,
         }));
-    let trained = variants
-        .iter()
-        .map(|v| v.training())
-        .fold(Vec::new(), |mut acc, v| {
-            if !acc.contains(&v) {
-                acc.push(v);
-            }
-            acc
-        })
-        .len();
-    let rollouts = if simulator.is_some() {
-        2 * args.rollouts * variants.len()
-    } else {
-        0
-    };
-    let bar = super::progress((args.steps * trained + rollouts) as u64, "train", args.json);
+    let bar = super::progress(0, "train", args.json);
     let envs = simulator.as_deref();
-    let summary = tracekit_trainer::run_with(
-        &options,
-        envs,
-        &mut |variant, m| {
-            bar.inc(1);
-            if m.step % 10 == 0 {
-                bar.set_message(format!("{variant} {:.3}", m.loss));
-            }
-        },
-        &mut |variant, r| {
-            bar.inc(1);
-            bar.set_message(format!(
-                "{variant} rollout: {} in {} steps",
-                if r.success { "success" } else { "failure" },
-                r.env_steps
-            ));
-        },
-    )
-    .with_context(|| format!("training on {}", args.shards.display()))?;
+    let summary = tracekit_trainer::run_with(&options, envs, &super::Bar(bar.clone()))
+        .map_err(hint)
+        .with_context(|| format!("training on {}", args.shards.display()))?;
     bar.finish_and_clear();
     if args.json {
         super::say(serde_json::to_string_pretty(&summary)?);

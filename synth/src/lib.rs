@@ -15,33 +15,43 @@
 //! let summary = generate(
 //!     std::path::Path::new("recordings"),
 //!     &SynthOptions::new().episodes(4).seed(7),
-//!     &|_done| {},
+//!     &(),
 //! )?;
 //! assert_eq!(summary.episodes, 4);
 //! # Ok::<(), tracekit_synth::Error>(())
 //! ```
+//!
+//! The surface is the items re-exported here, and one module public on purpose: [`truth`],
+//! the column names of `ground_truth.parquet`, a namespace. Every other module is
+//! implementation: `env`, `episode`, `error`, `generate`, `libero`, `mcap_sink`, `motion`,
+//! `render`, `rig`, `ros1` and `scene`.
 
-pub mod env;
-pub mod episode;
-pub mod error;
-pub mod generate;
-pub mod libero;
-pub mod mcap_sink;
-pub mod motion;
-pub mod render;
-pub mod rig;
-pub mod ros1;
-pub mod scene;
+#![warn(missing_docs)]
+
+mod env;
+mod episode;
+mod error;
+mod generate;
+mod libero;
+mod mcap_sink;
+mod motion;
+mod render;
+mod rig;
+mod ros1;
+mod scene;
 pub mod truth;
 
 /// The generator of every synthetic draw: PCG32, seeded per set and episode and derived per
 /// purpose, so files are byte-identical per seed.
 pub type Rng = tracekit_schema::rng::Rng<tracekit_schema::rng::Pcg32>;
 
-pub use env::{StepOutcome, TabletopEnv};
-pub use error::{Error, Result};
+pub use env::{ROLLOUT_SCENE_BASE, StepOutcome, TabletopEnv};
+pub use episode::{EpisodeRecord, ItemRecord};
+pub use error::{Error, Result, SynthOption};
 pub use generate::{
-    Background, CameraMove, Format, Lighting, Look, ScenesFile, Summary, SynthOptions, generate,
+    Background, CameraMove, CamerasRecord, Format, Lighting, Look, MovedCamera, ScenesFile,
+    Summary, SynthOptions, generate,
 };
+pub use libero::STAGING;
 pub use render::GripperLook;
 pub use scene::Task;
