@@ -447,7 +447,7 @@ fn projection_on_synthetic_recordings_matches_ground_truth() {
 
     // The generator's truth: (file stem, time_ns) -> (pixel, visible).
     let mut truth: HashMap<(String, i64), (Option<[f32; 2]>, bool)> = HashMap::new();
-    for batch in tracekit_schema::read::read_parquet(&rec.join("ground_truth.parquet")).unwrap() {
+    for batch in tracekit_schema::read_parquet(&rec.join("ground_truth.parquet")).unwrap() {
         let col = |name: &str| batch.column_by_name(name).unwrap();
         let episode = col("episode")
             .as_any()

@@ -7,8 +7,8 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+use tracekit_schema::Rng;
 use tracekit_schema::annotations::{AnnotationMeta, Annotations};
-use tracekit_schema::rng::Rng;
 use tracekit_schema::{DatasetMeta, DatasetReader, StepProjection};
 
 use crate::common;

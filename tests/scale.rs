@@ -160,7 +160,9 @@ fn shards_merge_into_the_bytes_of_one_process_convert() {
     .unwrap();
     let err = run_err(&["convert", "--merge", s(&ds)]);
     assert!(
-        err.contains("shard 3/4") && err.contains("is not finished"),
+        err.contains("shard 3/4")
+            && err.contains("is not finished")
+            && err.contains("run (or resume) it with --shard 3/4"),
         "{err}"
     );
     std::fs::write(&plan_path, &plan).unwrap();

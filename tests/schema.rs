@@ -8,9 +8,9 @@ use tracekit_schema::annotations::{
     AnnotationMeta, AnnotationsWriter, EpisodePoints, EpisodeQuality, EpisodeTraces,
 };
 use tracekit_schema::format;
-use tracekit_schema::read::read_parquet;
+use tracekit_schema::read_parquet;
 use tracekit_schema::validate::{ValidateOptions, validate};
-use tracekit_schema::write::write_batches;
+use tracekit_schema::write_batches;
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, DatasetMeta, DatasetReader, DatasetWriter, EncodedImage,
     Episode, EpisodeInfo, Step, StepProjection, WriterOptions,

@@ -28,7 +28,7 @@ use std::time::Instant;
 use nalgebra::{DMatrix, Matrix3, Matrix3x4, Rotation3, UnitQuaternion, Vector3, Vector4};
 use rayon::prelude::*;
 use serde::Serialize;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 use tracekit_schema::{
     Camera, CameraMeta, DatasetReader, ImageFlip, Pose, Step, StepProjection, format,
 };

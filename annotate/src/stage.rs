@@ -53,7 +53,7 @@ const SHARD_JSON: &str = "shard.json";
 const QUALITY_KEY: &str = "tracekit.quality";
 
 /// One of N parts of a run (`--shard I/N`); the folder prefix of an annotation shard.
-pub use tracekit_schema::sharding::Shard;
+pub use tracekit_schema::Shard;
 const SHARD_PREFIX: &str = "shard";
 
 /// Settings of a run.

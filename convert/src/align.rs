@@ -5,7 +5,7 @@
 //! - every other camera takes its nearest frame within `tolerance_periods` of *its own* frame
 //!   period ([`frame_period_ns`]) (default 1.0, see [`DEFAULT_TOLERANCE_PERIODS`] for why), so cameras at any mix of
 //!   rates (30/15, 30/10, 60/30 Hz) match every step while a camera that stops drops them;
-//! - the end-effector pose is interpolated (lerp + slerp, [`tracekit_schema::geometry::interpolate`])
+//! - the end-effector pose is interpolated (lerp + slerp, [`tracekit_schema::interpolate`])
 //!   between the poses bracketing `t`, never extrapolated before the first or after the last
 //!   pose, and never across a gap in the pose stream wider than [`gap_limit_ns`];
 //! - the gripper is interpolated the same way, or held at its last value when its stream is
@@ -13,7 +13,7 @@
 //!
 //! A frame that cannot be matched is dropped and counted with the first reason.
 
-use tracekit_schema::{Pose, StampedPose, geometry::interpolate};
+use tracekit_schema::{Pose, StampedPose, interpolate};
 
 /// Median of the positive differences of sorted times (None with fewer than two).
 pub fn median_period_ns(times: &[i64]) -> Option<i64> {

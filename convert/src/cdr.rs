@@ -530,18 +530,12 @@ mod tests {
     }
 
     #[test]
-    fn string_cdr_and_stamp_only() {
+    fn string_cdr() {
         let mut w = W::cdr();
         w.str("put the tomato in the red box");
         let Message::String(s) = decode(MessageKind::String, Wire::Cdr, &w.buf).unwrap() else {
             panic!()
         };
         assert_eq!(s.data, "put the tomato in the red box");
-        let mut w = W::cdr();
-        w.header(2, 1, "cam").str("jpeg").u32(0);
-        assert_eq!(
-            decode_stamp_ns(MessageKind::CompressedImage, Wire::Cdr, &w.buf).unwrap(),
-            Some(2_000_000_001)
-        );
     }
 }

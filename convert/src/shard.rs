@@ -9,7 +9,7 @@
 //!
 //! ```no_run
 //! # use tracekit_convert::{pipeline::ConvertOptions, shard::ShardRun};
-//! # use tracekit_schema::sharding::Shard;
+//! # use tracekit_schema::Shard;
 //! let options = ConvertOptions::new();
 //! let run = ShardRun::prepare(&["rec".into()], "ds".as_ref(), Shard::parse("0/4")?, &options)?;
 //! println!("{} of the inputs", run.files().len());
@@ -20,8 +20,8 @@
 use std::path::{Path, PathBuf};
 
 use serde::Serialize;
-use tracekit_schema::merge::{begin_shard, finish_shard};
-use tracekit_schema::sharding::{Shard, ShardPlan};
+use tracekit_schema::{Shard, ShardPlan};
+use tracekit_schema::{begin_shard, finish_shard};
 
 use crate::error::{Error, Result};
 use crate::pipeline::{ConvertOptions, ConvertSummary, convert, expand_inputs, source_name};

@@ -639,11 +639,8 @@ impl LerobotWriter {
     ) -> Result<(Vec<u8>, u64, u64)> {
         let (name, width, height) = &job.cameras[cam];
         let column = format::image_column(name);
-        let (bytes, _) = tracekit_schema::read::image_columns(
-            Path::new(&column),
-            &column,
-            d.images[cam].as_ref(),
-        )?;
+        let (bytes, _) =
+            tracekit_schema::image_columns(Path::new(&column), &column, d.images[cam].as_ref())?;
         let n = d.len();
         let (w, h) = (*width as usize, *height as usize);
         let image_error = |row: usize, source: ImageError| Error::Image {
@@ -1045,7 +1042,7 @@ impl LerobotWriter {
             path: path.to_path_buf(),
             source,
         })?;
-        tracekit_schema::write::write_batch(path, &batch)?;
+        tracekit_schema::write_batch(path, &batch)?;
         Ok(())
     }
 
@@ -1165,7 +1162,7 @@ impl LerobotWriter {
                     source,
                 }
             })?;
-        tracekit_schema::write::write_batch(path, &batch)?;
+        tracekit_schema::write_batch(path, &batch)?;
         Ok(())
     }
 }

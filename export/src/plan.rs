@@ -10,8 +10,8 @@ use arrow::datatypes::{Float64Type, Int64Type};
 use rayon::prelude::*;
 use tracekit_schema::annotations::{Annotations, EpisodeTraces, META_NAME};
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
+use tracekit_schema::image_array;
 use tracekit_schema::shards::{ManifestTask, ShardCamera, SplitName, Splits};
-use tracekit_schema::write::image_array;
 use tracekit_schema::{CameraRole, DatasetMeta, DatasetReader};
 
 use crate::error::{Error, Result, StepsProblem};
@@ -354,7 +354,7 @@ impl Plan {
             .values()
             .to_vec();
         let fixed = |name: &str, width: usize| -> Result<Vec<f32>> {
-            let values = tracekit_schema::read::fixed_f32_values(
+            let values = tracekit_schema::fixed_f32_values(
                 &steps_path,
                 column(name)?.as_ref(),
                 name,
@@ -418,7 +418,7 @@ impl Plan {
             let Some([x0, y0, side, _]) = cam.crop else {
                 continue;
             };
-            let (bytes, paths) = tracekit_schema::read::image_columns(
+            let (bytes, paths) = tracekit_schema::image_columns(
                 path,
                 &format::image_column(&cam.name),
                 data.images[i].as_ref(),

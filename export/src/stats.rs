@@ -1,8 +1,8 @@
 //! Feature statistics: running moments with exact (or, past a million values, seeded
 //! reservoir-sampled) quantiles, and the `stats.json` of a shard export.
 
+use tracekit_schema::Rng;
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
-use tracekit_schema::rng::Rng;
 use tracekit_schema::shards::{FeatureStats, Stats};
 
 use crate::plan::EpisodeData;

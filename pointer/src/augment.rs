@@ -5,7 +5,7 @@
 use image::RgbImage;
 
 use crate::net::STRIDE;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// Standard deviation of the target blob, in input pixels.
 pub(crate) const TARGET_SIGMA_PX: f32 = 4.0;

@@ -5,7 +5,7 @@
 use candle_core::{DType, Device, Tensor, Var};
 
 use crate::error::Result;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// One convolution: `input` -> `output` channels, `kernel` x `kernel`, with ReLU after it
 /// unless it is the head.

@@ -13,7 +13,7 @@ use crate::data::Labelled;
 use crate::error::{Error, Result};
 use crate::net::{self, Net, STRIDE};
 use tracekit_schema::Progress;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// Settings of a training run.
 #[derive(Debug, Clone)]

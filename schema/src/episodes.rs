@@ -16,7 +16,7 @@
 //! range); an open range stops at the last episode.
 //!
 //! ```
-//! use tracekit_schema::episodes::EpisodeRanges;
+//! use tracekit_schema::EpisodeRanges;
 //! let sel: EpisodeRanges = "1,4..=5,8..".parse()?;
 //! assert_eq!(sel.resolve(10)?, [1, 4, 5, 8, 9]);
 //! assert!(sel.contains(9) && !sel.contains(2));

@@ -6,7 +6,7 @@
 //!
 //! ```
 //! use tracekit_schema::{Pose, StampedPose};
-//! use tracekit_schema::geometry::interpolate;
+//! use tracekit_schema::interpolate;
 //! let a = StampedPose { time_ns: 0, pose: Pose::identity() };
 //! let b = StampedPose { time_ns: 10, pose: Pose::from_xyz_xyzw([1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]).unwrap() };
 //! assert!((interpolate(&a, &b, 5).position.x - 0.5).abs() < 1e-12);

@@ -13,7 +13,7 @@
 //!   adding draws in one part of a scene does not shift the numbers of another.
 //!
 //! ```
-//! use tracekit_schema::rng::{Pcg32, Rng};
+//! use tracekit_schema::{Pcg32, Rng};
 //!
 //! let mut rng = Rng::new(7);
 //! let mut order = [0, 1, 2, 3];

@@ -3,7 +3,7 @@
 //! the merge ([`crate::merge`]) can check that the shards belong to one run.
 //!
 //! ```
-//! # use tracekit_schema::sharding::Shard;
+//! # use tracekit_schema::Shard;
 //! let shard = Shard::parse("1/3")?;
 //! let inputs = ["/rec/c.mcap", "/rec/a.mcap", "/rec/b.mcap", "/rec/d.mcap"].map(String::from);
 //! // A block of the sorted inputs, returned in input order: b.mcap only.

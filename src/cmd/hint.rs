@@ -90,7 +90,7 @@ mod tests {
         );
         assert_eq!(format!("{err:#}"), "d/x: gone; try again: gone");
         assert_eq!(err.chain().count(), 2);
-        let shard = tracekit_schema::sharding::Shard::parse("3/4").unwrap();
+        let shard = tracekit_schema::Shard::parse("3/4").unwrap();
         let err = tracekit_schema::Error::ShardNotFinished {
             dir: "out".into(),
             shard,

@@ -18,7 +18,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use tracekit_schema::episodes::EpisodeRanges;
+use tracekit_schema::EpisodeRanges;
 
 /// Log to stderr; `-v` raises the level, `RUST_LOG` overrides it.
 pub fn init_logging(verbose: u8) {

@@ -87,7 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .map_err(super::hint::viewer_error)
         .with_context(|| format!("selecting episodes of {}", args.dataset.display()))?;
     let bar = super::progress(selected.len() as u64, "view", args.json);
-    let summary = tracekit_viewer::view(&args.dataset, &options, &output, |_, _| bar.inc(1))
+    let summary = tracekit_viewer::view(&args.dataset, &options, &output, &super::Bar(bar.clone()))
         .map_err(super::hint::viewer_error)
         .with_context(|| format!("viewing {}", args.dataset.display()))?;
     bar.finish_and_clear();

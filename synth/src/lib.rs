@@ -43,7 +43,7 @@ pub mod truth;
 
 /// The generator of every synthetic draw: PCG32, seeded per set and episode and derived per
 /// purpose, so files are byte-identical per seed.
-pub type Rng = tracekit_schema::rng::Rng<tracekit_schema::rng::Pcg32>;
+pub type Rng = tracekit_schema::Rng<tracekit_schema::Pcg32>;
 
 pub use env::{ROLLOUT_SCENE_BASE, StepOutcome, TabletopEnv};
 pub use episode::{EpisodeRecord, ItemRecord};

@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 use tracekit_trainer::{
     EpisodeData, Normaliser, SequencePlan, Split, TrainOptions, TrainingData, Variant, evaluate,
     train,

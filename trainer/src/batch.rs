@@ -7,7 +7,7 @@ use candle_core::{Device, Tensor};
 use crate::Result;
 use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
 use crate::model::{Inputs, Variant, reasoning_input};
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// Episodes of one training or evaluation sequence (indices into
 /// [`TrainingData::episodes`]), all of one task.

@@ -30,7 +30,7 @@ use crate::data::{ACTION_DIM, STATE_DIM, TrainingData};
 use crate::error::ObservationProblem;
 use crate::model::{Policy, TargetTraces, Variant, reasoning_input};
 use crate::{Error, Result};
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// ACT's temporal-ensembling decay per chunk (older chunks weigh more).
 pub(crate) const ENSEMBLE_DECAY: f64 = 0.1;

@@ -10,7 +10,7 @@
 
 use image::RgbImage;
 
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 const PATCH: usize = 8;
 const PATCH_VALUES: usize = PATCH * PATCH * 3;

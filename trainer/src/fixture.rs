@@ -11,10 +11,10 @@ use arrow::array::{ArrayRef, BinaryArray, StringArray};
 use image::{Rgb, RgbImage};
 use tracekit_export::{EpisodeData, ShardOptions, ShardWriter, ShardsSource};
 use tracekit_schema::annotations::EpisodeTraces;
+use tracekit_schema::image_array;
 use tracekit_schema::shards::{ManifestTask, ShardCamera, SplitName};
-use tracekit_schema::write::image_array;
 
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 pub const K: usize = 5;
 pub const W: u32 = 64;

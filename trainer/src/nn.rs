@@ -5,7 +5,7 @@
 use candle_core::{D, DType, Device, Tensor, Var};
 
 use crate::Result;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// The trainable parameters of a model, in creation order, with their checkpoint names.
 pub struct Params {

@@ -19,7 +19,7 @@ use crate::model::Variant;
 use crate::train::{StepMetrics, TrainOptions, Trained, train};
 use crate::{Error, Result};
 use tracekit_schema::Progress;
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// The training loss must end below this fraction of the mean predictor's.
 pub const TRAIN_LOSS_RATIO: f64 = 0.5;

@@ -15,7 +15,7 @@ use crate::error::OptionsProblem;
 use crate::model::{ModelConfig, Outputs, Policy, Variant};
 use crate::nn::masked_l1;
 use crate::{Error, Result};
-use tracekit_schema::rng::Rng;
+use tracekit_schema::Rng;
 
 /// Weight of the trace (reasoning) loss, as in the paper.
 pub(crate) const TRACE_LOSS_WEIGHT: f64 = 0.3;

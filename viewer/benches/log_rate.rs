@@ -166,9 +166,9 @@ fn main() {
     let options = ViewOptions::new().selection(Selection::new());
     // Warm-up on one episode (page cache, allocator), then the measured run.
     let warm = ViewOptions::new().selection(Selection::new().episodes("0".parse().unwrap()));
-    view(&ds, &warm, &Output::Save(rrd.clone()), |_, _| {}).unwrap();
+    view(&ds, &warm, &Output::Save(rrd.clone()), &()).unwrap();
     let t = Instant::now();
-    let summary = view(&ds, &options, &Output::Save(rrd.clone()), |_, _| {}).unwrap();
+    let summary = view(&ds, &options, &Output::Save(rrd.clone()), &()).unwrap();
     let secs = t.elapsed().as_secs_f64();
     let rrd_bytes = summary.rrd_bytes.unwrap_or(0);
     println!(

@@ -26,19 +26,17 @@
 
 #![warn(missing_docs)]
 
-pub mod annotations;
-pub mod blueprint;
-pub mod error;
-pub mod frames;
-pub mod log;
-pub mod rrd;
-pub mod select;
-pub mod session;
+mod annotations;
+mod blueprint;
+mod error;
+mod frames;
+mod log;
+mod rrd;
+mod select;
+mod session;
 
 pub use error::{Error, RerunError, Result};
-pub use log::{
-    LoggedEpisode, PIXEL_CENTRE, TIMELINE_CLOCK, TIMELINE_FRAME, TIMELINE_TIMESTAMP, paths,
-};
+pub use log::{PIXEL_CENTRE, TIMELINE_CLOCK, TIMELINE_FRAME, TIMELINE_TIMESTAMP, paths};
 pub use rrd::{EntityRows, RecordingSummary, RrdSummary};
 pub use select::{EpisodeRanges, Selection};
 pub use session::{

@@ -6,7 +6,7 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-pub use tracekit_schema::episodes::EpisodeRanges;
+pub use tracekit_schema::EpisodeRanges;
 use tracekit_schema::{EpisodeRecord, TaskRecord};
 
 use crate::error::{Error, Result};

@@ -8,13 +8,13 @@ use std::time::{Duration, Instant};
 
 use rerun::external::re_log_encoding::{CrateVersion, Encoder, EncodingOptions};
 use rerun::{RecordingStream, RecordingStreamBuilder};
-use tracekit_schema::{CameraMeta, DatasetReader};
+use tracekit_schema::{CameraMeta, DatasetReader, Progress};
 
 use crate::annotations::Annotations;
 use crate::blueprint::{Framing, blueprint};
 use crate::error::{Error, Result};
 use crate::frames::EpisodeFrames;
-use crate::log::{EpisodeView, LoggedEpisode};
+use crate::log::EpisodeView;
 use crate::select::Selection;
 
 /// The Rerun application id every tracekit recording uses (one blueprint for all of them).
@@ -113,13 +113,13 @@ pub fn select(dir: &Path, selection: &Selection) -> Result<Vec<i64>> {
     selection.apply(dir, reader.episodes(), reader.tasks(), flagged.as_ref())
 }
 
-/// Logs the selected episodes of the dataset at `dir` to `output`; `on_episode` is called
-/// after each episode (for progress bars).
+/// Logs the selected episodes of the dataset at `dir` to `output`; `progress` advances by one
+/// after each episode.
 pub fn view(
     dir: &Path,
     options: &ViewOptions,
     output: &Output,
-    mut on_episode: impl FnMut(i64, &LoggedEpisode),
+    progress: &dyn Progress,
 ) -> Result<ViewSummary> {
     let start = Instant::now();
     let reader = DatasetReader::open(dir)?;
@@ -211,7 +211,7 @@ pub fn view(
         summary.image_bytes += logged.image_bytes;
         summary.traces += logged.traces;
         tracing::debug!(episode, frames = logged.frames, "logged episode");
-        on_episode(episode, &logged);
+        progress.advance(1);
     }
     summary.rrd_bytes = sink.finish()?;
     summary.elapsed_secs = start.elapsed().as_secs_f64();

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use tracekit_convert::{ConvertOptions, ShardRun};
-use tracekit_schema::merge::Merge;
-use tracekit_schema::sharding::Shard;
+use tracekit_schema::Merge;
+use tracekit_schema::Shard;
 
 /// The command line as a one-process run would have it: without `--shard I/N`, so that every
 /// shard records the same command and the merged `dataset.json` matches a one-process run.
@@ -88,11 +88,14 @@ pub fn shard(
 pub fn merge(dataset: &Path, json: bool) -> anyhow::Result<ExitCode> {
     let started = std::time::Instant::now();
     let merge = Merge::plan(dataset)
+        .map_err(super::super::hint::schema_error)
         .with_context(|| format!("merging the shards of {}", dataset.display()))?;
     let bar = super::super::progress(merge.episodes() as u64, "merge", json);
     let result = merge.run(&super::super::Bar(bar.clone()));
     bar.finish_and_clear();
-    let summary = result.with_context(|| format!("merging the shards of {}", dataset.display()))?;
+    let summary = result
+        .map_err(super::super::hint::schema_error)
+        .with_context(|| format!("merging the shards of {}", dataset.display()))?;
     let secs = started.elapsed().as_secs_f64();
     if json {
         super::super::say(serde_json::to_string_pretty(&serde_json::json!({
