@@ -13,12 +13,13 @@
 //! # Ok::<(), tracekit_convert::Error>(())
 //! ```
 //!
-//! The surface is the items re-exported here. Two modules are public on purpose, as
+//! The surface is the items re-exported here. Three modules are public on purpose, as
 //! namespaces: [`messages`] (the ROS message structs the readers decode into and the
-//! recorders write, whose names such as `Image` and `Header` would be ambiguous at the root)
+//! recorders write, whose names such as `Image` and `Header` would be ambiguous at the root),
+//! [`mjcf`] (MuJoCo models: `mjcf::cameras`, `mjcf::find_camera`, `mjcf::model_with_camera`)
 //! and [`python`] (the embedded interpreter that the ROS bag reader and other Python-backed
-//! steps share). Every other module is implementation: `align`, `cdr`, `episode`, `error`,
-//! `hdf5`, `inspect`, `mcap`, `mjcf`, `pipeline`, `profile`, `rosbag`, `rosbag2`, `shard`,
+//! steps share). Every other module is private implementation: `align`, `cdr`, `episode`,
+//! `error`, `hdf5`, `inspect`, `mcap`, `pipeline`, `profile`, `rosbag`, `rosbag2`, `shard`,
 //! `spill` and `write`.
 
 #![warn(missing_docs)]
@@ -31,7 +32,7 @@ mod hdf5;
 mod inspect;
 mod mcap;
 pub mod messages;
-mod mjcf;
+pub mod mjcf;
 mod pipeline;
 mod profile;
 pub mod python;

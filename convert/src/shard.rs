@@ -8,7 +8,7 @@
 //! shard's convert ends. `tracekit_schema::merge` joins the finished shards.
 //!
 //! ```no_run
-//! # use tracekit_convert::{pipeline::ConvertOptions, shard::ShardRun};
+//! # use tracekit_convert::{ConvertOptions, ShardRun};
 //! # use tracekit_schema::Shard;
 //! let options = ConvertOptions::new();
 //! let run = ShardRun::prepare(&["rec".into()], "ds".as_ref(), Shard::parse("0/4")?, &options)?;

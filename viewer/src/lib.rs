@@ -12,7 +12,7 @@
 //! use tracekit_viewer::{Output, Selection, ViewOptions, view};
 //!
 //! let options = ViewOptions::new().selection(Selection::new().episodes("0..4".parse()?));
-//! let summary = view(Path::new("dataset"), &options, &Output::Save("audit.rrd".into()), |_, _| {})?;
+//! let summary = view(Path::new("dataset"), &options, &Output::Save("audit.rrd".into()), &())?;
 //! assert_eq!(summary.episodes, [0, 1, 2, 3]);
 //! # Ok::<(), tracekit_viewer::Error>(())
 //! ```
