@@ -8,8 +8,8 @@
 
 use std::time::Instant;
 
+use tracekit_annotate::StageOptions;
 use tracekit_annotate::build_traces;
-use tracekit_annotate::{self, StageOptions};
 use tracekit_annotate::{EpisodeInput, PointMethod};
 use tracekit_annotate::{Projection, ProjectionOptions};
 use tracekit_schema::{
@@ -127,7 +127,7 @@ fn main() {
     );
 
     let reader = DatasetReader::open(&dir).unwrap();
-    let cam = stage::camera_of(&reader, None).unwrap();
+    let cam = tracekit_annotate::camera_of(&reader, None).unwrap();
     let method = Projection::new(reader.dir(), cam, &ProjectionOptions::new()).unwrap();
 
     // The pure computations on steps already in memory.
@@ -180,8 +180,13 @@ fn main() {
     for threads in [1, 2] {
         let _ = std::fs::remove_dir_all(dir.join("annotations"));
         let t = Instant::now();
-        let summary =
-            stage::annotate(&reader, &method, &StageOptions::new().threads(threads), &()).unwrap();
+        let summary = tracekit_annotate::annotate(
+            &reader,
+            &method,
+            &StageOptions::new().threads(threads),
+            &(),
+        )
+        .unwrap();
         let secs = t.elapsed().as_secs_f64();
         println!(
             "stage, {threads} thread(s): {} frames in {:.2} s = {:.0} frames/s ({:.1}% valid)",

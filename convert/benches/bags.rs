@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use tracekit_convert::BagRecording;
 use tracekit_convert::messages::*;
-use tracekit_convert::{self, BagRecording};
 use tracekit_convert::{ConvertOptions, convert};
 
 fn repo() -> PathBuf {
@@ -297,7 +297,7 @@ fn main() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("teleop.bag");
     let messages = synthetic_messages(seconds);
-    rosbag::write_ros1_bag(&bag, &messages).unwrap();
+    tracekit_convert::write_ros1_bag(&bag, &messages).unwrap();
     let mcap = dir.path().join("teleop.mcap");
     write_mcap(&mcap, &messages);
     let bag_mb = std::fs::metadata(&bag).unwrap().len() as f64 / 1e6;
