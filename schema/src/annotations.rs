@@ -48,6 +48,7 @@ use parquet::file::statistics::Statistics;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
+use crate::error::{AnnotationsProblem, ColumnProblem, EpisodeProblem};
 use crate::format::{self, ANNOTATIONS_DIR};
 use crate::fsio::{commit, save_json, temp_path};
 use crate::read::DatasetReader;
@@ -208,7 +209,7 @@ impl AnnotationMeta {
     /// Loads `annotation.json` from an annotations folder.
     pub fn load(annotations_dir: &Path) -> Result<Self> {
         let path = annotations_dir.join(META_NAME);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io("reading", &path, e))?;
         let meta: AnnotationMeta = serde_json::from_str(&text).map_err(|e| Error::Json {
             path: path.clone(),
             source: e,
@@ -223,11 +224,10 @@ impl AnnotationMeta {
             });
         }
         if meta.k < 2 {
-            return Err(Error::Invalid(format!(
-                "{}: k = {} (a trace has at least 2 points)",
-                path.display(),
-                meta.k
-            )));
+            return Err(Error::Annotations {
+                path,
+                problem: AnnotationsProblem::TooFewPoints { k: meta.k },
+            });
         }
         Ok(meta)
     }
@@ -317,12 +317,11 @@ pub fn points_batch(camera: &str, method: &str, points: &EpisodePoints) -> Resul
     if points.confidence.len() != n || points.filled.len() != n {
         return Err(Error::Episode {
             episode: points.episode_index,
-            message: format!(
-                "{} points, {} confidences, {} filled flags",
-                n,
-                points.confidence.len(),
-                points.filled.len()
-            ),
+            problem: EpisodeProblem::PointArrays {
+                points: n,
+                confidences: points.confidence.len(),
+                filled: points.filled.len(),
+            },
         });
     }
     let xy = Float32Array::from_iter_values(
@@ -369,7 +368,7 @@ pub fn traces_batch(traces: &EpisodeTraces) -> Result<RecordBatch> {
     {
         return Err(Error::Episode {
             episode: traces.episode_index,
-            message: format!("inconsistent trace arrays for K = {k}"),
+            problem: EpisodeProblem::TraceArrays { k },
         });
     }
     let list_f32 = |values: &[f32]| {
@@ -422,7 +421,7 @@ struct PendingFile {
 impl PendingFile {
     fn create(path: PathBuf, schema: SchemaRef, kv: Vec<KeyValue>) -> Result<Self> {
         let tmp = temp_path(&path);
-        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let file = File::create(&tmp).map_err(|e| Error::io("creating", &tmp, e))?;
         let writer = ArrowWriter::try_new(file, schema, Some(writer_properties(kv)))
             .map_err(|e| Error::parquet(&tmp, e))?;
         Ok(Self {
@@ -453,7 +452,8 @@ impl PendingFile {
             .writer
             .into_inner()
             .map_err(|e| Error::parquet(&self.tmp, e))?;
-        file.sync_all().map_err(|e| Error::io(&self.tmp, e))?;
+        file.sync_all()
+            .map_err(|e| Error::io("syncing", &self.tmp, e))?;
         Ok((self.path, self.tmp, self.rows))
     }
 }
@@ -472,7 +472,8 @@ impl AnnotationsWriter {
     /// Starts writing into `annotations_dir` (created if missing). `meta` gives method, K,
     /// camera and image size; its `episodes` are filled by [`Self::write_episode`].
     pub fn create(annotations_dir: &Path, mut meta: AnnotationMeta) -> Result<Self> {
-        std::fs::create_dir_all(annotations_dir).map_err(|e| Error::io(annotations_dir, e))?;
+        std::fs::create_dir_all(annotations_dir)
+            .map_err(|e| Error::io("creating", annotations_dir, e))?;
         meta.episodes.clear();
         meta.files.clear();
         let points = PendingFile::create(
@@ -510,9 +511,7 @@ impl AnnotationsWriter {
         {
             return Err(Error::Episode {
                 episode,
-                message: "annotations must be written once per episode, in increasing order, \
-                          with points, traces and quality of the same episode and K"
-                    .to_string(),
+                problem: EpisodeProblem::AnnotationOrder,
             });
         }
         let batch = points_batch(&self.meta.camera, &self.meta.method, points)?;
@@ -532,18 +531,18 @@ impl AnnotationsWriter {
     /// into place, then writes `annotation.json` with their sizes. Returns the metadata.
     pub fn finish(mut self) -> Result<AnnotationMeta> {
         let (Some(points), Some(traces)) = (self.points.take(), self.traces.take()) else {
-            return Err(Error::Invalid("annotations writer already finished".into()));
+            return Err(Error::misuse("annotations writer already finished"));
         };
         let closed = [points.close()?, traces.close()?];
         let meta_path = self.dir.join(META_NAME);
         match std::fs::remove_file(&meta_path) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => return Err(Error::io(&meta_path, e)),
+            Err(e) => return Err(Error::io("removing", &meta_path, e)),
         }
         for (path, tmp, rows) in closed {
             let bytes = std::fs::metadata(&tmp)
-                .map_err(|e| Error::io(&tmp, e))?
+                .map_err(|e| Error::io("reading the size of", &tmp, e))?
                 .len();
             commit(&tmp, &path)?;
             self.meta.files.push(FileRecord {
@@ -605,7 +604,7 @@ pub fn write_episode_points(
 pub fn read_episode_points(
     path: &Path,
 ) -> Result<(EpisodePoints, String, String, HashMap<String, String>)> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = File::open(path).map_err(|e| Error::io("opening", path, e))?;
     let builder =
         ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
     let kv: HashMap<String, String> = builder
@@ -654,10 +653,13 @@ fn check_schema(path: &Path, batch: &RecordBatch, expected: &SchemaRef) -> Resul
                 return Err(Error::column(
                     path,
                     field.name(),
-                    format!("has type {}, expected {}", f.data_type(), field.data_type()),
+                    ColumnProblem::Type {
+                        found: f.data_type().clone(),
+                        expected: field.data_type().clone(),
+                    },
                 ));
             }
-            Err(_) => return Err(Error::column(path, field.name(), "is missing")),
+            Err(_) => return Err(Error::column(path, field.name(), ColumnProblem::Missing)),
         }
     }
     Ok(())
@@ -667,7 +669,7 @@ fn column<'a, T: 'static>(path: &Path, batch: &'a RecordBatch, name: &str) -> Re
     batch
         .column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| Error::column(path, name, "missing or of the wrong type"))
+        .ok_or_else(|| Error::column(path, name, ColumnProblem::MissingOrWrongType))
 }
 
 fn list_values<'a, T: arrow::datatypes::ArrowPrimitiveType>(
@@ -678,7 +680,7 @@ fn list_values<'a, T: arrow::datatypes::ArrowPrimitiveType>(
 ) -> Result<&'a [T::Native]> {
     let col = batch
         .column_by_name(name)
-        .ok_or_else(|| Error::column(path, name, "is missing"))?;
+        .ok_or_else(|| Error::column(path, name, ColumnProblem::Missing))?;
     crate::read::fixed_values::<T>(path, col.as_ref(), name, width)
 }
 
@@ -737,7 +739,7 @@ impl PointRows {
 
 fn check_frames(
     path: &Path,
-    what: &str,
+    what: &'static str,
     episode: i64,
     episodes: &[i64],
     frames: &[i64],
@@ -747,10 +749,14 @@ fn check_frames(
             return Err(Error::column(
                 path,
                 format::FRAME_INDEX,
-                format!(
-                    "{what}: episode {episode} rows are not frames 0..{} in order (row {i} is episode {e} frame {f})",
-                    frames.len()
-                ),
+                ColumnProblem::FramesOutOfOrder {
+                    table: what,
+                    episode,
+                    frames: frames.len(),
+                    row: i,
+                    row_episode: *e,
+                    row_frame: *f,
+                },
             ));
         }
     }
@@ -775,21 +781,25 @@ impl Annotations {
         let meta = AnnotationMeta::load(annotations_dir)?;
         for name in [POINTS_NAME, TRACES_NAME] {
             let path = annotations_dir.join(name);
-            let record = meta.files.iter().find(|f| f.name == name).ok_or_else(|| {
-                Error::Invalid(format!(
-                    "{}: does not list {name}; re-run `tracekit annotate`",
-                    annotations_dir.join(META_NAME).display()
-                ))
-            })?;
+            let record =
+                meta.files
+                    .iter()
+                    .find(|f| f.name == name)
+                    .ok_or_else(|| Error::Annotations {
+                        path: annotations_dir.join(META_NAME),
+                        problem: AnnotationsProblem::Unlisted { name },
+                    })?;
             let bytes = std::fs::metadata(&path)
-                .map_err(|e| Error::io(&path, e))?
+                .map_err(|e| Error::io("reading the size of", &path, e))?
                 .len();
             if bytes != record.bytes {
-                return Err(Error::Invalid(format!(
-                    "{}: {bytes} bytes but {META_NAME} says {} (an interrupted run?); re-run `tracekit annotate`",
-                    path.display(),
-                    record.bytes
-                )));
+                return Err(Error::Annotations {
+                    path,
+                    problem: AnnotationsProblem::Size {
+                        bytes,
+                        recorded: record.bytes,
+                    },
+                });
             }
         }
         Ok(Self {
@@ -820,7 +830,7 @@ impl Annotations {
 
     /// The batches of the row groups that may hold `episode` (by column statistics).
     fn episode_batches(&self, path: &Path, episode: i64) -> Result<Vec<RecordBatch>> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let file = File::open(path).map_err(|e| Error::io("opening", path, e))?;
         let builder =
             ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| Error::parquet(path, e))?;
         let groups: Vec<usize> = builder
@@ -964,7 +974,7 @@ struct BatchStream {
 
 impl BatchStream {
     fn open(path: PathBuf) -> Result<Self> {
-        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        let file = File::open(&path).map_err(|e| Error::io("opening", &path, e))?;
         let reader = ParquetRecordBatchReaderBuilder::try_new(file)
             .and_then(|b| b.build())
             .map_err(|e| Error::parquet(&path, e))?;
@@ -984,10 +994,10 @@ impl BatchStream {
                 None => match self.reader.next() {
                     Some(b) => b.map_err(|e| Error::arrow(&self.path, e))?,
                     None => {
-                        return Err(Error::Invalid(format!(
-                            "{}: fewer rows than {META_NAME} lists",
-                            self.path.display()
-                        )));
+                        return Err(Error::Annotations {
+                            path: self.path.clone(),
+                            problem: AnnotationsProblem::FewerRows,
+                        });
                     }
                 },
             };
@@ -1024,7 +1034,7 @@ fn append_traces(
     let valid = valid_list
         .values()
         .as_boolean_opt()
-        .ok_or_else(|| Error::column(path, format::TRACE_VALID, "values are not booleans"))?;
+        .ok_or_else(|| Error::column(path, format::TRACE_VALID, ColumnProblem::NotBooleans))?;
     let valid_offset = valid_list.offset() * k;
     let mut episodes = Vec::new();
     for row in 0..batch.num_rows() {
@@ -1047,7 +1057,7 @@ fn append_traces(
 
 /// A problem `validate_annotations` found, naming the file (relative to the dataset), and
 /// where it helps the episode, frame and column.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AnnotationProblem {
     /// The file, relative to the dataset.
     pub file: String,
@@ -1059,7 +1069,32 @@ pub struct AnnotationProblem {
     pub column: Option<String>,
     /// What is wrong.
     pub message: String,
+    /// The error the problem was found as, where it is one (annotations that cannot be
+    /// opened): a caller can match it to add its own advice. Not serialised.
+    #[serde(skip)]
+    pub cause: Option<std::sync::Arc<Error>>,
 }
+
+/// Problems compare by what they say; the error behind one is not compared.
+impl PartialEq for AnnotationProblem {
+    fn eq(&self, other: &Self) -> bool {
+        (
+            &self.file,
+            self.episode,
+            self.frame,
+            &self.column,
+            &self.message,
+        ) == (
+            &other.file,
+            other.episode,
+            other.frame,
+            &other.column,
+            &other.message,
+        )
+    }
+}
+
+impl Eq for AnnotationProblem {}
 
 /// Problems reported before the rest are summarised in one line.
 const MAX_PROBLEMS: usize = 200;
@@ -1088,6 +1123,22 @@ impl Problems {
             frame,
             column: column.map(str::to_string),
             message,
+            cause: None,
+        });
+    }
+    /// A problem that is an error: `prefix` and the error's chain, the error its cause.
+    fn push_error(&mut self, file: &str, prefix: &str, error: Error) {
+        if self.list.len() >= MAX_PROBLEMS {
+            self.dropped += 1;
+            return;
+        }
+        self.list.push(AnnotationProblem {
+            file: file.to_string(),
+            episode: None,
+            frame: None,
+            column: None,
+            message: format!("{prefix}{}", crate::error::chain(&error)),
+            cause: Some(std::sync::Arc::new(error)),
         });
     }
 }
@@ -1118,6 +1169,7 @@ pub fn validate_annotations(reader: &DatasetReader) -> Vec<AnnotationProblem> {
             frame: None,
             column: None,
             message: format!("{} more annotation problems not listed", problems.dropped),
+            cause: None,
         });
     }
     problems.list
@@ -1133,13 +1185,7 @@ fn check_annotations(reader: &DatasetReader, dir: &Path, problems: &mut Problems
     let ann = match Annotations::open_dir(dir) {
         Ok(ann) => ann,
         Err(e) => {
-            problems.push(
-                ANNOTATION_JSON,
-                None,
-                None,
-                None,
-                format!("annotations cannot be opened: {e}"),
-            );
+            problems.push_error(ANNOTATION_JSON, "annotations cannot be opened: ", e);
             return;
         }
     };
@@ -1215,7 +1261,7 @@ fn check_annotations(reader: &DatasetReader, dir: &Path, problems: &mut Problems
     let points_file = format::POINTS_FILE;
     let path = ann.points_path();
     let mut read_points = || -> Result<()> {
-        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        let file = File::open(&path).map_err(|e| Error::io("opening", &path, e))?;
         let batches = ParquetRecordBatchReaderBuilder::try_new(file)
             .and_then(|b| b.build())
             .map_err(|e| Error::parquet(&path, e))?;
@@ -1311,7 +1357,7 @@ fn check_annotations(reader: &DatasetReader, dir: &Path, problems: &mut Problems
         Ok(())
     };
     if let Err(e) = read_points() {
-        problems.push(points_file, None, None, None, e.to_string());
+        problems.push_error(points_file, "", e);
         return;
     }
     let mut sorted: Vec<_> = known.iter().collect();
@@ -1343,7 +1389,7 @@ fn check_annotations(reader: &DatasetReader, dir: &Path, problems: &mut Problems
         .collect();
     let path = ann.traces_path();
     let mut read_traces = || -> Result<()> {
-        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        let file = File::open(&path).map_err(|e| Error::io("opening", &path, e))?;
         let batches = ParquetRecordBatchReaderBuilder::try_new(file)
             .and_then(|b| b.build())
             .map_err(|e| Error::parquet(&path, e))?;
@@ -1471,7 +1517,7 @@ fn check_annotations(reader: &DatasetReader, dir: &Path, problems: &mut Problems
         Ok(())
     };
     if let Err(e) = read_traces() {
-        problems.push(traces_file, None, None, None, e.to_string());
+        problems.push_error(traces_file, "", e);
         return;
     }
     let mut sorted: Vec<_> = covered.iter().collect();

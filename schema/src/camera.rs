@@ -17,6 +17,7 @@
 use nalgebra::{Point2, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::error::CameraProblem;
 use crate::geometry::Pose;
 use crate::{Error, Result};
 
@@ -153,10 +154,14 @@ impl Camera {
         let k = &self.intrinsics;
         let finite = [k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite());
         if self.width == 0 || self.height == 0 || !finite || k.fx <= 0.0 || k.fy <= 0.0 {
-            return Err(Error::InvalidCamera(format!(
-                "{}x{} with fx={} fy={} cx={} cy={}",
-                self.width, self.height, k.fx, k.fy, k.cx, k.cy
-            )));
+            return Err(Error::InvalidCamera(CameraProblem::Unusable {
+                width: self.width,
+                height: self.height,
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+            }));
         }
         Ok(())
     }

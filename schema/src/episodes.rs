@@ -28,6 +28,7 @@ use std::collections::BTreeSet;
 use std::fmt;
 use std::str::FromStr;
 
+use crate::error::EpisodeSpecProblem;
 use crate::{Error, Result};
 
 /// A set of episode indices written as ranges (see the [module](self) for the grammar).
@@ -97,17 +98,19 @@ impl FromStr for EpisodeRanges {
     type Err = Error;
 
     fn from_str(spec: &str) -> Result<Self> {
-        let bad = |message: String| Error::EpisodeSpec {
+        let bad = |problem: EpisodeSpecProblem| Error::EpisodeSpec {
             spec: spec.to_string(),
-            message,
+            problem,
         };
         let number = |text: &str| -> Result<i64> {
             let text = text.trim();
-            let n: i64 = text
-                .parse()
-                .map_err(|_| bad(format!("{text:?} is not an episode index")))?;
+            let n: i64 = text.parse().map_err(|_| {
+                bad(EpisodeSpecProblem::NotAnIndex {
+                    text: text.to_string(),
+                })
+            })?;
             if n < 0 {
-                return Err(bad("episode indices start at 0".into()));
+                return Err(bad(EpisodeSpecProblem::Negative));
             }
             Ok(n)
         };
@@ -115,7 +118,7 @@ impl FromStr for EpisodeRanges {
         for part in spec.split(',') {
             let part = part.trim();
             if part.is_empty() {
-                return Err(bad("empty item".into()));
+                return Err(bad(EpisodeSpecProblem::EmptyItem));
             }
             let Some((start, end)) = part.split_once("..") else {
                 items.push(Item::One(number(part)?));
@@ -137,7 +140,9 @@ impl FromStr for EpisodeRanges {
             if let Some(end) = end
                 && end <= start
             {
-                return Err(bad(format!("range {part:?} is empty")));
+                return Err(bad(EpisodeSpecProblem::EmptyRange {
+                    range: part.to_string(),
+                }));
             }
             items.push(Item::Range { start, end });
         }

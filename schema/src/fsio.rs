@@ -45,9 +45,9 @@ pub fn write_atomic<T, E: From<Error>>(
 ) -> std::result::Result<T, E> {
     let tmp = temp_path(path);
     let result = (|| -> std::result::Result<T, E> {
-        let mut file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let mut file = File::create(&tmp).map_err(|e| Error::io("creating", &tmp, e))?;
         let value = write(&mut file, &tmp)?;
-        file.sync_all().map_err(|e| Error::io(&tmp, e))?;
+        file.sync_all().map_err(|e| Error::io("syncing", &tmp, e))?;
         drop(file);
         commit(&tmp, path)?;
         Ok(value)
@@ -61,7 +61,8 @@ pub fn write_atomic<T, E: From<Error>>(
 /// Writes `bytes` to `path` atomically.
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_atomic(path, |file, tmp| {
-        file.write_all(bytes).map_err(|e| Error::io(tmp, e))
+        file.write_all(bytes)
+            .map_err(|e| Error::io("writing", tmp, e))
     })
 }
 
@@ -70,7 +71,7 @@ pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 pub fn commit(tmp: &Path, path: &Path) -> Result<()> {
     std::fs::rename(tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(tmp);
-        Error::io(path, e)
+        Error::io("renaming into place", path, e)
     })
 }
 
@@ -97,7 +98,7 @@ pub fn save_json_without_newline<T: Serialize + ?Sized>(path: &Path, value: &T) 
 
 /// Loads the JSON file `path`; the error names the file and what is wrong with it.
 pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io("reading", path, e))?;
     serde_json::from_str(&text).map_err(|source| Error::Json {
         path: path.to_path_buf(),
         source,
@@ -123,8 +124,13 @@ mod tests {
         let path = dir.path().join("a.bin");
         write_bytes_atomic(&path, b"old").unwrap();
         let err = write_atomic(&path, |file, tmp| -> Result<()> {
-            file.write_all(b"half").map_err(|e| Error::io(tmp, e))?;
-            Err(Error::io(tmp, std::io::Error::other("disk full")))
+            file.write_all(b"half")
+                .map_err(|e| Error::io("writing", tmp, e))?;
+            Err(Error::io(
+                "writing",
+                tmp,
+                std::io::Error::other("disk full"),
+            ))
         });
         assert!(err.is_err());
         assert_eq!(std::fs::read(&path).unwrap(), b"old");

@@ -15,6 +15,7 @@
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::error::PoseProblem;
 use crate::{Error, Result};
 
 /// How far a stored quaternion's norm may be from 1 before it is rejected.
@@ -54,16 +55,15 @@ impl Pose {
     /// accepted quaternions are normalised.
     pub fn from_xyz_xyzw(position: [f64; 3], xyzw: [f64; 4]) -> Result<Self> {
         if position.iter().chain(xyzw.iter()).any(|v| !v.is_finite()) {
-            return Err(Error::InvalidPose(format!(
-                "non-finite value in position {position:?} / quaternion {xyzw:?}"
-            )));
+            return Err(Error::InvalidPose(PoseProblem::NonFinite {
+                position,
+                xyzw,
+            }));
         }
         let q = Quaternion::new(xyzw[3], xyzw[0], xyzw[1], xyzw[2]);
         let norm = q.norm();
         if (norm - 1.0).abs() > UNIT_QUATERNION_TOLERANCE {
-            return Err(Error::InvalidPose(format!(
-                "quaternion {xyzw:?} has norm {norm:.6}, not 1"
-            )));
+            return Err(Error::InvalidPose(PoseProblem::NotUnit { xyzw, norm }));
         }
         Ok(Pose {
             position: Vector3::from(position),

@@ -54,7 +54,11 @@ mod write;
 pub use camera::{Camera, Distortion, ImageFlip, Intrinsics, Ray};
 pub use data::{EncodedImage, Episode, EpisodeRecord, Step, TaskRecord};
 pub use episodes::EpisodeRanges;
-pub use error::{Error, Result};
+pub use error::{
+    AnnotationsProblem, CameraProblem, ColumnProblem, DatasetProblem, EpisodeProblem,
+    EpisodeSpecProblem, Error, MergeProblem, PoseProblem, Result, ShardSpecProblem, ShardsProblem,
+    SplitProblem, SplitsProblem,
+};
 pub use geometry::{
     Pose, PoseDelta, PoseRecord, StampedPose, UNIT_QUATERNION_TOLERANCE, interpolate, lerp_slerp,
 };
@@ -69,7 +73,7 @@ pub use read::{
     DatasetReader, StepProjection, fixed_f32_values, fixed_values, image_columns, read_parquet,
 };
 pub use rng::{BitGenerator, Pcg32, Rng, SplitMix64};
-pub use sharding::{SHARD_JSON, SHARD_PLAN_FORMAT, Shard, ShardPlan};
+pub use sharding::{PlanDiff, SHARD_JSON, SHARD_PLAN_FORMAT, Shard, ShardPlan};
 pub use validate::{ValidateOptions, validate};
 pub use write::{
     DatasetWriter, EpisodeInfo, STREAM_BUFFER_BYTES, WriteSummary, WriterOptions, fixed_f32,

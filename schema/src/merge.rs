@@ -39,6 +39,7 @@ use parquet::file::statistics::Statistics;
 use serde::Serialize;
 
 use crate::annotations::{AnnotationMeta, Annotations, AnnotationsWriter, EpisodeIter, META_NAME};
+use crate::error::{ColumnProblem, MergeProblem};
 use crate::format::{self, ANNOTATIONS_DIR, DATASET_JSON, EPISODES_FILE, STEPS_DIR, TASKS_FILE};
 use crate::meta::DatasetMeta;
 use crate::progress::Progress;
@@ -75,13 +76,10 @@ pub fn begin_shard(dataset: &Path, plan: &ShardPlan) -> Result<PathBuf> {
     if dir.join(SHARD_JSON).exists() {
         let before = ShardPlan::load(&dir)?;
         if let Some(diff) = before.differs_from(plan) {
-            return Err(Error::Invalid(format!(
-                "{} was begun with {diff} than now; run the same command as before, or remove the folder",
-                dir.display()
-            )));
+            return Err(Error::ShardPlanChanged { dir, diff });
         }
     }
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io("creating", &dir, e))?;
     let mut plan = plan.clone();
     plan.finished = false;
     plan.save(&dir)?;
@@ -158,9 +156,9 @@ impl Merge {
     /// Checks the shards of `dataset` and plans the merge; writes nothing (but completes a
     /// previous merge that was interrupted while moving its finished dataset into place).
     pub fn plan(dataset: &Path) -> Result<Merge> {
-        let err = |message: String| Error::Merge {
+        let err = |problem: MergeProblem| Error::Merge {
             dir: dataset.to_path_buf(),
-            message,
+            problem: Box::new(problem),
         };
         let staging = dataset.join(STAGING_DIR);
         if staging.join(COMMITTING).exists() {
@@ -175,18 +173,15 @@ impl Merge {
         }
         if dataset.join(DATASET_JSON).exists() {
             let episodes = DatasetReader::open(dataset)
-                .map(|r| r.episodes().len().to_string())
-                .unwrap_or_else(|_| "an unreadable number of".into());
-            return Err(err(format!(
-                "it already holds a dataset ({episodes} episodes); merge into a new output"
-            )));
+                .map(|r| r.episodes().len())
+                .ok();
+            return Err(err(MergeProblem::HoldsDataset { episodes }));
         }
         for leftover in [STEPS_DIR, ANNOTATIONS_DIR] {
             if dataset.join(leftover).exists() {
-                return Err(err(format!(
-                    "{} exists without {DATASET_JSON}; remove it",
-                    dataset.join(leftover).display()
-                )));
+                return Err(err(MergeProblem::Leftover {
+                    path: dataset.join(leftover),
+                }));
             }
         }
         let found = list_shards(dataset)?;
@@ -196,29 +191,22 @@ impl Merge {
             .collect::<std::collections::BTreeSet<_>>()
         {
             counts if counts.is_empty() => {
-                return Err(err(format!(
-                    "no shard folders ({}/{CONVERT_PREFIX}-IIIII-of-NNNNN) to merge",
-                    SHARDS_DIR
-                )));
+                return Err(err(MergeProblem::NoShardFolders));
             }
             counts if counts.len() > 1 => {
-                return Err(err(format!(
-                    "shard folders of runs with different shard counts {counts:?}; remove the stale ones"
-                )));
+                return Err(err(MergeProblem::MixedCounts { counts }));
             }
             counts => counts.into_iter().next().unwrap_or(1),
         };
-        let missing: Vec<String> = (0..count)
+        let missing: Vec<Shard> = (0..count)
             .map(|index| Shard { index, count })
             .filter(|s| !found.contains_key(s))
-            .map(|s| s.to_string())
             .collect();
         if !missing.is_empty() {
-            return Err(err(format!(
-                "shard(s) {} missing (no {}/{CONVERT_PREFIX}-IIIII-of-{count:05} folder): run them first",
-                missing.join(", "),
-                SHARDS_DIR
-            )));
+            return Err(err(MergeProblem::MissingShards {
+                shards: missing,
+                count,
+            }));
         }
         let mut plan: Option<ShardPlan> = None;
         let mut shards = Vec::new();
@@ -226,18 +214,17 @@ impl Merge {
             let shard = Shard { index, count };
             let dir = found[&shard].clone();
             if !dir.join(SHARD_JSON).exists() {
-                return Err(err(format!(
-                    "shard {shard} ({}) has no {SHARD_JSON}: it was not made by a sharded convert, or it has not started",
-                    dir.display()
-                )));
+                return Err(err(MergeProblem::NoPlan {
+                    shard,
+                    shard_dir: dir,
+                }));
             }
             let this = ShardPlan::load(&dir)?;
             if this.shard != shard {
-                return Err(err(format!(
-                    "{} describes shard {}",
-                    dir.join(SHARD_JSON).display(),
-                    this.shard
-                )));
+                return Err(err(MergeProblem::WrongShard {
+                    path: dir.join(SHARD_JSON),
+                    found: this.shard,
+                }));
             }
             if !this.finished {
                 return Err(Error::ShardNotFinished {
@@ -249,10 +236,11 @@ impl Merge {
             if let Some(first) = &plan
                 && let Some(diff) = first.differs_from(&this)
             {
-                return Err(err(format!(
-                    "shard {shard} was made with {diff} than shard {}: run every shard with the same inputs and options",
-                    first.shard
-                )));
+                return Err(err(MergeProblem::DifferentPlans {
+                    shard,
+                    diff,
+                    first: first.shard,
+                }));
             }
             let mut data = ShardData::open(shard, dir, dataset)?;
             data.failures = this.failures.clone();
@@ -260,13 +248,11 @@ impl Merge {
             plan.get_or_insert(this);
         }
         let Some(plan) = plan else {
-            return Err(err("no shards".into()));
+            return Err(err(MergeProblem::NoShardFolders));
         };
         let order = merged_order(&plan, &shards, dataset)?;
         if order.is_empty() {
-            return Err(err(
-                "no shard converted any episode (every input failed or was left out)".into(),
-            ));
+            return Err(err(MergeProblem::NoEpisodes));
         }
         let meta = merged_meta(&plan, &shards, &order, dataset)?;
         let annotations = shard_annotations(&mut shards, dataset)?;
@@ -292,7 +278,7 @@ impl Merge {
         };
         let staging = self.dataset.join(STAGING_DIR);
         if staging.exists() {
-            std::fs::remove_dir_all(&staging).map_err(|e| Error::io(&staging, e))?;
+            std::fs::remove_dir_all(&staging).map_err(|e| Error::io("removing", &staging, e))?;
         }
         let built = self.build(&staging, plan, meta.clone(), progress);
         let (moved, bytes_moved) = match built {
@@ -352,7 +338,7 @@ impl Merge {
             let (s, local) = self.order[i];
             let shard = &self.shards[s];
             let Some(reader) = &shard.reader else {
-                return Err(Error::Invalid("merge: an episode of an empty shard".into()));
+                return Err(Error::misuse("merge: an episode of an empty shard"));
             };
             let record = &reader.episodes()[local];
             let key = (s, record.steps_file.clone());
@@ -389,10 +375,13 @@ impl Merge {
             if rows as i64 != record.length {
                 return Err(Error::Merge {
                     dir: shard.dir.clone(),
-                    message: format!(
-                        "episode {} ({}) has {} steps in {EPISODES_FILE} but {rows} in {}",
-                        record.episode_index, record.source, record.length, record.steps_file
-                    ),
+                    problem: Box::new(MergeProblem::Length {
+                        episode: record.episode_index,
+                        episode_source: record.source.clone(),
+                        length: record.length,
+                        rows,
+                        steps_file: record.steps_file.clone(),
+                    }),
                 });
             }
             writer.copy_episode(
@@ -467,21 +456,21 @@ struct CarriedAnnotations<'a> {
 impl CarriedAnnotations<'_> {
     /// Writes the annotations of the shard episode `(s, local)` as merged episode `merged`.
     fn carry(&mut self, merged: usize, (s, local): Item, dir: &Path) -> Result<()> {
-        let err = |message: String| Error::Merge {
+        let err = |problem: MergeProblem| Error::Merge {
             dir: dir.join(ANNOTATIONS_DIR),
-            message,
+            problem: Box::new(problem),
         };
         let next = self
             .streams
             .get_mut(s)
             .and_then(|stream| stream.as_mut()?.next());
         let (mut points, mut traces, mut quality) =
-            next.ok_or_else(|| err(format!("no annotations for episode {local}")))??;
+            next.ok_or_else(|| err(MergeProblem::NoAnnotations { episode: local }))??;
         if points.episode_index != local as i64 {
-            return Err(err(format!(
-                "annotations of episode {} come where episode {local} is merged (the shard's episodes are not in input order): annotate the merged dataset instead",
-                points.episode_index
-            )));
+            return Err(err(MergeProblem::AnnotationOrder {
+                found: points.episode_index,
+                expected: local,
+            }));
         }
         let merged = merged as i64;
         points.episode_index = merged;
@@ -495,9 +484,9 @@ impl CarriedAnnotations<'_> {
 /// folder): checks that every shard with episodes was, completely and with the same
 /// settings, and returns those settings; `None` when none was.
 fn shard_annotations(shards: &mut [ShardData], dataset: &Path) -> Result<Option<AnnotationMeta>> {
-    let err = |message: String| Error::Merge {
+    let err = |problem: MergeProblem| Error::Merge {
         dir: dataset.to_path_buf(),
-        message,
+        problem: Box::new(problem),
     };
     let with_episodes: Vec<usize> = (0..shards.len())
         .filter(|&i| shards[i].reader.is_some())
@@ -511,19 +500,19 @@ fn shard_annotations(shards: &mut [ShardData], dataset: &Path) -> Result<Option<
         return Ok(None);
     }
     if let Some(&bare) = with_episodes.iter().find(|i| !annotated.contains(i)) {
-        return Err(err(format!(
-            "shard {} has no (finished) annotations but shard {} has: annotate every shard's dataset, or none",
-            shards[bare].shard, shards[annotated[0]].shard
-        )));
+        return Err(err(MergeProblem::PartlyAnnotatedRun {
+            bare: shards[bare].shard,
+            annotated: shards[annotated[0]].shard,
+        }));
     }
     let mut head: Option<(Shard, AnnotationMeta)> = None;
     for &i in &annotated {
         let shard = &mut shards[i];
         let ann = Annotations::open_dir(&shard.dir.join(ANNOTATIONS_DIR)).map_err(|e| {
-            err(format!(
-                "shard {}: its annotations cannot be read: {e}",
-                shard.shard
-            ))
+            err(MergeProblem::UnreadableAnnotations {
+                shard: shard.shard,
+                error: Box::new(e),
+            })
         })?;
         let episodes = shard.reader.as_ref().map_or(0, |r| r.episodes().len());
         let covered: Vec<i64> = ann
@@ -533,11 +522,11 @@ fn shard_annotations(shards: &mut [ShardData], dataset: &Path) -> Result<Option<
             .map(|q| q.episode_index)
             .collect();
         if covered != (0..episodes as i64).collect::<Vec<_>>() {
-            return Err(err(format!(
-                "shard {}: its annotations cover {} of its {episodes} episodes: annotate all of them",
-                shard.shard,
-                covered.len()
-            )));
+            return Err(err(MergeProblem::PartlyAnnotatedShard {
+                shard: shard.shard,
+                covered: covered.len(),
+                episodes,
+            }));
         }
         let mut this = ann.meta().clone();
         this.episodes.clear();
@@ -545,10 +534,10 @@ fn shard_annotations(shards: &mut [ShardData], dataset: &Path) -> Result<Option<
         match &head {
             None => head = Some((shard.shard, this)),
             Some((first, h)) if *h != this => {
-                return Err(err(format!(
-                    "shards {first} and {} were annotated with other settings (method, K, camera, thresholds, or a camera fitted per shard): annotate the merged dataset instead",
-                    shard.shard
-                )));
+                return Err(err(MergeProblem::AnnotationSettings {
+                    first: *first,
+                    shard: shard.shard,
+                }));
             }
             Some(_) => {}
         }
@@ -588,19 +577,20 @@ impl ShardData {
                 if e.episode_index != i as i64 {
                     return Err(Error::Merge {
                         dir: dataset.to_path_buf(),
-                        message: format!(
-                            "shard {shard}: {EPISODES_FILE} is not numbered 0..{}",
-                            r.episodes().len()
-                        ),
+                        problem: Box::new(MergeProblem::Numbering {
+                            shard,
+                            episodes: r.episodes().len(),
+                        }),
                     });
                 }
                 if r.task(e.task_index).is_none() {
                     return Err(Error::Merge {
                         dir: dataset.to_path_buf(),
-                        message: format!(
-                            "shard {shard}: episode {i} has task {} which {TASKS_FILE} lacks",
-                            e.task_index
-                        ),
+                        problem: Box::new(MergeProblem::UnknownTask {
+                            shard,
+                            episode: i,
+                            task_index: e.task_index,
+                        }),
                     });
                 }
                 first_step.push(global);
@@ -627,8 +617,8 @@ fn list_shards(dataset: &Path) -> Result<HashMap<Shard, PathBuf>> {
     if !dir.is_dir() {
         return Ok(found);
     }
-    for entry in std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))? {
-        let entry = entry.map_err(|e| Error::io(&dir, e))?;
+    for entry in std::fs::read_dir(&dir).map_err(|e| Error::io("listing", &dir, e))? {
+        let entry = entry.map_err(|e| Error::io("listing", &dir, e))?;
         let name = entry.file_name().to_string_lossy().into_owned();
         if let Some(shard) = Shard::from_dir_name(CONVERT_PREFIX, &name) {
             found.insert(shard, entry.path());
@@ -654,18 +644,20 @@ fn merged_order(plan: &ShardPlan, shards: &[ShardData], dataset: &Path) -> Resul
         for (local, e) in reader.episodes().iter().enumerate() {
             let input = input_of(&e.source, &position).ok_or_else(|| Error::Merge {
                 dir: dataset.to_path_buf(),
-                message: format!(
-                    "shard {}: episode {} comes from {}, which is not an input of the run",
-                    shard.shard, e.episode_index, e.source
-                ),
+                problem: Box::new(MergeProblem::NotAnInput {
+                    shard: shard.shard,
+                    episode: e.episode_index,
+                    episode_source: e.source.clone(),
+                }),
             })?;
             if share.binary_search(&input).is_err() {
                 return Err(Error::Merge {
                     dir: dataset.to_path_buf(),
-                    message: format!(
-                        "shard {}: episode {} comes from {}, an input of another shard",
-                        shard.shard, e.episode_index, e.source
-                    ),
+                    problem: Box::new(MergeProblem::OtherShardsInput {
+                        shard: shard.shard,
+                        episode: e.episode_index,
+                        episode_source: e.source.clone(),
+                    }),
                 });
             }
             keyed.push((input, local, s));
@@ -708,7 +700,7 @@ fn merged_meta(
         .filter_map(|&s| shards[s].reader.as_ref().map(|r| (&shards[s], r.meta())))
         .collect();
     let Some(&(first_shard, first)) = metas.first() else {
-        return Err(Error::Invalid("merge: no episodes".into()));
+        return Err(Error::misuse("merge: no episodes"));
     };
     let layout = |m: &DatasetMeta| {
         (
@@ -724,15 +716,14 @@ fn merged_meta(
         if layout(other) != layout(first) {
             return Err(Error::Merge {
                 dir: dataset.to_path_buf(),
-                message: format!(
-                    "shard {} has cameras {:?} (joints {:?}), shard {} has {:?} (joints {:?}): recordings of different rigs go into different datasets",
-                    shard.shard,
-                    other.camera_names(),
-                    other.joint_names.as_ref().map(|j| j.len()),
-                    first_shard.shard,
-                    first.camera_names(),
-                    first.joint_names.as_ref().map(|j| j.len()),
-                ),
+                problem: Box::new(MergeProblem::DifferentRigs {
+                    shard: shard.shard,
+                    cameras: other.camera_names(),
+                    joints: other.joint_names.as_ref().map(|j| j.len()),
+                    first: first_shard.shard,
+                    first_cameras: first.camera_names(),
+                    first_joints: first.joint_names.as_ref().map(|j| j.len()),
+                }),
             });
         }
         meta = meta.absorb(other);
@@ -746,35 +737,37 @@ fn merged_meta(
 /// removes the shard folders and `staging`. Safe to repeat after an interruption.
 fn commit(dataset: &Path, staging: &Path) -> Result<()> {
     let steps = dataset.join(STEPS_DIR);
-    std::fs::create_dir_all(&steps).map_err(|e| Error::io(&steps, e))?;
+    std::fs::create_dir_all(&steps).map_err(|e| Error::io("creating", &steps, e))?;
     let staged_steps = staging.join(STEPS_DIR);
     if staged_steps.is_dir() {
-        for entry in std::fs::read_dir(&staged_steps).map_err(|e| Error::io(&staged_steps, e))? {
-            let entry = entry.map_err(|e| Error::io(&staged_steps, e))?;
+        for entry in
+            std::fs::read_dir(&staged_steps).map_err(|e| Error::io("listing", &staged_steps, e))?
+        {
+            let entry = entry.map_err(|e| Error::io("listing", &staged_steps, e))?;
             let to = steps.join(entry.file_name());
-            std::fs::rename(entry.path(), &to).map_err(|e| Error::io(&to, e))?;
+            std::fs::rename(entry.path(), &to).map_err(|e| Error::io("renaming", &to, e))?;
         }
     }
     let staged_annotations = staging.join(ANNOTATIONS_DIR);
     if staged_annotations.is_dir() {
         let to = dataset.join(ANNOTATIONS_DIR);
-        std::fs::rename(&staged_annotations, &to).map_err(|e| Error::io(&to, e))?;
+        std::fs::rename(&staged_annotations, &to).map_err(|e| Error::io("renaming", &to, e))?;
     }
     for name in [TASKS_FILE, EPISODES_FILE, DATASET_JSON] {
         let from = staging.join(name);
         if from.exists() {
             let to = dataset.join(name);
-            std::fs::rename(&from, &to).map_err(|e| Error::io(&to, e))?;
+            std::fs::rename(&from, &to).map_err(|e| Error::io("renaming", &to, e))?;
         }
     }
     let shards = dataset.join(SHARDS_DIR);
     for (_, dir) in list_shards(dataset)? {
-        std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+        std::fs::remove_dir_all(&dir).map_err(|e| Error::io("removing", &dir, e))?;
     }
     if std::fs::read_dir(&shards).is_ok_and(|mut d| d.next().is_none()) {
         let _ = std::fs::remove_dir(&shards);
     }
-    std::fs::remove_dir_all(staging).map_err(|e| Error::io(staging, e))
+    std::fs::remove_dir_all(staging).map_err(|e| Error::io("removing", staging, e))
 }
 
 fn finished_summary(
@@ -828,7 +821,7 @@ struct PartIndex {
 
 impl PartIndex {
     fn open(path: &Path) -> Result<Self> {
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let file = File::open(path).map_err(|e| Error::io("opening", path, e))?;
         let metadata = ArrowReaderMetadata::load(&file, ArrowReaderOptions::default())
             .map_err(|e| Error::parquet(path, e))?;
         let column = metadata
@@ -851,7 +844,7 @@ impl PartIndex {
                     return Err(Error::column(
                         path,
                         format::EPISODE_INDEX,
-                        format!("row group {i} does not hold exactly one episode"),
+                        ColumnProblem::GroupNotOneEpisode { group: i },
                     ));
                 }
             };
@@ -872,7 +865,10 @@ impl PartIndex {
             Error::column(
                 &self.path,
                 format::EPISODE_INDEX,
-                format!("no rows of episode {episode} ({source})"),
+                ColumnProblem::NoRowsOfEpisode {
+                    episode,
+                    episode_source: source.to_string(),
+                },
             )
         })
     }
@@ -887,7 +883,7 @@ impl PartIndex {
 
     /// One row group as one batch, every column.
     fn read_row_group(&self, group: usize) -> Result<RecordBatch> {
-        let file = File::open(&self.path).map_err(|e| Error::io(&self.path, e))?;
+        let file = File::open(&self.path).map_err(|e| Error::io("opening", &self.path, e))?;
         let rows = self.rows(group);
         let mut reader =
             ParquetRecordBatchReaderBuilder::new_with_metadata(file, self.metadata.clone())
@@ -903,17 +899,18 @@ impl PartIndex {
                 Error::column(
                     &self.path,
                     format::EPISODE_INDEX,
-                    format!("row group {group} is empty"),
+                    ColumnProblem::EmptyRowGroup { group },
                 )
             })?;
         if batch.num_rows() != rows {
             return Err(Error::column(
                 &self.path,
                 format::EPISODE_INDEX,
-                format!(
-                    "row group {group}: read {} of {rows} rows",
-                    batch.num_rows()
-                ),
+                ColumnProblem::ShortRowGroup {
+                    group,
+                    read: batch.num_rows(),
+                    rows,
+                },
             ));
         }
         Ok(batch)

@@ -6,6 +6,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Camera;
+use crate::error::DatasetProblem;
 use crate::format::{DATASET_JSON, FORMAT_NAME, FORMAT_VERSION};
 use crate::{Error, Result};
 
@@ -188,10 +189,10 @@ impl DatasetMeta {
             if e.kind() == std::io::ErrorKind::NotFound {
                 Error::NotADataset {
                     path: dir.to_path_buf(),
-                    message: format!("no {DATASET_JSON}"),
+                    problem: DatasetProblem::NoDatasetJson,
                 }
             } else {
-                Error::io(&path, e)
+                Error::io("reading", &path, e)
             }
         })?;
         let meta: DatasetMeta = serde_json::from_str(&text).map_err(|source| Error::Json {
@@ -217,29 +218,32 @@ impl DatasetMeta {
     }
 
     fn check(&self, path: &Path) -> Result<()> {
-        let bad = |message: String| Error::NotADataset {
+        let bad = |problem: DatasetProblem| Error::NotADataset {
             path: path.to_path_buf(),
-            message,
+            problem,
         };
         if !(self.fps.is_finite() && self.fps > 0.0) {
-            return Err(bad(format!("fps {} is not a positive number", self.fps)));
+            return Err(bad(DatasetProblem::Fps { fps: self.fps }));
         }
         if self.state_names.len() != crate::format::STATE_DIM {
-            return Err(bad(format!(
-                "{} state names, expected 8",
-                self.state_names.len()
-            )));
+            return Err(bad(DatasetProblem::StateNames {
+                found: self.state_names.len(),
+            }));
         }
         if self.action_names.len() != crate::format::ACTION_DIM {
-            return Err(bad(format!(
-                "{} action names, expected 7",
-                self.action_names.len()
-            )));
+            return Err(bad(DatasetProblem::ActionNames {
+                found: self.action_names.len(),
+            }));
         }
         for c in &self.cameras {
             if let Some(cal) = &c.calibration {
-                cal.check()
-                    .map_err(|e| bad(format!("camera {}: {e}", c.name)))?;
+                cal.check().map_err(|e| match e {
+                    Error::InvalidCamera(problem) => bad(DatasetProblem::Calibration {
+                        camera: c.name.clone(),
+                        problem: Box::new(problem),
+                    }),
+                    other => other,
+                })?;
             }
         }
         Ok(())

@@ -18,6 +18,7 @@ use parquet::arrow::arrow_reader::{
 use parquet::file::statistics::Statistics;
 
 use crate::data::{EncodedImage, EpisodeRecord, Step, TaskRecord};
+use crate::error::{ColumnProblem, DatasetProblem};
 use crate::format::{self, ACTION_DIM, STATE_DIM};
 use crate::meta::DatasetMeta;
 use crate::{Error, Result};
@@ -105,7 +106,7 @@ impl DatasetReader {
             if !p.exists() {
                 return Err(Error::NotADataset {
                     path: dir.to_path_buf(),
-                    message: format!("{} is missing", p.display()),
+                    problem: DatasetProblem::MissingFile { file: p.clone() },
                 });
             }
         }
@@ -161,7 +162,7 @@ impl DatasetReader {
     ) -> Result<Vec<RecordBatch>> {
         let record = self.episode(episode_index)?;
         let path = self.dir.join(&record.steps_file);
-        let file = File::open(&path).map_err(|e| Error::io(&path, e))?;
+        let file = File::open(&path).map_err(|e| Error::io("opening", &path, e))?;
         let metadata = self.footers.get(&path, &file)?;
         let builder = ParquetRecordBatchReaderBuilder::new_with_metadata(file, metadata);
         let arrow_schema = builder.schema().clone();
@@ -175,7 +176,7 @@ impl DatasetReader {
             for c in cols {
                 let i = arrow_schema
                     .index_of(c)
-                    .map_err(|_| Error::column(&path, *c, "no such column in the step table"))?;
+                    .map_err(|_| Error::column(&path, *c, ColumnProblem::NotInStepTable))?;
                 if !roots.contains(&i) {
                     roots.push(i);
                 }
@@ -192,7 +193,13 @@ impl DatasetReader {
                 .column_by_name(format::EPISODE_INDEX)
                 .and_then(|c| c.as_primitive_opt::<Int64Type>())
                 .ok_or_else(|| {
-                    Error::column(&path, format::EPISODE_INDEX, "not an int64 column")
+                    Error::column(
+                        &path,
+                        format::EPISODE_INDEX,
+                        ColumnProblem::NotOfType {
+                            expected: "an int64 column",
+                        },
+                    )
                 })?;
             let mask = BooleanArray::from_iter(ep.iter().map(|v| Some(v == Some(episode_index))));
             let batch = arrow::compute::filter_record_batch(&batch, &mask)
@@ -265,16 +272,16 @@ fn steps_from_batch(
     let col = |name: &str| {
         batch
             .column_by_name(name)
-            .ok_or_else(|| Error::column(path, name, "missing from the step table"))
+            .ok_or_else(|| Error::column(path, name, ColumnProblem::MissingFromStepTable))
     };
     let ts = col(format::TIMESTAMP)?
         .as_any()
         .downcast_ref::<Float64Array>()
-        .ok_or_else(|| Error::column(path, format::TIMESTAMP, "not float64"))?;
+        .ok_or_else(|| Error::column(path, format::TIMESTAMP, not("float64")))?;
     let time_ns = col(format::TIME_NS)?
         .as_any()
         .downcast_ref::<Int64Array>()
-        .ok_or_else(|| Error::column(path, format::TIME_NS, "not int64"))?;
+        .ok_or_else(|| Error::column(path, format::TIME_NS, not("int64")))?;
     let state = fixed_f32_values(path, col(format::STATE)?.as_ref(), format::STATE, STATE_DIM)?;
     let action = fixed_f32_values(
         path,
@@ -287,7 +294,7 @@ fn steps_from_batch(
             let list = c
                 .as_any()
                 .downcast_ref::<FixedSizeListArray>()
-                .ok_or_else(|| Error::column(path, format::JOINTS, "not a fixed-size list"))?;
+                .ok_or_else(|| Error::column(path, format::JOINTS, not("a fixed-size list")))?;
             let width = list.value_length() as usize;
             Some((
                 fixed_f32_values(path, c.as_ref(), format::JOINTS, width)?,
@@ -345,15 +352,33 @@ pub fn image_columns<'a>(
     let st = col
         .as_any()
         .downcast_ref::<StructArray>()
-        .ok_or_else(|| Error::column(path, name, "not a struct{bytes, path} image column"))?;
+        .ok_or_else(|| Error::column(path, name, not("a struct{bytes, path} image column")))?;
     let bytes = st
         .column_by_name(format::IMAGE_BYTES)
         .and_then(|c| c.as_any().downcast_ref::<BinaryArray>())
-        .ok_or_else(|| Error::column(path, name, "no binary `bytes` field"))?;
+        .ok_or_else(|| {
+            Error::column(
+                path,
+                name,
+                ColumnProblem::NoField {
+                    field: "bytes",
+                    kind: "binary",
+                },
+            )
+        })?;
     let paths = st
         .column_by_name(format::IMAGE_PATH)
         .and_then(|c| c.as_any().downcast_ref::<StringArray>())
-        .ok_or_else(|| Error::column(path, name, "no string `path` field"))?;
+        .ok_or_else(|| {
+            Error::column(
+                path,
+                name,
+                ColumnProblem::NoField {
+                    field: "path",
+                    kind: "string",
+                },
+            )
+        })?;
     Ok((bytes, paths))
 }
 
@@ -377,28 +402,28 @@ pub fn fixed_values<'a, T: ArrowPrimitiveType>(
     let list = col
         .as_any()
         .downcast_ref::<FixedSizeListArray>()
-        .ok_or_else(|| Error::column(path, name, "not a fixed-size list"))?;
+        .ok_or_else(|| Error::column(path, name, not("a fixed-size list")))?;
     if list.value_length() as usize != width {
         return Err(Error::column(
             path,
             name,
-            format!(
-                "has {} values per row, expected {width}",
-                list.value_length()
-            ),
+            ColumnProblem::Width {
+                found: list.value_length() as usize,
+                expected: width,
+            },
         ));
     }
     let values = list
         .values()
         .as_primitive_opt::<T>()
-        .ok_or_else(|| Error::column(path, name, "values of the wrong type"))?;
+        .ok_or_else(|| Error::column(path, name, ColumnProblem::ValueType))?;
     let start = list.offset() * width;
     Ok(&values.values()[start..start + list.len() * width])
 }
 
 /// Reads a whole small Parquet file into one batch list.
 pub fn read_parquet(path: &Path) -> Result<Vec<RecordBatch>> {
-    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let file = File::open(path).map_err(|e| Error::io("opening", path, e))?;
     let reader = ParquetRecordBatchReaderBuilder::try_new(file)
         .map_err(|e| Error::parquet(path, e))?
         .build()
@@ -412,7 +437,7 @@ fn typed<'a, T: 'static>(path: &Path, batch: &'a RecordBatch, name: &str) -> Res
     batch
         .column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| Error::column(path, name, "missing or of the wrong type"))
+        .ok_or_else(|| Error::column(path, name, ColumnProblem::MissingOrWrongType))
 }
 
 pub(crate) fn read_episodes(path: &Path) -> Result<Vec<EpisodeRecord>> {
@@ -455,4 +480,9 @@ pub(crate) fn read_tasks(path: &Path) -> Result<Vec<TaskRecord>> {
         }
     }
     Ok(out)
+}
+
+/// A column that is not of the type format v1 gives it.
+fn not(expected: &'static str) -> ColumnProblem {
+    ColumnProblem::NotOfType { expected }
 }

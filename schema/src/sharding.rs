@@ -16,6 +16,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::ShardSpecProblem;
 use crate::{Error, Result};
 
 /// One of N parts of a run (0-based).
@@ -30,29 +31,28 @@ pub struct Shard {
 impl Shard {
     /// Parses `I/N` (0 <= I < N).
     pub fn parse(text: &str) -> Result<Self> {
-        let bad = |message: String| Error::ShardSpec {
+        let bad = |problem: ShardSpecProblem| Error::ShardSpec {
             spec: text.to_string(),
-            message,
+            problem,
         };
         let (i, n) = text
             .split_once('/')
-            .ok_or_else(|| bad("expected I/N, e.g. 0/4".into()))?;
-        let index: usize = i
-            .trim()
-            .parse()
-            .map_err(|_| bad(format!("`{i}` is not a shard number")))?;
-        let count: usize = n
-            .trim()
-            .parse()
-            .map_err(|_| bad(format!("`{n}` is not a shard count")))?;
+            .ok_or_else(|| bad(ShardSpecProblem::NoSlash))?;
+        let index: usize = i.trim().parse().map_err(|_| {
+            bad(ShardSpecProblem::NotAnIndex {
+                text: i.to_string(),
+            })
+        })?;
+        let count: usize = n.trim().parse().map_err(|_| {
+            bad(ShardSpecProblem::NotACount {
+                text: n.to_string(),
+            })
+        })?;
         if count == 0 {
-            return Err(bad("the shard count must be at least 1".into()));
+            return Err(bad(ShardSpecProblem::ZeroCount));
         }
         if index >= count {
-            return Err(bad(format!(
-                "the shard index counts from 0 and must be below the count (0/{count}..{}/{count})",
-                count - 1
-            )));
+            return Err(bad(ShardSpecProblem::IndexTooLarge { count }));
         }
         Ok(Self { index, count })
     }
@@ -140,7 +140,9 @@ impl ShardPlan {
     ) -> Result<Self> {
         let mut seen = std::collections::HashSet::new();
         if let Some(twice) = inputs.iter().find(|i| !seen.insert(i.as_str())) {
-            return Err(Error::Invalid(format!("input {twice} is given twice")));
+            return Err(Error::DuplicateInput {
+                input: twice.clone(),
+            });
         }
         Ok(Self {
             format: SHARD_PLAN_FORMAT.to_string(),
@@ -163,7 +165,7 @@ impl ShardPlan {
     /// Reads `DIR/shard.json`.
     pub fn load(dir: &Path) -> Result<Self> {
         let path = dir.join(SHARD_JSON);
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io("reading", &path, e))?;
         let plan: Self = serde_json::from_str(&text).map_err(|source| Error::Json {
             path: path.clone(),
             source,
@@ -187,12 +189,12 @@ impl ShardPlan {
 
     /// `None` when `other` is a shard of the same run (same shard count, inputs, settings
     /// and layout), otherwise what differs.
-    pub fn differs_from(&self, other: &ShardPlan) -> Option<String> {
+    pub fn differs_from(&self, other: &ShardPlan) -> Option<PlanDiff> {
         if self.shard.count != other.shard.count {
-            return Some(format!(
-                "{} shards instead of {}",
-                other.shard.count, self.shard.count
-            ));
+            return Some(PlanDiff::ShardCount {
+                found: other.shard.count,
+                expected: self.shard.count,
+            });
         }
         if self.inputs != other.inputs {
             let only = |a: &[String], b: &[String]| a.iter().filter(|x| !b.contains(x)).count();
@@ -201,27 +203,75 @@ impl ShardPlan {
                 only(&self.inputs, &other.inputs),
             );
             return Some(if extra == 0 && missing == 0 {
-                "the same inputs in another order".to_string()
+                PlanDiff::InputOrder
             } else {
-                format!(
-                    "other inputs ({} instead of {}: {extra} not in the other, {missing} missing)",
-                    other.inputs.len(),
-                    self.inputs.len()
-                )
+                PlanDiff::Inputs {
+                    found: other.inputs.len(),
+                    expected: self.inputs.len(),
+                    extra,
+                    missing,
+                }
             });
         }
         if self.settings != other.settings {
-            let keys = differing_keys(&self.settings, &other.settings);
-            return Some(format!("other options ({})", keys.join(", ")));
+            return Some(PlanDiff::Options {
+                keys: differing_keys(&self.settings, &other.settings),
+            });
         }
         if self.part_size_bytes != other.part_size_bytes {
-            return Some(format!(
-                "another part size ({} instead of {} bytes)",
-                other.part_size_bytes, self.part_size_bytes
-            ));
+            return Some(PlanDiff::PartSize {
+                found: other.part_size_bytes,
+                expected: self.part_size_bytes,
+            });
         }
         None
     }
+}
+
+/// How one shard plan differs from another ([`ShardPlan::differs_from`]); its message reads
+/// after "made with".
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PlanDiff {
+    /// Another shard count.
+    #[error("{found} shards instead of {expected}")]
+    ShardCount {
+        /// The other plan's count.
+        found: usize,
+        /// This plan's count.
+        expected: usize,
+    },
+    /// The same inputs in another order.
+    #[error("the same inputs in another order")]
+    InputOrder,
+    /// Other inputs.
+    #[error(
+        "other inputs ({found} instead of {expected}: {extra} not in the other, {missing} missing)"
+    )]
+    Inputs {
+        /// The other plan's inputs.
+        found: usize,
+        /// This plan's inputs.
+        expected: usize,
+        /// Inputs of the other plan that this one lacks.
+        extra: usize,
+        /// Inputs of this plan that the other lacks.
+        missing: usize,
+    },
+    /// Other options.
+    #[error("other options ({})", keys.join(", "))]
+    Options {
+        /// The settings whose values differ.
+        keys: Vec<String>,
+    },
+    /// Another part size.
+    #[error("another part size ({found} instead of {expected} bytes)")]
+    PartSize {
+        /// The other plan's part size, bytes.
+        found: u64,
+        /// This plan's part size, bytes.
+        expected: u64,
+    },
 }
 
 /// The top-level keys whose values differ (or `settings` when they are not both objects).
@@ -320,15 +370,17 @@ mod tests {
         assert!(
             a.differs_from(&plan(&["a", "c"], false))
                 .unwrap()
+                .to_string()
                 .contains("other inputs")
         );
-        assert!(
-            a.differs_from(&plan(&["b", "a"], false))
-                .unwrap()
-                .contains("order")
+        assert_eq!(
+            a.differs_from(&plan(&["b", "a"], false)),
+            Some(PlanDiff::InputOrder)
         );
         assert_eq!(
-            a.differs_from(&plan(&["a", "b"], true)).unwrap(),
+            a.differs_from(&plan(&["a", "b"], true))
+                .unwrap()
+                .to_string(),
             "other options (keep_noops)"
         );
         assert!(

@@ -10,6 +10,7 @@
 
 use std::collections::{BTreeMap, HashSet};
 use std::path::Path;
+use std::sync::Arc;
 
 use arrow::array::{Array, AsArray, Float64Array, Int64Array};
 use arrow::datatypes::Int64Type;
@@ -17,6 +18,7 @@ use serde::Serialize;
 
 use crate::format::{self, ACTION_DIM, STATE_DIM};
 use crate::read::{DatasetReader, fixed_f32_values, image_columns};
+use crate::{Error, error::chain};
 
 /// What to check.
 #[derive(Debug, Clone)]
@@ -46,7 +48,7 @@ impl ValidateOptions {
 }
 
 /// One problem found.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Serialize)]
 pub struct Problem {
     /// Relative to the dataset directory.
     pub file: String,
@@ -58,7 +60,32 @@ pub struct Problem {
     pub column: Option<String>,
     /// What is wrong.
     pub message: String,
+    /// The error the problem was found as, where it is one (a file that cannot be read):
+    /// a caller can match it to add its own advice. Not serialised.
+    #[serde(skip)]
+    pub cause: Option<Arc<Error>>,
 }
+
+/// Problems compare by what they say; the error behind one is not compared.
+impl PartialEq for Problem {
+    fn eq(&self, other: &Self) -> bool {
+        (
+            &self.file,
+            self.episode,
+            self.frame,
+            &self.column,
+            &self.message,
+        ) == (
+            &other.file,
+            other.episode,
+            other.frame,
+            &other.column,
+            &other.message,
+        )
+    }
+}
+
+impl Eq for Problem {}
 
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -108,6 +135,18 @@ impl Report {
             frame,
             column: column.map(str::to_string),
             message: message.into(),
+            cause: None,
+        });
+    }
+    /// A problem that is an error: its message is the error's chain, the error its cause.
+    fn push_error(&mut self, file: &str, episode: Option<i64>, error: Error) {
+        self.problems.push(Problem {
+            file: file.to_string(),
+            episode,
+            frame: None,
+            column: None,
+            message: chain(&error),
+            cause: Some(Arc::new(error)),
         });
     }
 }
@@ -119,7 +158,7 @@ pub fn validate(dir: &Path, options: &ValidateOptions) -> Report {
     let reader = match DatasetReader::open(dir) {
         Ok(r) => r,
         Err(e) => {
-            report.push(".", None, None, None, e.to_string());
+            report.push_error(".", None, e);
             return report;
         }
     };
@@ -149,6 +188,7 @@ pub fn validate(dir: &Path, options: &ValidateOptions) -> Report {
             frame: p.frame,
             column: p.column,
             message: p.message,
+            cause: p.cause,
         });
     }
     report
@@ -269,7 +309,7 @@ fn check_episode(
     let batches = match reader.read_batches(episode, None) {
         Ok(b) => b,
         Err(e) => {
-            report.push(&file, Some(episode), None, None, e.to_string());
+            report.push_error(&file, Some(episode), e);
             return;
         }
     };

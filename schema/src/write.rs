@@ -41,6 +41,7 @@ use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 
 use crate::data::{Episode, EpisodeRecord, Step, TaskRecord};
+use crate::error::{DatasetProblem, EpisodeProblem};
 use crate::format::{self, ACTION_DIM, IMAGE_BYTES, STATE_DIM};
 use crate::meta::DatasetMeta;
 use crate::read::{read_episodes, read_tasks};
@@ -167,7 +168,7 @@ impl DatasetWriter {
     /// continues the one there. `meta` must describe the same cameras when resuming.
     pub fn create(dir: &Path, meta: DatasetMeta, options: WriterOptions) -> Result<Self> {
         std::fs::create_dir_all(dir.join(format::STEPS_DIR))
-            .map_err(|e| Error::io(dir.join(format::STEPS_DIR), e))?;
+            .map_err(|e| Error::io("creating", dir.join(format::STEPS_DIR), e))?;
         let exists = dir.join(format::DATASET_JSON).exists();
         if exists && !options.resume {
             return Err(Error::DatasetExists {
@@ -210,7 +211,7 @@ impl DatasetWriter {
             {
                 return Err(Error::NotADataset {
                     path: dir.to_path_buf(),
-                    message: "the existing dataset has other cameras than this run: choose another output".into(),
+                    problem: DatasetProblem::OtherCameras,
                 });
             }
             // The dataset stays described as it was; this run adds its sources, its command
@@ -243,9 +244,10 @@ impl DatasetWriter {
         // Parts nobody references (a run stopped between renaming a part and recording its
         // episodes) and temporary parts are removed: their episodes are converted again.
         let steps_dir = self.dir.join(format::STEPS_DIR);
-        let entries = std::fs::read_dir(&steps_dir).map_err(|e| Error::io(&steps_dir, e))?;
+        let entries =
+            std::fs::read_dir(&steps_dir).map_err(|e| Error::io("listing", &steps_dir, e))?;
         for entry in entries {
-            let entry = entry.map_err(|e| Error::io(&steps_dir, e))?;
+            let entry = entry.map_err(|e| Error::io("listing", &steps_dir, e))?;
             let name = entry.file_name().to_string_lossy().into_owned();
             let rel = format!("{}/{name}", format::STEPS_DIR);
             if let Some(n) = part_number(&name) {
@@ -284,7 +286,9 @@ impl DatasetWriter {
             return Err(Error::Episode {
                 episode: self.episodes.len() as i64
                     + self.part.as_ref().map_or(0, |p| p.episodes.len() as i64),
-                message: format!("{}: no steps", episode.source),
+                problem: EpisodeProblem::NoSteps {
+                    episode_source: episode.source.clone(),
+                },
             });
         }
         let info = EpisodeInfo {
@@ -314,8 +318,8 @@ impl DatasetWriter {
     /// [`Self::abort_episode`].
     pub fn begin_episode(&mut self, info: EpisodeInfo) -> Result<i64> {
         if self.current.is_some() {
-            return Err(Error::Invalid(
-                "begin_episode: the previous episode was not ended".into(),
+            return Err(Error::misuse(
+                "begin_episode: the previous episode was not ended",
             ));
         }
         let episode_index =
@@ -345,7 +349,7 @@ impl DatasetWriter {
         let current = self
             .current
             .as_mut()
-            .ok_or_else(|| Error::Invalid("push_step: no episode begun".into()))?;
+            .ok_or_else(|| Error::misuse("push_step: no episode begun"))?;
         current.buffer_bytes += step.images.iter().map(|i| i.bytes.len()).sum::<usize>();
         current.buffer.push(step);
         if current.buffer.len() >= self.options.rows_per_group
@@ -363,18 +367,20 @@ impl DatasetWriter {
         let current = self
             .current
             .take()
-            .ok_or_else(|| Error::Invalid("end_episode: no episode begun".into()))?;
+            .ok_or_else(|| Error::misuse("end_episode: no episode begun"))?;
         if current.rows_written == 0 {
             return Err(Error::Episode {
                 episode: current.episode_index,
-                message: format!("{}: no steps", current.info.source),
+                problem: EpisodeProblem::NoSteps {
+                    episode_source: current.info.source,
+                },
             });
         }
         self.task_index(&current.info.task, &current.info.group);
         let part = self
             .part
             .as_mut()
-            .ok_or_else(|| Error::Invalid("no open part".into()))?;
+            .ok_or_else(|| Error::misuse("no open part"))?;
         part.episodes.push(EpisodeRecord {
             episode_index: current.episode_index,
             task_index: current.task_index,
@@ -439,7 +445,7 @@ impl DatasetWriter {
         let current = self
             .current
             .as_ref()
-            .ok_or_else(|| Error::Invalid("no episode begun".into()))?;
+            .ok_or_else(|| Error::misuse("no episode begun"))?;
         let batch = self.steps_batch(
             steps,
             current.episode_index,
@@ -456,7 +462,7 @@ impl DatasetWriter {
         let part = self
             .part
             .as_mut()
-            .ok_or_else(|| Error::Invalid("no open part".into()))?;
+            .ok_or_else(|| Error::misuse("no open part"))?;
         let tmp = part.tmp_path.clone();
         part.writer
             .write(batch)
@@ -484,16 +490,14 @@ impl DatasetWriter {
             let columns = [format::EPISODE_INDEX, format::TASK_INDEX, format::INDEX]
                 .map(|name| self.schema.index_of(name));
             let [Ok(episode_col), Ok(task_col), Ok(index_col)] = columns else {
-                return Err(Error::Invalid(
-                    "the step schema lacks its index columns".into(),
-                ));
+                return Err(Error::misuse("the step schema lacks its index columns"));
             };
             for batch in row_groups {
                 let batch = batch?;
                 let current = self
                     .current
                     .as_ref()
-                    .ok_or_else(|| Error::Invalid("no episode begun".into()))?;
+                    .ok_or_else(|| Error::misuse("no episode begun"))?;
                 let n = batch.num_rows();
                 let mut columns = batch.columns().to_vec();
                 columns[episode_col] = Arc::new(Int64Array::from(vec![current.episode_index; n]));
@@ -504,7 +508,10 @@ impl DatasetWriter {
                 let batch = RecordBatch::try_new(self.schema.clone(), columns).map_err(|e| {
                     Error::Episode {
                         episode: current.episode_index,
-                        message: format!("{source}: its steps do not fit this dataset: {e}"),
+                        problem: EpisodeProblem::StepsDoNotFit {
+                            episode_source: source.clone(),
+                            error: e,
+                        },
                     }
                 })?;
                 self.write_row_group(&batch)?;
@@ -549,7 +556,7 @@ impl DatasetWriter {
         episodes: Vec<(EpisodeInfo, i64)>,
     ) -> Result<()> {
         if !self.between_parts() {
-            return Err(Error::Invalid("adopt_part: a part is open".into()));
+            return Err(Error::misuse("adopt_part: a part is open"));
         }
         let number = self.next_part;
         self.next_part += 1;
@@ -557,7 +564,7 @@ impl DatasetWriter {
         let target = self.dir.join(&rel);
         if std::fs::hard_link(file, &target).is_err() {
             let tmp = crate::fsio::temp_path(&target);
-            std::fs::copy(file, &tmp).map_err(|e| Error::io(file, e))?;
+            std::fs::copy(file, &tmp).map_err(|e| Error::io("copying", file, e))?;
             crate::fsio::commit(&tmp, &target)?;
         }
         for (info, length) in episodes {
@@ -628,7 +635,7 @@ impl DatasetWriter {
         // Parquet writer's own 8 KiB (tens of thousands of system calls per part).
         let file = BufWriter::with_capacity(
             PART_WRITE_BUFFER,
-            File::create(&tmp_path).map_err(|e| Error::io(&tmp_path, e))?,
+            File::create(&tmp_path).map_err(|e| Error::io("creating", &tmp_path, e))?,
         );
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
@@ -670,8 +677,9 @@ impl DatasetWriter {
             .into_inner()
             .map_err(|e| Error::parquet(&part.tmp_path, e))?
             .into_inner()
-            .map_err(|e| Error::io(&part.tmp_path, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&part.tmp_path, e))?;
+            .map_err(|e| Error::io("writing", &part.tmp_path, e.into_error()))?;
+        file.sync_all()
+            .map_err(|e| Error::io("syncing", &part.tmp_path, e))?;
         drop(file);
         crate::fsio::commit(&part.tmp_path, &final_path)?;
         for e in &part.episodes {
@@ -705,9 +713,9 @@ impl DatasetWriter {
         let n = steps.len();
         let cameras = self.meta.cameras.len();
         let joints = self.meta.joint_names.as_ref().map(|j| j.len());
-        let bad = |message: String| Error::Episode {
+        let bad = |problem: EpisodeProblem| Error::Episode {
             episode: episode_index,
-            message: format!("{source}: {message}"),
+            problem,
         };
         let mut columns: Vec<ArrayRef> = vec![
             Arc::new(Int64Array::from(vec![episode_index; n])),
@@ -724,15 +732,18 @@ impl DatasetWriter {
         for (c, step) in steps.iter().enumerate() {
             let c = first_frame + c;
             if step.images.len() != cameras {
-                return Err(bad(format!(
-                    "step {c} has {} images, the dataset has {cameras} cameras",
-                    step.images.len()
-                )));
+                return Err(bad(EpisodeProblem::ImageCount {
+                    episode_source: source.to_string(),
+                    step: c,
+                    images: step.images.len(),
+                    cameras,
+                }));
             }
             if step.joints.as_ref().map(|j| j.len()) != joints {
-                return Err(bad(format!(
-                    "step {c}: joint count does not match joint_names"
-                )));
+                return Err(bad(EpisodeProblem::JointCount {
+                    episode_source: source.to_string(),
+                    step: c,
+                }));
             }
         }
         for c in 0..cameras {
@@ -770,8 +781,12 @@ impl DatasetWriter {
                 j,
             )));
         }
-        RecordBatch::try_new(self.schema.clone(), columns)
-            .map_err(|e| bad(format!("cannot build the step table: {e}")))
+        RecordBatch::try_new(self.schema.clone(), columns).map_err(|error| {
+            bad(EpisodeProblem::StepTable {
+                episode_source: source.to_string(),
+                error,
+            })
+        })
     }
 }
 

@@ -172,13 +172,11 @@ fn hint(error: Error, dataset: &std::path::Path) -> anyhow::Error {
         Error::TraceCount { .. } => Some("re-run `tracekit annotate`".to_string()),
         Error::ZeroImageSize => return anyhow::anyhow!("--resize must be at least 1"),
         Error::OutputExists { .. } => Some("choose another --out or pass --overwrite".to_string()),
-        _ => None,
+        Error::Schema(e) => super::hint::schema(e),
+        _ => super::hint::schema_in(&error),
     };
-    // These errors have no source: the hint follows the message, as in other commands.
-    match hint {
-        Some(h) => anyhow::anyhow!("{error}; {h}"),
-        None => anyhow::Error::new(error),
-    }
+    // The hint follows the message and its sources, as in other commands.
+    super::hint::with(error, hint)
 }
 
 /// Runs an export (the CLI's `run` without the printing).

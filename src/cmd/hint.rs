@@ -6,7 +6,7 @@ use std::fmt;
 /// What a user can do about a dataset-model error, when the command line knows a flag or a
 /// command that fixes it.
 pub fn schema(error: &tracekit_schema::Error) -> Option<String> {
-    use tracekit_schema::Error;
+    use tracekit_schema::{AnnotationsProblem, Error, MergeProblem};
     match error {
         Error::ShardNotFinished { shard, .. } => {
             Some(format!("run (or resume) it with --shard {shard}"))
@@ -14,8 +14,37 @@ pub fn schema(error: &tracekit_schema::Error) -> Option<String> {
         Error::UnseenTaskTooSmall { min_demos, .. } => Some(format!(
             "--min-demos is {min_demos}: lower it or choose another unseen task"
         )),
+        Error::Annotations {
+            problem: AnnotationsProblem::Unlisted { .. } | AnnotationsProblem::Size { .. },
+            ..
+        } => Some("re-run `tracekit annotate`".to_string()),
+        Error::Splits { .. } => Some("re-run `tracekit split`".to_string()),
+        Error::Merge { problem, .. } => match problem.as_ref() {
+            MergeProblem::AnnotationOrder { .. } | MergeProblem::AnnotationSettings { .. } => {
+                Some("annotate the merged dataset instead".to_string())
+            }
+            MergeProblem::PartlyAnnotatedRun { .. } => {
+                Some("annotate every shard's dataset, or none".to_string())
+            }
+            MergeProblem::PartlyAnnotatedShard { .. } => Some("annotate all of them".to_string()),
+            MergeProblem::UnreadableAnnotations { error, .. } => schema(error),
+            _ => None,
+        },
         _ => None,
     }
+}
+
+/// The advice for the first dataset-model error in `error`'s chain that has one (an error of
+/// another crate that keeps a dataset-model error as its source).
+pub fn schema_in(error: &(dyn std::error::Error + 'static)) -> Option<String> {
+    let mut next = Some(error);
+    while let Some(e) = next {
+        if let Some(hint) = e.downcast_ref::<tracekit_schema::Error>().and_then(schema) {
+            return Some(hint);
+        }
+        next = e.source();
+    }
+    None
 }
 
 /// What a user can do about a viewer error.
@@ -26,11 +55,12 @@ pub fn viewer(error: &tracekit_viewer::Error) -> Option<String> {
         Error::NoAnnotations { .. } => {
             Some("run `tracekit annotate` first, or drop --flagged".to_string())
         }
-        _ => None,
+        _ => schema_in(error),
     }
 }
 
-/// `error` with `hint` after its message (`MESSAGE; HINT`), its sources kept.
+/// `error` with `hint` after its message and its sources (`MESSAGE: SOURCE; HINT`, as `{:#}`
+/// prints a chain), so that the advice comes last.
 pub fn with(
     error: impl std::error::Error + Send + Sync + 'static,
     hint: Option<String>,
@@ -64,14 +94,23 @@ struct Hinted {
 
 impl fmt::Display for Hinted {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}; {}", self.error, self.hint)
+        write!(f, "{}; {}", chain(self.error.as_ref()), self.hint)
     }
 }
 
-impl std::error::Error for Hinted {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        self.error.source()
+// The sources are part of the message: a chained source would print after the hint.
+impl std::error::Error for Hinted {}
+
+/// The error and its sources, as `{:#}` prints them.
+pub fn chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        text.push_str(": ");
+        text.push_str(&e.to_string());
+        source = e.source();
     }
+    text
 }
 
 #[cfg(test)]
@@ -79,17 +118,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_hint_follows_the_message_and_the_sources_stay() {
+    fn a_hint_follows_the_message_and_its_sources() {
         let io = std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
         let err = with(
             tracekit_schema::Error::Io {
                 path: "d/x".into(),
+                action: "reading",
                 source: io,
             },
             Some("try again".into()),
         );
-        assert_eq!(format!("{err:#}"), "d/x: gone; try again: gone");
-        assert_eq!(err.chain().count(), 2);
+        assert_eq!(format!("{err:#}"), "d/x: reading: gone; try again");
         let shard = tracekit_schema::Shard::parse("3/4").unwrap();
         let err = tracekit_schema::Error::ShardNotFinished {
             dir: "out".into(),
@@ -103,6 +142,19 @@ mod tests {
         assert!(
             viewer(&tracekit_viewer::Error::NoAnnotations { path: "d".into() })
                 .is_some_and(|h| h.contains("--flagged"))
+        );
+        // Found through the sources of another crate's error, too.
+        let stale = tracekit_schema::Error::Splits {
+            path: "d/splits.json".into(),
+            problem: tracekit_schema::SplitsProblem::ListsDiffer,
+        };
+        let wrapped = tracekit_export::Error::Read {
+            path: "d/splits.json".into(),
+            source: stale,
+        };
+        assert_eq!(
+            schema_in(&wrapped).as_deref(),
+            Some("re-run `tracekit split`")
         );
     }
 }

@@ -21,7 +21,13 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let options = ValidateOptions::new().images_per_episode(args.sample_images);
-    let report = validate(&args.dataset, &options);
+    let mut report = validate(&args.dataset, &options);
+    // The library says what is wrong; the command adds what to run about it.
+    for p in &mut report.problems {
+        if let Some(hint) = p.cause.as_deref().and_then(super::hint::schema) {
+            p.message = format!("{}; {hint}", p.message);
+        }
+    }
     if args.json {
         super::say(serde_json::to_string_pretty(&report)?);
     } else {

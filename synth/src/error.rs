@@ -54,11 +54,14 @@ pub enum Error {
         /// The recording.
         path: PathBuf,
     },
-    /// A file or folder could not be created, written or renamed.
-    #[error("{path}: {source}")]
+    /// A file or folder could not be created, written or renamed. The message names the file
+    /// and the action; the operating system's error is the source (printed after it by `{:#}`).
+    #[error("{}: {action}", path.display())]
     Io {
         /// The file or folder.
         path: PathBuf,
+        /// What was being done (`opening`, `creating`, `renaming`, ...).
+        action: &'static str,
         /// The operating system's error.
         #[source]
         source: std::io::Error,
@@ -170,8 +173,15 @@ impl std::fmt::Display for SynthOption {
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
-    pub(crate) fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Error {
+    pub(crate) fn io(
+        action: &'static str,
+        path: impl Into<PathBuf>,
+    ) -> impl FnOnce(std::io::Error) -> Error {
         let path = path.into();
-        move |source| Error::Io { path, source }
+        move |source| Error::Io {
+            path,
+            action,
+            source,
+        }
     }
 }

@@ -468,7 +468,7 @@ impl ScenesFile {
 
     /// Reads a `scenes.json`.
     pub fn load(path: &Path) -> Result<ScenesFile> {
-        let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+        let text = std::fs::read_to_string(path).map_err(Error::io("reading", path))?;
         serde_json::from_str(&text).map_err(|source| Error::Json {
             path: path.to_path_buf(),
             source,
@@ -532,7 +532,7 @@ fn create_sink(
 /// already). `progress` advances by one after each recorded episode.
 pub fn generate(out: &Path, options: &SynthOptions, progress: &dyn Progress) -> Result<Summary> {
     let specs = options.specs()?;
-    std::fs::create_dir_all(out).map_err(Error::io(out))?;
+    std::fs::create_dir_all(out).map_err(Error::io("creating", out))?;
     let gt_path = out.join("ground_truth.parquet");
     let scenes_path = out.join("scenes.json");
     let ext = options.format.extension();
@@ -631,7 +631,9 @@ pub fn generate(out: &Path, options: &SynthOptions, progress: &dyn Progress) -> 
         files.iter().collect()
     };
     for f in written.into_iter().chain([&gt_path, &scenes_path]) {
-        bytes += std::fs::metadata(f).map_err(Error::io(f))?.len();
+        bytes += std::fs::metadata(f)
+            .map_err(Error::io("reading the size of", f))?
+            .len();
     }
     let frames = truths.iter().map(|t| t.1.len()).sum();
     Ok(Summary {

@@ -46,7 +46,7 @@ pub struct LiberoSink {
 impl LiberoSink {
     /// Stages demo `demo` of `task` in `dir`.
     pub fn create(dir: &Path, task: &str, demo: usize, fps: f64) -> Result<LiberoSink> {
-        std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
+        std::fs::create_dir_all(dir).map_err(Error::io("creating", dir))?;
         Ok(LiberoSink {
             dir: dir.to_path_buf(),
             meta: serde_json::json!({
@@ -64,8 +64,8 @@ impl LiberoSink {
 
     fn write(&self, name: &str, bytes: &[u8]) -> Result<()> {
         let path = self.dir.join(name);
-        let mut f = std::fs::File::create(&path).map_err(Error::io(&path))?;
-        f.write_all(bytes).map_err(Error::io(&path))
+        let mut f = std::fs::File::create(&path).map_err(Error::io("creating", &path))?;
+        f.write_all(bytes).map_err(Error::io("writing", &path))
     }
 }
 
@@ -176,7 +176,7 @@ struct Staged {
 pub fn pack(out: &Path) -> Result<u64> {
     let staging = out.join(STAGING);
     let packed = pack_staged(out, &staging);
-    let removed = std::fs::remove_dir_all(&staging).map_err(Error::io(&staging));
+    let removed = std::fs::remove_dir_all(&staging).map_err(Error::io("removing", &staging));
     let bytes = packed?;
     removed?;
     Ok(bytes)
@@ -185,8 +185,8 @@ pub fn pack(out: &Path) -> Result<u64> {
 fn pack_staged(out: &Path, staging: &Path) -> Result<u64> {
     let mut by_file: std::collections::BTreeMap<String, Vec<(Staged, PathBuf)>> =
         std::collections::BTreeMap::new();
-    for entry in std::fs::read_dir(staging).map_err(Error::io(staging))? {
-        let dir = entry.map_err(Error::io(staging))?.path();
+    for entry in std::fs::read_dir(staging).map_err(Error::io("listing", staging))? {
+        let dir = entry.map_err(Error::io("listing", staging))?.path();
         let meta_path = dir.join("meta.json");
         let meta: Staged = tracekit_schema::fsio::load_json(&meta_path)?;
         by_file
@@ -215,7 +215,9 @@ fn pack_staged(out: &Path, staging: &Path) -> Result<u64> {
             debug_assert_eq!(index, meta.demo, "demos of a file are numbered from 0");
         }
         writer.finish().map_err(convert_err)?;
-        bytes += std::fs::metadata(&path).map_err(Error::io(&path))?.len();
+        bytes += std::fs::metadata(&path)
+            .map_err(Error::io("reading the size of", &path))?
+            .len();
     }
     Ok(bytes)
 }
@@ -225,7 +227,7 @@ fn read_demo(meta: &Staged, dir: &Path) -> Result<LiberoDemo> {
     let (t, w, h) = (meta.frames, meta.width, meta.height);
     let read = |name: &str, len: usize| -> Result<Vec<u8>> {
         let path = dir.join(name);
-        let bytes = std::fs::read(&path).map_err(Error::io(&path))?;
+        let bytes = std::fs::read(&path).map_err(Error::io("reading", &path))?;
         if bytes.len() != len {
             return Err(Error::Staged {
                 path,

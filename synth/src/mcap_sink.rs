@@ -206,7 +206,7 @@ impl McapSink {
     /// Starts the recording `path` (written under a temporary name until it is finished).
     pub fn create(path: &Path) -> Result<McapSink> {
         let tmp = tracekit_schema::fsio::temp_path(path);
-        let file = File::create(&tmp).map_err(Error::io(&tmp))?;
+        let file = File::create(&tmp).map_err(Error::io("creating", &tmp))?;
         let rec =
             McapRecorder::new(BufWriter::new(file), &RecorderOptions::new()).map_err(|source| {
                 Error::Recording {
@@ -252,11 +252,10 @@ impl MessageOut for McapOut {
             path: tmp.clone(),
             source,
         })?;
-        let file = writer.into_inner().map_err(|e| Error::Io {
-            path: tmp.clone(),
-            source: e.into_error(),
-        })?;
-        file.sync_all().map_err(Error::io(&tmp))?;
+        let file = writer
+            .into_inner()
+            .map_err(|e| Error::io("writing", &tmp)(e.into_error()))?;
+        file.sync_all().map_err(Error::io("syncing", &tmp))?;
         drop(file);
         Ok(tracekit_schema::fsio::commit(&tmp, &self.path)?)
     }

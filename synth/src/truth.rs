@@ -113,7 +113,7 @@ pub fn write(path: &Path, episodes: &[(String, Vec<FrameTruth>)]) -> Result<()> 
         path: tmp.clone(),
         source,
     };
-    let file = File::create(&tmp).map_err(Error::io(&tmp))?;
+    let file = File::create(&tmp).map_err(Error::io("creating", &tmp))?;
     let props = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
         .build();
@@ -123,7 +123,7 @@ pub fn write(path: &Path, episodes: &[(String, Vec<FrameTruth>)]) -> Result<()> 
         writer.flush().map_err(parquet_err)?;
     }
     let file = writer.into_inner().map_err(parquet_err)?;
-    file.sync_all().map_err(Error::io(&tmp))?;
+    file.sync_all().map_err(Error::io("syncing", &tmp))?;
     drop(file);
     Ok(tracekit_schema::fsio::commit(&tmp, path)?)
 }

@@ -19,11 +19,14 @@ pub enum Error {
     /// The dataset itself could not be read.
     #[error(transparent)]
     Dataset(#[from] tracekit_schema::Error),
-    /// A file could not be opened, created or written.
-    #[error("{}: {source}", path.display())]
+    /// A file could not be opened, created or written. The message names the file and the
+    /// action; the operating system's error is the source (printed after it by `{:#}`).
+    #[error("{}: {action}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
+        /// What was being done (`opening`, `creating`, `renaming`, ...).
+        action: &'static str,
         /// The operating system's error.
         #[source]
         source: std::io::Error,
@@ -196,9 +199,14 @@ pub enum Error {
 }
 
 impl Error {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+    pub(crate) fn io(
+        action: &'static str,
+        path: impl Into<PathBuf>,
+        source: std::io::Error,
+    ) -> Self {
         Error::Io {
             path: path.into(),
+            action,
             source,
         }
     }

@@ -50,7 +50,7 @@ impl RrdSummary {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::open(path).map_err(|e| Error::io(path, e))?;
+        let file = File::open(path).map_err(|e| Error::io("opening", path, e))?;
         let mut summary = RrdSummary::default();
         let mut blueprints = std::collections::BTreeSet::new();
         for msg in DecoderApp::decode_lazy(BufReader::new(file)) {

@@ -252,6 +252,7 @@ impl Sink {
                     && !parent.is_dir()
                 {
                     return Err(Error::io(
+                        "creating",
                         path,
                         std::io::Error::new(
                             std::io::ErrorKind::NotFound,
@@ -260,7 +261,7 @@ impl Sink {
                     ));
                 }
                 let tmp = tracekit_schema::fsio::temp_path(path);
-                let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+                let file = File::create(&tmp).map_err(|e| Error::io("creating", &tmp, e))?;
                 let encoder = Encoder::new_eager(
                     CrateVersion::LOCAL,
                     EncodingOptions::PROTOBUF_COMPRESSED,
@@ -366,16 +367,19 @@ impl Sink {
                     .and_then(|writer| {
                         writer
                             .into_inner()
-                            .map_err(|e| Error::io(tmp.as_path(), e.into_error()))
+                            .map_err(|e| Error::io("writing", tmp.as_path(), e.into_error()))
                     })
-                    .and_then(|file| file.sync_all().map_err(|e| Error::io(tmp.as_path(), e)));
+                    .and_then(|file| {
+                        file.sync_all()
+                            .map_err(|e| Error::io("syncing", tmp.as_path(), e))
+                    });
                 if let Err(err) = written {
                     let _ = std::fs::remove_file(tmp.as_path());
                     return Err(err);
                 }
                 tracekit_schema::fsio::commit(tmp.as_path(), path.as_path())?;
                 let size = std::fs::metadata(path.as_path())
-                    .map_err(|e| Error::io(path.as_path(), e))?
+                    .map_err(|e| Error::io("reading the size of", path.as_path(), e))?
                     .len();
                 Ok(Some(size))
             }

@@ -9,6 +9,7 @@ use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use serde::{Deserialize, Serialize};
 
 use super::{SplitName, check_format};
+use crate::error::ShardsProblem;
 use crate::format::{self, ACTION_DIM, STATE_DIM};
 use crate::fsio::{load_json, save_json};
 use crate::{Error, Result};
@@ -122,23 +123,27 @@ impl Manifest {
             let mut next = 0u64;
             for e in &shard.episodes {
                 if e.row_start != next {
-                    return Err(Error::Invalid(format!(
-                        "{}: shard {} episode {} starts at row {} (expected {next})",
-                        path.display(),
-                        shard.file,
-                        e.episode_index,
-                        e.row_start
-                    )));
+                    return Err(Error::Shards {
+                        path,
+                        problem: ShardsProblem::RowStart {
+                            file: shard.file.clone(),
+                            episode: e.episode_index,
+                            row_start: e.row_start,
+                            expected: next,
+                        },
+                    });
                 }
                 next += e.row_count;
             }
             if next != shard.rows {
-                return Err(Error::Invalid(format!(
-                    "{}: shard {} has {} rows but its episodes cover {next}",
-                    path.display(),
-                    shard.file,
-                    shard.rows
-                )));
+                return Err(Error::Shards {
+                    path,
+                    problem: ShardsProblem::Rows {
+                        file: shard.file.clone(),
+                        rows: shard.rows,
+                        covered: next,
+                    },
+                });
             }
         }
         Ok(manifest)

@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{SHARDS_VERSION, check_format};
 use crate::data::{EpisodeRecord, TaskRecord};
+use crate::error::{SplitProblem, SplitsProblem};
 use crate::format;
 use crate::fsio::{load_json, save_json};
 use crate::rng::Rng;
@@ -211,9 +212,9 @@ impl Splits {
         let path = dataset_dir.join(format::SPLITS_JSON);
         let splits: Splits = load_json(&path)?;
         check_format(&path, &splits.format, splits.version, SPLITS_FORMAT)?;
-        splits.check().map_err(|m| {
-            Error::Invalid(format!("{}: {m}; re-run `tracekit split`", path.display()))
-        })?;
+        splits
+            .check()
+            .map_err(|problem| Error::Splits { path, problem })?;
         Ok(splits)
     }
 
@@ -250,14 +251,16 @@ impl Splits {
 
     /// Internal consistency: no task both seen and unseen, no episode in two splits, the flat
     /// lists sorted and equal to the per-task lists.
-    pub fn check(&self) -> std::result::Result<(), String> {
+    pub fn check(&self) -> std::result::Result<(), SplitsProblem> {
         let seen: BTreeSet<i64> = self.seen_tasks.iter().map(|t| t.task_index).collect();
         if let Some(t) = self
             .unseen_tasks
             .iter()
             .find(|t| seen.contains(&t.task_index))
         {
-            return Err(format!("task {:?} is both seen and unseen", t.task));
+            return Err(SplitsProblem::SeenAndUnseen {
+                task: t.task.clone(),
+            });
         }
         let mut all = BTreeSet::new();
         for (name, list) in [
@@ -266,11 +269,11 @@ impl Splits {
             ("unseen", &self.unseen_episodes),
         ] {
             if !list.windows(2).all(|w| w[0] < w[1]) {
-                return Err(format!("{name}_episodes is not sorted and unique"));
+                return Err(SplitsProblem::NotSorted { list: name });
             }
             for e in list.iter() {
                 if !all.insert(*e) {
-                    return Err(format!("episode {e} is in more than one split"));
+                    return Err(SplitsProblem::InSeveralSplits { episode: *e });
                 }
             }
         }
@@ -286,7 +289,7 @@ impl Splits {
             || val != self.val_episodes
             || unseen != self.unseen_episodes
         {
-            return Err("the episode lists do not match the task lists".to_string());
+            return Err(SplitsProblem::ListsDiffer);
         }
         Ok(())
     }
@@ -298,8 +301,8 @@ mod split {
     const UNSEEN_STREAM: u64 = 1;
     const VAL_STREAM: u64 = 2;
 
-    fn invalid(message: String) -> Error {
-        Error::Invalid(message)
+    fn invalid(problem: SplitProblem) -> Error {
+        Error::Split(problem)
     }
 
     /// Largest-remainder apportionment of `n` among groups of the given sizes (ties to the
@@ -340,23 +343,18 @@ mod split {
         task_list.sort_by_key(|t| t.task_index);
         for t in &task_list {
             if by_task.insert(t.task_index, Vec::new()).is_some() {
-                return Err(invalid(format!(
-                    "{}: task index {} appears twice",
-                    format::TASKS_FILE,
-                    t.task_index
-                )));
+                return Err(invalid(SplitProblem::TaskTwice {
+                    task_index: t.task_index,
+                }));
             }
         }
         let mut failed = Vec::new();
         for e in episodes {
             let Some(list) = by_task.get_mut(&e.task_index) else {
-                return Err(invalid(format!(
-                    "{}: episode {} has task index {}, which {} does not list",
-                    format::EPISODES_FILE,
-                    e.episode_index,
-                    e.task_index,
-                    format::TASKS_FILE
-                )));
+                return Err(invalid(SplitProblem::UnknownTask {
+                    episode: e.episode_index,
+                    task_index: e.task_index,
+                }));
             };
             if e.success {
                 list.push(e.episode_index);
@@ -381,10 +379,9 @@ mod split {
                 for label in labels {
                     let label = label.trim();
                     let Some(t) = task_list.iter().find(|t| t.task == label) else {
-                        return Err(invalid(format!(
-                            "unseen task {label:?} is not in {}",
-                            format::TASKS_FILE
-                        )));
+                        return Err(invalid(SplitProblem::UnknownUnseenTask {
+                            label: label.to_string(),
+                        }));
                     };
                     if demos(t) < min_demos {
                         return Err(Error::UnseenTaskTooSmall {
@@ -402,17 +399,18 @@ mod split {
                     UnseenRule::Count(n) => n,
                     UnseenRule::Fraction(f) => {
                         if !(0.0..1.0).contains(&f) {
-                            return Err(invalid(format!("unseen fraction {f} is not in [0, 1)")));
+                            return Err(invalid(SplitProblem::UnseenFraction { fraction: f }));
                         }
                         (f * eligible.len() as f64).round() as usize
                     }
                     _ => 0,
                 };
                 if n > 0 && n >= eligible.len() {
-                    return Err(invalid(format!(
-                        "{n} unseen tasks asked for, but only {} tasks have at least {min_demos} successful episodes (at least one must stay seen)",
-                        eligible.len()
-                    )));
+                    return Err(invalid(SplitProblem::TooManyUnseen {
+                        asked: n,
+                        eligible: eligible.len(),
+                        min_demos,
+                    }));
                 }
                 let mut rng = Rng::with_stream(options.seed, UNSEEN_STREAM);
                 let mut chosen = BTreeSet::new();
@@ -451,9 +449,7 @@ mod split {
                     ValRule::Episodes(n) => n,
                     ValRule::Fraction(f) => {
                         if !(0.0..1.0).contains(&f) {
-                            return Err(invalid(format!(
-                                "validation fraction {f} is not in [0, 1)"
-                            )));
+                            return Err(invalid(SplitProblem::ValFraction { fraction: f }));
                         }
                         (f * eps.len() as f64).round() as usize
                     }
@@ -522,7 +518,9 @@ mod split {
             too_few_demos,
             failed_episodes: failed,
         };
-        splits.check().map_err(invalid)?;
+        splits
+            .check()
+            .map_err(|p| invalid(SplitProblem::Inconsistent(p)))?;
         Ok(splits)
     }
 }

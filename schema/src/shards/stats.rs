@@ -5,6 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::ShardsProblem;
 use crate::fsio::{load_json, save_json};
 use crate::{Error, Result};
 
@@ -63,10 +64,12 @@ impl Stats {
                 .any(|v| v.len() != n)
                 || f.count.len() != n
             {
-                return Err(Error::Invalid(format!(
-                    "{}: feature {name:?} has statistics of different lengths",
-                    path.display()
-                )));
+                return Err(Error::Shards {
+                    path,
+                    problem: ShardsProblem::StatLengths {
+                        feature: name.clone(),
+                    },
+                });
             }
         }
         Ok(stats)
