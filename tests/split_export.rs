@@ -887,3 +887,44 @@ fn lerobot_video_export_writes_the_v30_video_layout() {
     let v: serde_json::Value = serde_json::from_str(report.trim()).unwrap();
     assert_eq!(v["problems"], serde_json::json!([]), "{report}");
 }
+
+/// A stale dataset: the library says what is wrong, `validate` and `split` add what to run;
+/// an operating-system error is printed once.
+#[test]
+fn stale_annotations_and_splits_get_the_commands_advice() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = dataset(tmp.path(), true);
+    let d = s(&dir);
+    // An interrupted annotate: points.parquet is no longer the size annotation.json records.
+    let points = dir.join("annotations").join("points.parquet");
+    let mut bytes = std::fs::read(&points).unwrap();
+    bytes.truncate(bytes.len() - 10);
+    std::fs::write(&points, bytes).unwrap();
+    for args in [vec!["validate", d], vec!["validate", d, "--json"]] {
+        let out = common::run(&args);
+        assert_eq!(out.status.code(), Some(1), "{args:?}");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            stdout.contains("(an interrupted run?); re-run `tracekit annotate`"),
+            "{args:?}: {stdout}"
+        );
+    }
+
+    // A hand-edited splits.json.
+    ok(&["split", d, "--unseen", "2"]);
+    let path = dir.join("splits.json");
+    let mut splits: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    splits["train_episodes"].as_array_mut().unwrap().reverse();
+    std::fs::write(&path, serde_json::to_vec(&splits).unwrap()).unwrap();
+    let err = fails(&["split", d, "--show"]);
+    assert!(
+        err.contains("train_episodes is not sorted and unique; re-run `tracekit split`"),
+        "{err}"
+    );
+
+    std::fs::remove_file(&path).unwrap();
+    let err = fails(&["split", d, "--show"]);
+    assert!(err.contains("splits.json: reading: "), "{err}");
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+}
