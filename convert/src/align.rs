@@ -15,6 +15,8 @@
 
 use tracekit_schema::{Pose, StampedPose, interpolate};
 
+use crate::error::MatchProblem;
+
 /// Median of the positive differences of sorted times (None with fewer than two).
 pub fn median_period_ns(times: &[i64]) -> Option<i64> {
     let mut d: Vec<i64> = times
@@ -66,15 +68,15 @@ pub fn nearest_within(times: &[i64], t: i64, tolerance_ns: i64) -> Option<usize>
 }
 
 /// The pose at `t`, interpolated between the bracketing samples of sorted `poses`.
-pub fn pose_at(poses: &[StampedPose], t: i64, gap_limit: i64) -> Result<Pose, String> {
+pub fn pose_at(poses: &[StampedPose], t: i64, gap_limit: i64) -> Result<Pose, MatchProblem> {
     let (Some(first), Some(last)) = (poses.first(), poses.last()) else {
-        return Err("no pose".into());
+        return Err(MatchProblem::NoPose);
     };
     if t < first.time_ns || t > last.time_ns {
-        return Err(format!(
-            "outside the pose stream ({} .. {} ns): not extrapolated",
-            first.time_ns, last.time_ns
-        ));
+        return Err(MatchProblem::OutsidePoses {
+            first_ns: first.time_ns,
+            last_ns: last.time_ns,
+        });
     }
     let i = poses.partition_point(|p| p.time_ns < t);
     let b = &poses[i.min(poses.len() - 1)];
@@ -83,21 +85,21 @@ pub fn pose_at(poses: &[StampedPose], t: i64, gap_limit: i64) -> Result<Pose, St
     }
     let a = &poses[i - 1];
     if b.time_ns - a.time_ns > gap_limit {
-        return Err(format!(
-            "pose stream has a gap {} .. {} ns",
-            a.time_ns, b.time_ns
-        ));
+        return Err(MatchProblem::PoseGap {
+            from_ns: a.time_ns,
+            to_ns: b.time_ns,
+        });
     }
     Ok(interpolate(a, b, t))
 }
 
 /// The gripper value at `t`: interpolated between close samples, else held at the last one.
-pub fn gripper_at(samples: &[(i64, f64)], t: i64, gap_limit: i64) -> Result<f64, String> {
+pub fn gripper_at(samples: &[(i64, f64)], t: i64, gap_limit: i64) -> Result<f64, MatchProblem> {
     let Some(first) = samples.first() else {
-        return Err("no gripper state".into());
+        return Err(MatchProblem::NoGripper);
     };
     if t < first.0 {
-        return Err(format!("before the first gripper state at {} ns", first.0));
+        return Err(MatchProblem::BeforeGripper { first_ns: first.0 });
     }
     let i = samples.partition_point(|s| s.0 <= t);
     let a = samples[i - 1];
@@ -200,7 +202,7 @@ pub struct Aligned {
     /// Reference frames left without a match.
     pub dropped: usize,
     /// The first dropped frame's time and why.
-    pub first_drop: Option<(i64, String)>,
+    pub first_drop: Option<(i64, MatchProblem)>,
     /// Per camera: the reference first, then the others in their order.
     pub cameras: Vec<CameraMatch>,
 }
@@ -238,13 +240,12 @@ pub fn align(streams: &StreamTimes<'_>, options: &AlignOptions) -> Aligned {
                     Some(j) => others.push(j),
                     None => {
                         cameras[k + 1].dropped += 1;
-                        return Err(format!(
-                            "camera {} has no frame within {:.1} ms ({} of its {:.1} ms period)",
-                            other.name,
-                            tolerance as f64 * 1e-6,
-                            options.tolerance_periods,
-                            cameras[k + 1].period_ns as f64 * 1e-6,
-                        ));
+                        return Err(MatchProblem::CameraFrame {
+                            camera: other.name.to_string(),
+                            tolerance_ns: tolerance,
+                            tolerance_periods: options.tolerance_periods,
+                            period_ns: cameras[k + 1].period_ns,
+                        });
                     }
                 }
             }
@@ -438,7 +439,18 @@ mod tests {
         assert_eq!(a.dropped, third.len() - a.frames.len());
         assert!((13..=16).contains(&a.dropped), "{}", a.dropped);
         assert_eq!(a.cameras[1].dropped, a.dropped);
-        assert!(a.first_drop.as_ref().unwrap().1.contains("camera wrist"));
+        assert!(matches!(
+            &a.first_drop.as_ref().unwrap().1,
+            MatchProblem::CameraFrame { camera, .. } if camera == "wrist"
+        ));
+        assert!(
+            a.first_drop
+                .as_ref()
+                .unwrap()
+                .1
+                .to_string()
+                .starts_with("camera wrist has no frame within ")
+        );
         // a 2 s dropout from 3 s to 5 s: steps more than one wrist period from the frames
         // around it are dropped, the rest kept
         let dropout = stamps(15.0, 0.0, 9.0, 1_000_000, Some((3.0, 5.0)));

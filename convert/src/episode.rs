@@ -17,7 +17,7 @@ use std::path::PathBuf;
 
 use tracekit_schema::{CameraMeta, CameraTiming, EncodedImage, Episode, Pose, Step};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, ImageProblem, Result, ValueProblem};
 use crate::messages::RawPose;
 
 /// Norm below which a step's motion counts as none (docs/format.md).
@@ -158,19 +158,18 @@ pub fn noop_keep_mask(actions: &[[f64; 7]]) -> Vec<bool> {
 }
 
 /// Validate a raw pose (finite, unit quaternion) into a schema pose.
-pub fn checked_pose(raw: &RawPose) -> std::result::Result<Pose, String> {
+pub fn checked_pose(raw: &RawPose) -> std::result::Result<Pose, ValueProblem> {
     if raw
         .position
         .iter()
         .chain(raw.orientation.iter())
         .any(|v| !v.is_finite())
     {
-        return Err(format!(
-            "pose is not finite: position {:?}, orientation {:?}",
-            raw.position, raw.orientation
-        ));
+        return Err(ValueProblem::PoseNotFinite {
+            pose: Box::new(*raw),
+        });
     }
-    Pose::from_xyz_xyzw(raw.position, raw.orientation).map_err(|e| e.to_string())
+    Pose::from_xyz_xyzw(raw.position, raw.orientation).map_err(|e| ValueProblem::Pose(Box::new(e)))
 }
 
 /// Turn aligned frames into an episode of steps (state, action, filters).
@@ -178,18 +177,18 @@ pub fn build_episode(raw: RawEpisode, options: &EpisodeOptions) -> Result<BuiltE
     let mut poses = Vec::with_capacity(raw.frames.len());
     let mut grippers = Vec::with_capacity(raw.frames.len());
     for f in &raw.frames {
-        let pose = checked_pose(&f.pose).map_err(|reason| Error::BadValue {
+        let pose = checked_pose(&f.pose).map_err(|problem| Error::BadValue {
             path: raw.path.clone(),
             topic: "end-effector pose".into(),
             time_ns: f.time_ns,
-            reason,
+            problem,
         })?;
         if !f.gripper.is_finite() {
             return Err(Error::BadValue {
                 path: raw.path.clone(),
                 topic: "gripper".into(),
                 time_ns: f.time_ns,
-                reason: format!("gripper value {} is not finite", f.gripper),
+                problem: ValueProblem::Gripper { value: f.gripper },
             });
         }
         poses.push(pose);
@@ -344,7 +343,7 @@ pub fn compressed_encoding(format: &str, data: &[u8]) -> Option<&'static str> {
 pub fn encode_raw_image(
     img: &crate::messages::Image,
     codec: ImageCodec,
-) -> std::result::Result<Vec<u8>, String> {
+) -> std::result::Result<Vec<u8>, ImageProblem> {
     use image::{DynamicImage, ImageBuffer, Luma, Rgb, Rgba};
     let h = img.height as usize;
     let (row, step) = raw_layout(img)?;
@@ -354,7 +353,7 @@ pub fn encode_raw_image(
         packed.extend_from_slice(&img.data[y * step..y * step + row]);
     }
     let (wu, hu) = (img.width, img.height);
-    let bad = || "image buffer size mismatch".to_string();
+    let bad = || ImageProblem::SizeMismatch;
     let dynamic = match img.encoding.as_str() {
         "rgb8" | "8UC3" => DynamicImage::ImageRgb8(
             ImageBuffer::<Rgb<u8>, _>::from_raw(wu, hu, packed).ok_or_else(bad)?,
@@ -401,7 +400,7 @@ pub fn encode_raw_image(
     match codec {
         ImageCodec::Png => dynamic
             .write_to(&mut out, image::ImageFormat::Png)
-            .map_err(|e| e.to_string())?,
+            .map_err(|e| ImageProblem::Encode(Box::new(e)))?,
         ImageCodec::Jpeg(quality) => {
             // JPEG has no alpha and no 16-bit samples.
             let rgb: DynamicImage = match dynamic {
@@ -412,7 +411,8 @@ pub fn encode_raw_image(
             };
             let encoder =
                 image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100));
-            rgb.write_with_encoder(encoder).map_err(|e| e.to_string())?;
+            rgb.write_with_encoder(encoder)
+                .map_err(|e| ImageProblem::Encode(Box::new(e)))?;
         }
     }
     Ok(out.into_inner())
@@ -420,14 +420,20 @@ pub fn encode_raw_image(
 
 /// Bytes per packed row and per stored row of a raw image, checked against its buffer: the
 /// test an image passes before it can be encoded.
-pub fn raw_layout(img: &crate::messages::Image) -> std::result::Result<(usize, usize), String> {
+pub fn raw_layout(
+    img: &crate::messages::Image,
+) -> std::result::Result<(usize, usize), ImageProblem> {
     let (w, h) = (img.width as usize, img.height as usize);
     let channels_bytes: (usize, usize) = match img.encoding.as_str() {
         "rgb8" | "bgr8" | "8UC3" => (3, 1),
         "rgba8" | "bgra8" | "8UC4" => (4, 1),
         "mono8" | "8UC1" => (1, 1),
         "mono16" | "16UC1" => (1, 2),
-        other => return Err(format!("unsupported raw image encoding {other:?}")),
+        other => {
+            return Err(ImageProblem::RawEncoding {
+                encoding: other.to_string(),
+            });
+        }
     };
     let row = w * channels_bytes.0 * channels_bytes.1;
     let step = if img.step == 0 {
@@ -436,15 +442,14 @@ pub fn raw_layout(img: &crate::messages::Image) -> std::result::Result<(usize, u
         img.step as usize
     };
     if step < row || img.data.len() < step * h.saturating_sub(1) + row || w == 0 || h == 0 {
-        return Err(format!(
-            "{}x{} {} image with step {} needs {} bytes, has {}",
-            w,
-            h,
-            img.encoding,
-            img.step,
-            step * h.saturating_sub(1) + row,
-            img.data.len()
-        ));
+        return Err(ImageProblem::RawBuffer {
+            width: img.width,
+            height: img.height,
+            encoding: img.encoding.clone(),
+            step: img.step,
+            needed: step * h.saturating_sub(1) + row,
+            found: img.data.len(),
+        });
     }
     Ok((row, step))
 }

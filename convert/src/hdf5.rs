@@ -52,7 +52,9 @@ use rayon::prelude::*;
 use tracekit_schema::{Camera, CameraMeta, CameraRole, ImageFlip, Pose};
 
 use crate::episode::{ImageCodec, RawEpisode, RawFrame, encode_raw_image};
-use crate::error::{Error, Result};
+use crate::error::{
+    DatasetProblem, Error, Hdf5Problem, ImageProblem, LiberoWriteProblem, ReadProblem, Result,
+};
 use crate::messages::{Header, Image, RawPose};
 use crate::mjcf;
 use crate::pipeline::{Reader, Source, source_name};
@@ -72,10 +74,27 @@ const ORI_KEYS: [&str; 2] = ["ee_ori", "robot0_eef_quat"];
 const GRIPPER_KEYS: [&str; 2] = ["gripper_states", "robot0_gripper_qpos"];
 const JOINT_KEYS: [&str; 2] = ["joint_states", "robot0_joint_pos"];
 
-fn read_err(path: &Path, reason: impl Into<String>) -> Error {
+fn read_err(path: &Path, problem: Hdf5Problem) -> Error {
     Error::Read {
         path: path.to_path_buf(),
-        reason: reason.into(),
+        problem: ReadProblem::Hdf5(problem),
+    }
+}
+
+fn dataset_err(path: &Path, dataset: &str, problem: DatasetProblem) -> Error {
+    Error::Read {
+        path: path.to_path_buf(),
+        problem: ReadProblem::Hdf5Dataset {
+            dataset: dataset.to_string(),
+            problem,
+        },
+    }
+}
+
+fn write_err(path: &Path, problem: LiberoWriteProblem) -> Error {
+    Error::LiberoWrite {
+        path: path.to_path_buf(),
+        problem,
     }
 }
 
@@ -147,8 +166,7 @@ fn open_file(path: &Path) -> Result<hdf5_pure::File> {
             std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
         ));
     }
-    hdf5_pure::File::open(path)
-        .map_err(|e| read_err(path, format!("not a readable HDF5 file: {e}")))
+    hdf5_pure::File::open(path).map_err(|e| read_err(path, Hdf5Problem::NotHdf5(Box::new(e))))
 }
 
 fn attr_string(value: &AttrValue) -> Option<String> {
@@ -166,22 +184,19 @@ fn attr_string(value: &AttrValue) -> Option<String> {
 
 /// The demo groups of `data`, in numeric order (`demo_2` before `demo_10`).
 fn demo_names(path: &Path, file: &hdf5_pure::File) -> Result<Vec<String>> {
-    let data = file.group("data").map_err(|e| {
-        read_err(
-            path,
-            format!("no group `data` (not a robomimic/LIBERO file): {e}"),
-        )
-    })?;
+    let data = file
+        .group("data")
+        .map_err(|e| read_err(path, Hdf5Problem::NoDataGroup(Box::new(e))))?;
     let mut names = data
         .groups()
-        .map_err(|e| read_err(path, format!("cannot list data/: {e}")))?;
+        .map_err(|e| read_err(path, Hdf5Problem::ListDemos(Box::new(e))))?;
     names.retain(|n| n.starts_with("demo"));
     names.sort_by_key(|n| {
         let digits: String = n.chars().filter(char::is_ascii_digit).collect();
         (digits.parse::<u64>().unwrap_or(u64::MAX), n.clone())
     });
     if names.is_empty() {
-        return Err(read_err(path, "data/ holds no demo_N group"));
+        return Err(read_err(path, Hdf5Problem::NoDemos));
     }
     Ok(names)
 }
@@ -190,12 +205,24 @@ fn demo_names(path: &Path, file: &hdf5_pure::File) -> Result<Vec<String>> {
 /// it on each demo group).
 pub fn demo_model_xml(path: &Path, demo: &str) -> Result<Option<String>> {
     let file = open_file(path)?;
-    let group = file
-        .group(&format!("data/{demo}"))
-        .map_err(|e| read_err(path, format!("no group data/{demo}: {e}")))?;
-    let attrs = group
-        .attrs()
-        .map_err(|e| read_err(path, format!("data/{demo}: attributes: {e}")))?;
+    let group = file.group(&format!("data/{demo}")).map_err(|source| {
+        read_err(
+            path,
+            Hdf5Problem::NoDemo {
+                demo: demo.to_string(),
+                source: Box::new(source),
+            },
+        )
+    })?;
+    let attrs = group.attrs().map_err(|source| {
+        read_err(
+            path,
+            Hdf5Problem::Attributes {
+                group: format!("data/{demo}"),
+                source: Box::new(source),
+            },
+        )
+    })?;
     Ok(attrs.get("model_file").and_then(attr_string))
 }
 
@@ -207,10 +234,23 @@ pub fn agentview_camera(
     height: u32,
     flip: ImageFlip,
 ) -> Result<Camera> {
-    let xml = demo_model_xml(path, demo)?
-        .ok_or_else(|| read_err(path, format!("data/{demo} has no model_file attribute")))?;
-    let cam = mjcf::find_camera(&xml, AGENTVIEW)
-        .map_err(|e| read_err(path, format!("data/{demo} model_file: {e}")))?;
+    let xml = demo_model_xml(path, demo)?.ok_or_else(|| {
+        read_err(
+            path,
+            Hdf5Problem::NoModelFile {
+                demo: demo.to_string(),
+            },
+        )
+    })?;
+    let cam = mjcf::find_camera(&xml, AGENTVIEW).map_err(|source| {
+        read_err(
+            path,
+            Hdf5Problem::Model {
+                demo: demo.to_string(),
+                source: Box::new(source),
+            },
+        )
+    })?;
     Ok(cam.to_camera(width, height, flip))
 }
 
@@ -248,7 +288,15 @@ fn data_attrs(
 ) -> Result<std::collections::HashMap<String, AttrValue>> {
     file.group("data")
         .and_then(|g| g.attrs())
-        .map_err(|e| read_err(path, format!("data/: attributes: {e}")))
+        .map_err(|source| {
+            read_err(
+                path,
+                Hdf5Problem::Attributes {
+                    group: "data/".into(),
+                    source: Box::new(source),
+                },
+            )
+        })
 }
 
 /// The file's control frequency from `env_args` / `env_info` JSON (`control_freq`), if any.
@@ -309,10 +357,7 @@ impl LiberoFile {
             .filter(|s| !s.is_empty());
         let task = options.task.clone().or(info_task).unwrap_or(name_task);
         if task.is_empty() {
-            return Err(read_err(
-                path,
-                "no task label: no problem_info attribute with language_instruction, and the file name gives none",
-            ));
+            return Err(read_err(path, Hdf5Problem::NoTask));
         }
         let group = options.group.clone().unwrap_or(name_group);
         let fps = options
@@ -361,13 +406,14 @@ impl LiberoFile {
     fn need(&self, demo: &str, keys: &[&str]) -> Result<(String, hdf5_pure::Dataset)> {
         self.dataset(demo, keys).ok_or_else(|| {
             let has_obs = self.file.group(&format!("data/{demo}/obs")).is_ok();
+            let demo = demo.to_string();
             let why = if has_obs {
-                format!("data/{demo}/obs has none of {}", keys.join(", "))
+                Hdf5Problem::NoStream {
+                    demo,
+                    names: keys.iter().map(|k| k.to_string()).collect(),
+                }
             } else {
-                format!(
-                    "data/{demo} has no obs group (a raw robosuite demo holds only simulator states; \
-                     tracekit reads LIBERO / robomimic files with observations)"
-                )
+                Hdf5Problem::NoObservations { demo }
             };
             read_err(&self.path, why)
         })
@@ -382,33 +428,32 @@ impl LiberoFile {
     ) -> Result<(Vec<f64>, usize)> {
         let shape = ds
             .shape()
-            .map_err(|e| read_err(&self.path, format!("{name}: shape: {e}")))?;
+            .map_err(|e| dataset_err(&self.path, name, DatasetProblem::Shape(Box::new(e))))?;
         let c = match shape.as_slice() {
             [n, c] if *n as usize == t && cols.contains(&(*c as usize)) => *c as usize,
             _ => {
-                return Err(read_err(
+                return Err(dataset_err(
                     &self.path,
-                    format!(
-                        "{name}: shape {shape:?}, expected ({t}, {})",
-                        cols.iter()
-                            .map(|c| c.to_string())
-                            .collect::<Vec<_>>()
-                            .join(" or ")
-                    ),
+                    name,
+                    DatasetProblem::ValueShape {
+                        shape,
+                        steps: t,
+                        columns: cols.to_vec(),
+                    },
                 ));
             }
         };
         let v = ds
             .read_f64()
-            .map_err(|e| read_err(&self.path, format!("{name}: {e}")))?;
+            .map_err(|e| dataset_err(&self.path, name, DatasetProblem::Values(Box::new(e))))?;
         if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            return Err(read_err(
+            return Err(dataset_err(
                 &self.path,
-                format!(
-                    "{name}: non-finite value at step {} (column {})",
-                    i / c,
-                    i % c
-                ),
+                name,
+                DatasetProblem::NotFinite {
+                    step: i / c,
+                    column: i % c,
+                },
             ));
         }
         Ok((v, c))
@@ -422,25 +467,30 @@ impl LiberoFile {
     ) -> Result<(Vec<u8>, usize, u32, u32)> {
         let shape = ds
             .shape()
-            .map_err(|e| read_err(&self.path, format!("{name}: shape: {e}")))?;
+            .map_err(|e| dataset_err(&self.path, name, DatasetProblem::Shape(Box::new(e))))?;
         let (n, h, w) = match shape.as_slice() {
             [n, h, w, 3] if t.is_none_or(|t| *n as usize == t) && *h > 0 && *w > 0 => {
                 (*n as usize, *h as u32, *w as u32)
             }
             _ => {
-                return Err(read_err(
+                return Err(dataset_err(
                     &self.path,
-                    format!("{name}: shape {shape:?}, expected (T, H, W, 3) uint8 frames"),
+                    name,
+                    DatasetProblem::FrameShape { shape },
                 ));
             }
         };
         let bytes = ds
             .read_u8()
-            .map_err(|e| read_err(&self.path, format!("{name}: {e}")))?;
+            .map_err(|e| dataset_err(&self.path, name, DatasetProblem::Values(Box::new(e))))?;
         if bytes.len() != n * h as usize * w as usize * 3 {
-            return Err(read_err(
+            return Err(dataset_err(
                 &self.path,
-                format!("{name}: {} bytes for shape {shape:?}", bytes.len()),
+                name,
+                DatasetProblem::FrameBytes {
+                    bytes: bytes.len(),
+                    shape,
+                },
             ));
         }
         Ok((bytes, n, w, h))
@@ -452,7 +502,7 @@ impl LiberoFile {
         let (third_name, third_ds) = self.need(demo, &THIRD_VIEW_KEYS)?;
         let (third, t, w, h) = self.images(&third_name, &third_ds, None)?;
         if t == 0 {
-            return Err(read_err(path, format!("{third_name}: no frames")));
+            return Err(dataset_err(path, &third_name, DatasetProblem::NoFrames));
         }
         let wrist = match self.dataset(demo, &WRIST_KEYS) {
             Some((name, ds)) => Some(self.images(&name, &ds, Some(t))?),
@@ -473,9 +523,13 @@ impl LiberoFile {
         };
         let success = match self.file.dataset(&format!("data/{demo}/dones")) {
             Ok(ds) => {
-                let d = ds
-                    .read_f64()
-                    .map_err(|e| read_err(path, format!("data/{demo}/dones: {e}")))?;
+                let d = ds.read_f64().map_err(|e| {
+                    dataset_err(
+                        path,
+                        &format!("data/{demo}/dones"),
+                        DatasetProblem::Values(Box::new(e)),
+                    )
+                })?;
                 Some(d.iter().any(|v| *v >= 0.5))
             }
             Err(_) => None,
@@ -594,11 +648,11 @@ fn encode_frame(
         step: w * 3,
         data: bytes[i * size..(i + 1) * size].to_vec(),
     };
-    encode_raw_image(&img, codec).map_err(|reason| Error::Image {
+    encode_raw_image(&img, codec).map_err(|problem: ImageProblem| Error::Image {
         path: path.to_path_buf(),
         topic: name.to_string(),
         time_ns: i as i64,
-        reason,
+        problem,
     })
 }
 
@@ -749,15 +803,12 @@ impl LiberoWriter {
         if let Some(cam) = &options.camera
             && cam.base_from_camera.is_none()
         {
-            return Err(read_err(
-                path,
-                "the agentview camera needs base_from_camera",
-            ));
+            return Err(write_err(path, LiberoWriteProblem::NoCameraPose));
         }
         if !(options.fps > 0.0 && options.fps.is_finite()) {
-            return Err(read_err(
+            return Err(write_err(
                 path,
-                format!("fps must be positive, got {}", options.fps),
+                LiberoWriteProblem::Fps { fps: options.fps },
             ));
         }
         let mut builder = FileBuilder::new();
@@ -777,14 +828,11 @@ impl LiberoWriter {
         let path = self.path.clone();
         let t = demo.steps.len();
         if t == 0 {
-            return Err(read_err(&path, "a demo needs at least one step"));
+            return Err(write_err(&path, LiberoWriteProblem::EmptyDemo));
         }
         let camera = demo.camera.as_ref().or(self.options.camera.as_ref());
         if camera.is_some_and(|c| c.base_from_camera.is_none()) {
-            return Err(read_err(
-                &path,
-                "the agentview camera needs base_from_camera",
-            ));
+            return Err(write_err(&path, LiberoWriteProblem::NoCameraPose));
         }
         let first = &demo.steps[0];
         let (aw, ah) = first.agentview.dimensions();
@@ -804,9 +852,12 @@ impl LiberoWriter {
                 || s.eye_in_hand.dimensions() != (ww, wh)
                 || s.joints.len() != nj
             {
-                return Err(read_err(
+                return Err(write_err(
                     &path,
-                    format!("{name} step {i}: image sizes or joint count differ from step 0"),
+                    LiberoWriteProblem::StepMismatch {
+                        demo: name,
+                        step: i,
+                    },
                 ));
             }
             agent.extend_from_slice(&stored(&s.agentview, self.options.flip));
@@ -914,7 +965,7 @@ impl LiberoWriter {
             total,
         } = self;
         if demos == 0 {
-            return Err(read_err(&path, "no demo written"));
+            return Err(write_err(&path, LiberoWriteProblem::NoDemo));
         }
         let problem = serde_json::json!({
             "problem_name": "tracekit_synthetic",
@@ -932,7 +983,7 @@ impl LiberoWriter {
         builder.add_group(data.finish());
         let bytes = builder
             .finish()
-            .map_err(|e| read_err(&path, format!("encoding HDF5: {e}")))?;
+            .map_err(|e| write_err(&path, LiberoWriteProblem::Encode(Box::new(e))))?;
         let tmp = path.with_file_name(format!(
             "{}.partial",
             path.file_name()

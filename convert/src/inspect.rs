@@ -12,7 +12,7 @@ use std::path::Path;
 use serde::Serialize;
 use tracekit_schema::CameraRole;
 
-use crate::error::Result;
+use crate::error::{Result, SuggestProblem};
 use crate::messages::{Message, MessageKind, Recording, TopicInfo};
 use crate::profile::{
     AlignmentProfile, CameraProfile, GripperProfile, OutcomeProfile, PoseProfile, Profile,
@@ -102,7 +102,7 @@ fn info_topic_for(image_topic: &str, topics: &[TopicInfo]) -> Option<String> {
 pub fn suggest_profile(
     topics: &[TopicInfo],
     mut joint_names: impl FnMut(&str) -> Vec<String>,
-) -> std::result::Result<Profile, String> {
+) -> std::result::Result<Profile, SuggestProblem> {
     let synth = Profile::synth();
     let have = |t: &str| topics.iter().any(|x| x.topic == t && x.message_count > 0);
     if synth
@@ -118,7 +118,7 @@ pub fn suggest_profile(
         .filter(|t| t.kind().is_some_and(MessageKind::is_image) && t.message_count > 0)
         .collect();
     if images.is_empty() {
-        return Err("no image topic (sensor_msgs CompressedImage or Image)".into());
+        return Err(SuggestProblem::NoImage);
     }
     let wrist = images.iter().find(|t| contains_any(&t.topic, WRIST_WORDS));
     let third = images
@@ -131,7 +131,7 @@ pub fn suggest_profile(
             )
         });
     let Some(third) = third else {
-        return Err("only a wrist camera; no third-view image topic".into());
+        return Err(SuggestProblem::OnlyWrist);
     };
     let mut cameras = vec![CameraProfile {
         name: "third_view".into(),
@@ -162,7 +162,7 @@ pub fn suggest_profile(
         .iter()
         .find(|t| contains_any(&t.topic, EE_WORDS))
         .or(poses.first())
-        .ok_or("no end-effector pose topic (geometry_msgs PoseStamped or TransformStamped)")?;
+        .ok_or(SuggestProblem::NoPose)?;
     let joint_topics: Vec<&TopicInfo> = topics
         .iter()
         .filter(|t| t.kind() == Some(MessageKind::JointState) && t.message_count > 0)
@@ -277,7 +277,7 @@ pub fn inspect(recording: &mut dyn Recording) -> Result<RecordingSummary> {
             _ => 0.0,
         },
         suggested_profile: suggestion.as_ref().ok().map(Profile::to_toml),
-        suggestion_problem: suggestion.err(),
+        suggestion_problem: suggestion.err().map(|e| e.to_string()),
         truncated: truncation.map(|t| {
             format!(
                 "truncated at {:.3} s (last whole message at {} ns: {})",
@@ -360,6 +360,7 @@ mod tests {
         assert_eq!(p.gripper.as_ref().unwrap().joint, "panda_finger_joint1");
         assert_eq!(p.task.topic.as_deref(), Some("/instruction"));
         let err = suggest_profile(&topics[3..], |_| vec![]).unwrap_err();
-        assert!(err.contains("no image topic"), "{err}");
+        assert_eq!(err, SuggestProblem::NoImage);
+        assert!(err.to_string().contains("no image topic"), "{err}");
     }
 }

@@ -44,7 +44,11 @@ mod write;
 
 pub use cdr::DecodeError;
 pub use episode::ImageCodec;
-pub use error::{Error, ProfileProblem, Result};
+pub use error::{
+    DatasetProblem, Error, Hdf5Problem, ImageProblem, InputProblem, LiberoWriteProblem,
+    MatchProblem, MetadataProblem, ProfileProblem, ReadProblem, Result, StreamProblem,
+    SuggestProblem, UnsupportedKind, ValueProblem,
+};
 pub use hdf5::{
     FINGER_OPEN_M, LiberoDemo, LiberoFile, LiberoOptions, LiberoStep, LiberoWriteOptions,
     LiberoWriter, agentview_camera, open_episodes,

@@ -27,7 +27,7 @@ use mcap::sans_io::{
 };
 
 use crate::cdr::{self, Wire};
-use crate::error::{Error, Result};
+use crate::error::{Error, InputProblem, ReadProblem, Result, UnsupportedKind};
 use crate::messages::{MessageIter, MessageKind, Recording, TimedMessage, TopicInfo, Truncation};
 use crate::rosbag2::{BagMetadata, Compression};
 
@@ -567,7 +567,7 @@ impl ParallelChunks {
 #[derive(Debug, Clone)]
 enum ChannelCodec {
     Decode(MessageKind, Wire),
-    Unsupported(String),
+    Unsupported(UnsupportedKind),
 }
 
 fn codec_of(channel: &mcap::Channel<'_>) -> ChannelCodec {
@@ -577,14 +577,16 @@ fn codec_of(channel: &mcap::Channel<'_>) -> ChannelCodec {
         .map(|s| s.name.as_str())
         .unwrap_or("");
     let Some(wire) = Wire::from_encoding(&channel.message_encoding) else {
-        return ChannelCodec::Unsupported(format!(
-            "message encoding {:?} (only ROS 2 \"cdr\" and ROS 1 \"ros1\" are read) for type {type_name:?}",
-            channel.message_encoding
-        ));
+        return ChannelCodec::Unsupported(UnsupportedKind::Encoding {
+            encoding: channel.message_encoding.clone(),
+            message_type: type_name.to_string(),
+        });
     };
     match MessageKind::from_type_name(type_name) {
         Some(kind) => ChannelCodec::Decode(kind, wire),
-        None => ChannelCodec::Unsupported(format!("message type {type_name:?}")),
+        None => ChannelCodec::Unsupported(UnsupportedKind::MessageType {
+            message_type: type_name.to_string(),
+        }),
     }
 }
 
@@ -622,20 +624,16 @@ impl McapRecording {
         if !meta.storage.eq_ignore_ascii_case("mcap") {
             return Err(Error::UnknownInput {
                 path: folder,
-                reason: format!(
-                    "storage {:?}: the MCAP reader reads bags with MCAP storage",
-                    meta.storage
-                ),
+                problem: InputProblem::Storage {
+                    storage: meta.storage,
+                },
             });
         }
         for file in &meta.files {
             if !file.is_file() {
                 return Err(Error::Read {
                     path: folder.clone(),
-                    reason: format!(
-                        "metadata.yaml lists {}, which is not in the folder",
-                        file.display()
-                    ),
+                    problem: ReadProblem::ListedFileMissing { file: file.clone() },
                 });
             }
             if meta.compression != Compression::FileZstd {

@@ -47,7 +47,7 @@ pub enum MjcfError {
         available: Vec<String>,
     },
     /// An attribute of an element does not parse or is out of range.
-    #[error("<{element}{}> attribute {attribute}={value:?}: {reason}", name.as_ref().map(|n| format!(" name={n:?}")).unwrap_or_default())]
+    #[error("<{element}{}> attribute {attribute}={value:?}: {problem}", name.as_ref().map(|n| format!(" name={n:?}")).unwrap_or_default())]
     BadAttribute {
         /// The element (`camera`, `body`).
         element: String,
@@ -58,8 +58,41 @@ pub enum MjcfError {
         /// The attribute's text.
         value: String,
         /// What is wrong with it.
-        reason: String,
+        problem: AttributeProblem,
     },
+}
+
+/// What is wrong with an attribute's value.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AttributeProblem {
+    /// A number does not parse.
+    #[error("{0}")]
+    Number(#[source] std::num::ParseFloatError),
+    /// A number is NaN or infinite.
+    #[error("not finite")]
+    NotFinite,
+    /// The attribute has another count of numbers than it needs.
+    #[error("expected {expected} numbers")]
+    Count {
+        /// Numbers needed.
+        expected: usize,
+    },
+    /// A camera's `fovy` is not strictly between 0 and 180 degrees.
+    #[error("must be in (0, 180) degrees")]
+    FieldOfView,
+    /// A `quat` of zero length.
+    #[error("zero quaternion")]
+    ZeroQuaternion,
+    /// An `axisangle` or `zaxis` of zero length.
+    #[error("zero axis")]
+    ZeroAxis,
+    /// An `xyaxes` whose x axis has zero length.
+    #[error("zero x axis")]
+    ZeroXAxis,
+    /// An `xyaxes` whose y axis is parallel to its x axis.
+    #[error("y axis parallel to x")]
+    ParallelAxes,
 }
 
 /// A camera of an MJCF model.
@@ -157,7 +190,7 @@ fn walk(
                         child,
                         "fovy",
                         &fovy_deg.to_string(),
-                        "must be in (0, 180) degrees",
+                        AttributeProblem::FieldOfView,
                     ));
                 }
                 out.push(MjcfCamera {
@@ -173,13 +206,18 @@ fn walk(
     Ok(())
 }
 
-fn bad(node: roxmltree::Node<'_, '_>, attribute: &str, value: &str, reason: &str) -> MjcfError {
+fn bad(
+    node: roxmltree::Node<'_, '_>,
+    attribute: &str,
+    value: &str,
+    problem: AttributeProblem,
+) -> MjcfError {
     MjcfError::BadAttribute {
         element: node.tag_name().name().to_string(),
         name: node.attribute("name").map(str::to_string),
         attribute: attribute.to_string(),
         value: value.to_string(),
-        reason: reason.to_string(),
+        problem,
     }
 }
 
@@ -189,13 +227,18 @@ fn parse_f64s<const N: usize>(
     value: &str,
 ) -> Result<[f64; N], MjcfError> {
     let parsed: Result<Vec<f64>, _> = value.split_whitespace().map(str::parse::<f64>).collect();
-    let parsed = parsed.map_err(|e| bad(node, attribute, value, &e.to_string()))?;
+    let parsed = parsed.map_err(|e| bad(node, attribute, value, AttributeProblem::Number(e)))?;
     if parsed.iter().any(|v| !v.is_finite()) {
-        return Err(bad(node, attribute, value, "not finite"));
+        return Err(bad(node, attribute, value, AttributeProblem::NotFinite));
     }
-    parsed
-        .try_into()
-        .map_err(|_| bad(node, attribute, value, &format!("expected {N} numbers")))
+    parsed.try_into().map_err(|_| {
+        bad(
+            node,
+            attribute,
+            value,
+            AttributeProblem::Count { expected: N },
+        )
+    })
 }
 
 /// `pos` and the orientation (`quat` w x y z, `axisangle`, `xyaxes`, `zaxis` or `euler` xyz)
@@ -210,13 +253,13 @@ fn local_pose(node: roxmltree::Node<'_, '_>, degrees: bool) -> Result<Pose, Mjcf
         let [w, x, y, z] = parse_f64s::<4>(node, "quat", v)?;
         let q = Quaternion::new(w, x, y, z);
         if q.norm() < 1e-9 {
-            return Err(bad(node, "quat", v, "zero quaternion"));
+            return Err(bad(node, "quat", v, AttributeProblem::ZeroQuaternion));
         }
         UnitQuaternion::from_quaternion(q)
     } else if let Some(v) = node.attribute("axisangle") {
         let [x, y, z, a] = parse_f64s::<4>(node, "axisangle", v)?;
         let axis = Unit::try_new(Vector3::new(x, y, z), 1e-12)
-            .ok_or_else(|| bad(node, "axisangle", v, "zero axis"))?;
+            .ok_or_else(|| bad(node, "axisangle", v, AttributeProblem::ZeroAxis))?;
         UnitQuaternion::from_axis_angle(&axis, angle(a))
     } else if let Some(v) = node.attribute("xyaxes") {
         let [a, b, c, d, e, f] = parse_f64s::<6>(node, "xyaxes", v)?;
@@ -224,10 +267,10 @@ fn local_pose(node: roxmltree::Node<'_, '_>, degrees: bool) -> Result<Pose, Mjcf
         let y = Vector3::new(d, e, f);
         let x = x
             .try_normalize(1e-12)
-            .ok_or_else(|| bad(node, "xyaxes", v, "zero x axis"))?;
+            .ok_or_else(|| bad(node, "xyaxes", v, AttributeProblem::ZeroXAxis))?;
         let y = (y - x * x.dot(&y))
             .try_normalize(1e-12)
-            .ok_or_else(|| bad(node, "xyaxes", v, "y axis parallel to x"))?;
+            .ok_or_else(|| bad(node, "xyaxes", v, AttributeProblem::ParallelAxes))?;
         let z = x.cross(&y);
         UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
             Matrix3::from_columns(&[x, y, z]),
@@ -236,7 +279,7 @@ fn local_pose(node: roxmltree::Node<'_, '_>, degrees: bool) -> Result<Pose, Mjcf
         let z = Vector3::from(parse_f64s::<3>(node, "zaxis", v)?);
         let z = z
             .try_normalize(1e-12)
-            .ok_or_else(|| bad(node, "zaxis", v, "zero axis"))?;
+            .ok_or_else(|| bad(node, "zaxis", v, AttributeProblem::ZeroAxis))?;
         UnitQuaternion::rotation_between(&Vector3::z(), &z).unwrap_or_else(|| {
             UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
         })

@@ -43,7 +43,9 @@ use crate::episode::{
     self, BuiltEpisode, EpisodeOptions, ImageCodec, RawEpisode, RawFrame, checked_pose,
     compressed_encoding, encode_raw_image, encoded_dimensions, raw_layout,
 };
-use crate::error::{Error, Result};
+use crate::error::{
+    Error, ImageProblem, InputProblem, Result, StreamProblem, UnsupportedKind, ValueProblem,
+};
 use crate::inspect::{first_joint_names, suggest_profile};
 use crate::mcap::McapRecording;
 use crate::messages::{
@@ -367,7 +369,7 @@ pub fn expand_inputs(inputs: &[PathBuf], readers: &[Arc<dyn Reader>]) -> Result<
             if entries.is_empty() {
                 return Err(Error::UnknownInput {
                     path: input.clone(),
-                    reason: "the folder holds no recording".into(),
+                    problem: InputProblem::EmptyFolder,
                 });
             }
             out.extend(entries);
@@ -550,7 +552,7 @@ fn prepare(
         .find(|r| r.accepts(path))
         .ok_or_else(|| Error::UnknownInput {
             path: path.to_path_buf(),
-            reason: "no reader for this file type (MCAP files end in .mcap)".into(),
+            problem: InputProblem::NoReader,
         })?;
     let mut stats = InputStats {
         input_bytes: crate::inspect::dir_or_file_size(path),
@@ -894,7 +896,7 @@ impl StepStream {
                         return Err(Error::Unsupported {
                             path: path.clone(),
                             topic: m.topic,
-                            what: format!("message type {:?} for a camera", other.kind()),
+                            what: UnsupportedKind::CameraMessage { kind: other.kind() },
                         });
                     }
                 }
@@ -964,11 +966,11 @@ impl StepStream {
         let encoded: Vec<Result<Vec<u8>>> = raw
             .par_iter()
             .map(|(k, _, stamp, img)| {
-                encode_raw_image(img, codec).map_err(|reason| Error::Image {
+                encode_raw_image(img, codec).map_err(|problem| Error::Image {
                     path: path.to_path_buf(),
                     topic: topics[*k].clone(),
                     time_ns: *stamp,
-                    reason,
+                    problem,
                 })
             })
             .collect();
@@ -1132,11 +1134,11 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
                 Message::Image(i) => {
                     // Raw frames are encoded in the second pass, from the whole message.
                     spill = None;
-                    raw_layout(&i).map_err(|reason| Error::Image {
+                    raw_layout(&i).map_err(|problem| Error::Image {
                         path: path.clone(),
                         topic: m.topic.clone(),
                         time_ns: stamp,
-                        reason,
+                        problem,
                     })?;
                     (i.header.frame_id.clone(), FrameImage::Raw(i))
                 }
@@ -1144,7 +1146,7 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
                     return Err(Error::Unsupported {
                         path: path.clone(),
                         topic: m.topic,
-                        what: format!("message type {kind:?} for a camera"),
+                        what: UnsupportedKind::CameraMessage { kind },
                     });
                 }
             };
@@ -1209,10 +1211,9 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
                 return Err(Error::Unsupported {
                     path,
                     topic,
-                    what: format!(
-                        "message type {:?} for the end-effector pose",
-                        m.message.kind()
-                    ),
+                    what: UnsupportedKind::PoseMessage {
+                        kind: m.message.kind(),
+                    },
                 });
             };
             check_monotonic(&path, &topic, last_pose, stamp, false)?;
@@ -1246,7 +1247,9 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
                             path,
                             topic,
                             time_ns: stamp,
-                            reason: format!("joint {} has no position", g.joint),
+                            problem: ValueProblem::NoJointPosition {
+                                joint: g.joint.clone(),
+                            },
                         });
                     };
                     if !p.is_finite() {
@@ -1254,7 +1257,10 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
                             path,
                             topic,
                             time_ns: stamp,
-                            reason: format!("joint {} position is {p}", g.joint),
+                            problem: ValueProblem::JointPosition {
+                                joint: g.joint.clone(),
+                                value: p,
+                            },
                         });
                     }
                     check_monotonic(&path, &topic, last_gripper, stamp, false)?;
@@ -1313,16 +1319,13 @@ fn auto_profile(recording: &mut dyn Recording, topics: Vec<TopicInfo>) -> Result
         return Err(Error::Unsupported {
             path,
             topic: "(all)".into(),
-            what: format!(
-                "message encodings {} (only ROS 2 \"cdr\" and ROS 1 \"ros1\" are read)",
-                encodings.join(", ")
-            ),
+            what: UnsupportedKind::Encodings { encodings },
         });
     }
-    suggest_profile(&topics, |t| first_joint_names(recording, t)).map_err(|reason| {
+    suggest_profile(&topics, |t| first_joint_names(recording, t)).map_err(|problem| {
         Error::NoProfile {
             path: path.clone(),
-            reason,
+            problem,
             available: topics
                 .iter()
                 .map(|t| format!("{} ({})", t.topic, t.message_type))
@@ -1496,19 +1499,22 @@ fn build_raw(
         return Err(Error::EmptyStream {
             path: path.to_path_buf(),
             topic: pose_topic,
-            reason: match (&profile.ee_pose.parent, &profile.ee_pose.child) {
-                (Some(p), Some(c)) => format!("no transform {p} -> {c}"),
-                _ => "no end-effector pose".into(),
+            problem: match (&profile.ee_pose.parent, &profile.ee_pose.child) {
+                (Some(p), Some(c)) => StreamProblem::NoTransform {
+                    parent: p.clone(),
+                    child: c.clone(),
+                },
+                _ => StreamProblem::NoPose,
             },
         });
     }
     let mut poses = Vec::with_capacity(s.poses.len());
     for (t, raw) in &s.poses {
-        let pose = checked_pose(raw).map_err(|reason| Error::BadValue {
+        let pose = checked_pose(raw).map_err(|problem| Error::BadValue {
             path: path.to_path_buf(),
             topic: pose_topic.clone(),
             time_ns: *t,
-            reason,
+            problem,
         })?;
         // Equal stamps: the later message wins.
         if poses.last().is_some_and(|p: &StampedPose| p.time_ns == *t) {
@@ -1521,11 +1527,10 @@ fn build_raw(
             return Err(Error::EmptyStream {
                 path: path.to_path_buf(),
                 topic: g.topic.clone(),
-                reason: format!(
-                    "no joint {:?} (joints seen: {})",
-                    g.joint,
-                    s.gripper_joints_seen.join(", ")
-                ),
+                problem: StreamProblem::NoJoint {
+                    joint: g.joint.clone(),
+                    seen: s.gripper_joints_seen.clone(),
+                },
             });
         }
         s.gripper.dedup_by(|b, a| a.0 == b.0);
@@ -1579,11 +1584,12 @@ fn build_raw(
     if aligned.dropped > 0 {
         tracing::info!(file = %path.display(), dropped = aligned.dropped, total, "frames dropped in alignment");
     }
+    // A frame was dropped whenever the limit is exceeded, so the first drop is known.
     if !options.allow_gaps
         && total > 0
         && aligned.dropped as f64 > profile.alignment.max_gap_fraction * total as f64
+        && let Some((first_time_ns, first_reason)) = aligned.first_drop.clone()
     {
-        let (first_time_ns, first_reason) = aligned.first_drop.clone().unwrap_or_default();
         return Err(Error::TooManyGaps {
             path: path.to_path_buf(),
             dropped: aligned.dropped,
@@ -1606,7 +1612,7 @@ fn build_raw(
             return Err(Error::EmptyStream {
                 path: path.to_path_buf(),
                 topic: cam.topic.clone(),
-                reason: "no image".into(),
+                problem: StreamProblem::NoImage,
             });
         };
         let (encoding, dims) = match first {
@@ -1615,9 +1621,9 @@ fn build_raw(
                     path: path.to_path_buf(),
                     topic: cam.topic.clone(),
                     time_ns: *t0,
-                    reason: format!(
-                        "unsupported compressed format {format:?} (JPEG and PNG are stored)"
-                    ),
+                    problem: ImageProblem::CompressedFormat {
+                        format: format.clone(),
+                    },
                 })?;
                 (enc.to_string(), encoded_dimensions(data))
             }
@@ -1635,7 +1641,7 @@ fn build_raw(
                     path: path.to_path_buf(),
                     topic: cam.topic.clone(),
                     time_ns: *t0,
-                    reason: "cannot read the image size".into(),
+                    problem: ImageProblem::NoSize,
                 });
             }
         };
@@ -1758,7 +1764,7 @@ fn task_label(path: &Path, profile: &Profile, s: &Streams) -> Result<String> {
             _ => Err(Error::EmptyStream {
                 path: path.to_path_buf(),
                 topic: topic.clone(),
-                reason: "no task label".into(),
+                problem: StreamProblem::NoTask,
             }),
         };
     }

@@ -47,7 +47,7 @@ use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyBytes, PyList, PyModule, PyTuple};
 
 use crate::cdr::{self, Wire};
-use crate::error::{Error, Result};
+use crate::error::{Error, InputProblem, ReadProblem, Result, UnsupportedKind};
 use crate::messages::{
     CameraInfo, CompressedImage, Header, Image, JointState, Message, MessageIter, MessageKind,
     PoseStamped, RawPose, Recording, StdString, TfMessage, TimedMessage, TopicInfo,
@@ -85,7 +85,7 @@ fn bridge(py: Python<'_>) -> std::result::Result<&Bound<'_, PyModule>, PythonErr
 fn read_error(path: &Path, err: PythonError) -> Error {
     Error::Read {
         path: path.to_path_buf(),
-        reason: err.to_string(),
+        problem: ReadProblem::Python(err),
     }
 }
 
@@ -229,9 +229,7 @@ impl BagRecording {
     pub fn open_with(path: &Path, salvage: bool) -> Result<Self> {
         let kind = BagKind::detect(path).ok_or_else(|| Error::UnknownInput {
             path: path.to_path_buf(),
-            reason:
-                "not a ROS bag: expected a .bag file, a .db3 file or a folder with metadata.yaml"
-                    .into(),
+            problem: InputProblem::NotABag,
         })?;
         if !path.exists() {
             return Err(Error::io(
@@ -254,7 +252,9 @@ impl BagRecording {
             // a refused truncated bag: the bridge's message says what is wrong
             PythonError::Exception(m) if m.starts_with("TruncatedBag: ") => Error::Read {
                 path: path.to_path_buf(),
-                reason: m["TruncatedBag: ".len()..].to_string(),
+                problem: ReadProblem::Truncated {
+                    text: m["TruncatedBag: ".len()..].to_string(),
+                },
             },
             e => read_error(path, e),
         })?;
@@ -301,10 +301,9 @@ impl BagRecording {
         if message_count == 0 {
             return Err(Error::Read {
                 path: path.to_path_buf(),
-                reason: format!(
-                    "the bag holds no messages ({} topic(s) declared, 0 messages)",
-                    recording.topics.len()
-                ),
+                problem: ReadProblem::NoMessages {
+                    topics: recording.topics.len(),
+                },
             });
         }
         for s in recording.skipped() {
@@ -394,7 +393,10 @@ impl Recording for BagRecording {
                 return Err(Error::Unsupported {
                     path: self.path.clone(),
                     topic: wanted.clone(),
-                    what: format!("message type {} ({})", t.info.message_type, t.note),
+                    what: UnsupportedKind::BagType {
+                        message_type: t.info.message_type.clone(),
+                        note: t.note.clone(),
+                    },
                 });
             }
         }

@@ -12,7 +12,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::error::{Error, Result};
+use crate::error::{Error, MetadataProblem, ReadProblem, Result};
 
 /// The metadata file of a bag folder.
 pub const METADATA_FILE: &str = "metadata.yaml";
@@ -45,15 +45,18 @@ impl BagMetadata {
     pub fn load(folder: &Path) -> Result<Self> {
         let path = folder.join(METADATA_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        Self::parse(folder, &text).map_err(|reason| Error::Read { path, reason })
+        Self::parse(folder, &text).map_err(|problem| Error::Read {
+            path,
+            problem: ReadProblem::Metadata(problem),
+        })
     }
 
     /// Parse the text of `metadata.yaml` of `folder`.
-    pub fn parse(folder: &Path, text: &str) -> std::result::Result<Self, String> {
+    pub fn parse(folder: &Path, text: &str) -> std::result::Result<Self, MetadataProblem> {
         let lines = yaml_lines(text);
         let storage = scalar(&lines, "storage_identifier").unwrap_or_default();
         if storage.is_empty() {
-            return Err("no storage_identifier".into());
+            return Err(MetadataProblem::NoStorage);
         }
         let mut names = list(&lines, "relative_file_paths");
         if names.is_empty() {
@@ -65,7 +68,7 @@ impl BagMetadata {
                 .collect();
         }
         if names.is_empty() {
-            return Err("relative_file_paths lists no storage file".into());
+            return Err(MetadataProblem::NoFiles);
         }
         let mode = scalar(&lines, "compression_mode")
             .unwrap_or_default()
@@ -78,10 +81,7 @@ impl BagMetadata {
             ("message", "zstd") => Compression::MessageZstd,
             ("file", "zstd") => Compression::FileZstd,
             _ => {
-                return Err(format!(
-                    "compression_mode {mode:?} with compression_format {format:?} is not \
-                     supported (rosbag2 writes zstd)"
-                ));
+                return Err(MetadataProblem::Compression { mode, format });
             }
         };
         let files = names
@@ -263,10 +263,14 @@ mod tests {
         assert_eq!(m.compression, Compression::FileZstd);
         assert!(BagMetadata::parse(Path::new("b"), "version: 5\n").is_err());
         let lz4 = "storage_identifier: mcap\nrelative_file_paths: [x.mcap]\ncompression_mode: file\ncompression_format: lz4\n";
-        assert!(
-            BagMetadata::parse(Path::new("b"), lz4)
-                .unwrap_err()
-                .contains("lz4")
+        let err = BagMetadata::parse(Path::new("b"), lz4).unwrap_err();
+        assert_eq!(
+            err,
+            MetadataProblem::Compression {
+                mode: "file".into(),
+                format: "lz4".into()
+            }
         );
+        assert!(err.to_string().contains("lz4"));
     }
 }

@@ -170,13 +170,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// The advice the command line adds to a conversion error: what to pass to get past it.
-fn hint(error: &Error) -> Option<&'static str> {
+/// The advice the command line adds to a conversion error: what to pass (or run) to get past
+/// it.
+fn hint(error: &Error) -> Option<String> {
     match error {
-        Error::TooManyGaps { .. } => Some("pass --allow-gaps to keep the rest"),
+        Error::TooManyGaps { .. } => Some("pass --allow-gaps to keep the rest".to_string()),
         Error::NoProfile { .. } => {
-            Some("write one (see `tracekit inspect`) and pass it with --profile")
+            Some("write one (see `tracekit inspect`) and pass it with --profile".to_string())
         }
+        Error::Schema { source, .. } => super::hint::schema(source),
+        Error::PartLost { error, .. } => hint(error),
         Error::NothingConverted {
             first: Some(first), ..
         } => hint(first),
@@ -187,7 +190,7 @@ fn hint(error: &Error) -> Option<&'static str> {
 /// `error` with its hint after the message.
 fn with_hint(error: Error) -> anyhow::Error {
     match hint(&error) {
-        // These errors have no source: the hint follows the message.
+        // A conversion error's message already holds its source's text: the hint follows it.
         Some(h) => anyhow::anyhow!("{error}; {h}"),
         None => anyhow::Error::new(error),
     }
@@ -236,7 +239,12 @@ mod tests {
             total: 181,
             limit_percent: 10.0,
             first_time_ns: 3_000_000_000,
-            first_reason: "camera wrist has no frame within 66.7 ms".into(),
+            first_reason: tracekit_convert::MatchProblem::CameraFrame {
+                camera: "wrist".into(),
+                tolerance_ns: 66_700_000,
+                tolerance_periods: 1.0,
+                period_ns: 66_700_000,
+            },
         }
     }
 
@@ -260,13 +268,14 @@ mod tests {
         );
         let none_fits = Error::NoProfile {
             path: "x.mcap".into(),
-            reason: "no image topic".into(),
+            problem: tracekit_convert::SuggestProblem::NoImage,
             available: vec!["/a (std_msgs/msg/String)".into()],
         };
         assert_eq!(
             format!("{:#}", with_hint(none_fits)),
-            "x.mcap: no profile given and none fits: no image topic; the file has: /a \
-             (std_msgs/msg/String); write one (see `tracekit inspect`) and pass it with --profile"
+            "x.mcap: no profile given and none fits: no image topic (sensor_msgs \
+             CompressedImage or Image); the file has: /a (std_msgs/msg/String); write one (see \
+             `tracekit inspect`) and pass it with --profile"
         );
         let plain = Error::TooShort {
             path: "s.mcap".into(),
