@@ -1148,9 +1148,39 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("x.hdf5");
         std::fs::write(&p, b"not hdf5 at all").unwrap();
-        let e = LiberoFile::open(&p, LiberoOptions::new())
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("x.hdf5") && e.contains("HDF5"), "{e}");
+        let e = LiberoFile::open(&p, LiberoOptions::new()).unwrap_err();
+        assert!(
+            matches!(
+                &e,
+                Error::Read {
+                    problem: ReadProblem::Hdf5(Hdf5Problem::NotHdf5(_)),
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        let e = e.to_string();
+        assert!(
+            e.contains("x.hdf5") && e.contains(": not a readable HDF5 file: "),
+            "{e}"
+        );
+        let e = LiberoWriter::create(&p, LiberoWriteOptions::new("t").fps(0.0))
+            .err()
+            .unwrap();
+        assert!(
+            matches!(
+                &e,
+                Error::LiberoWrite {
+                    problem: LiberoWriteProblem::Fps { fps },
+                    ..
+                } if *fps == 0.0
+            ),
+            "{e}"
+        );
+        assert!(
+            e.to_string()
+                .ends_with("x.hdf5: fps must be positive, got 0"),
+            "{e}"
+        );
     }
 }
