@@ -250,7 +250,7 @@ impl PointMethod for FailOn {
             return Err(Error::Method {
                 method: "projection".into(),
                 episode: self.episode,
-                message: "interrupted".into(),
+                source: "interrupted".into(),
             });
         }
         self.inner.points(episode)

@@ -56,13 +56,111 @@ pub enum CardError {
         source: Box<toml::de::Error>,
     },
     /// The card parses but says something impossible.
-    #[error("model card {origin}: {message}")]
+    #[error("model card {origin}: {problem}")]
     Invalid {
         /// Where the card came from (a path, or the metadata of a model).
         origin: String,
         /// What is impossible.
-        message: String,
+        problem: CardProblem,
     },
+}
+
+/// What a model card says that cannot be.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum CardProblem {
+    /// Only one of `input.width` and `input.height` is given.
+    #[error("input.width and input.height go together")]
+    HalfSize,
+    /// The input size is zero.
+    #[error("input size must be positive")]
+    ZeroSize,
+    /// `input.scale` or `input.mean` is NaN or infinite.
+    #[error("input.scale and input.mean must be finite")]
+    ScaleMean,
+    /// `input.std` is NaN, infinite or zero.
+    #[error("input.std must be finite and non-zero")]
+    Std,
+    /// `output.index` names no keypoint (or there are none).
+    #[error("output.index {index} is not one of the {count} keypoints")]
+    KeypointIndex {
+        /// The keypoint index given.
+        index: usize,
+        /// Keypoints the model outputs.
+        count: usize,
+    },
+    /// The soft-argmax temperature is not positive.
+    #[error("output.temperature must be positive")]
+    Temperature,
+}
+
+/// Why an output of the model cannot be read the way its card says.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum OutputProblem {
+    /// The output's first axis is not a batch axis.
+    #[error("the output has no batch axis (shape {shape:?})")]
+    NoBatchAxis {
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// The score index lies outside the score tensor's values per frame.
+    #[error("score index {index} is outside its {values} values")]
+    ScoreIndex {
+        /// The index the card gives.
+        index: usize,
+        /// Values per frame of the score tensor.
+        values: usize,
+    },
+    /// A point output has neither 2 nor 3 values per frame.
+    #[error("a point output has 2 or 3 values per frame, this one {values} (shape {shape:?})")]
+    PointValues {
+        /// Values per frame.
+        values: usize,
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// A keypoint output has another number of values per frame than its keypoints need.
+    #[error(
+        "{count} keypoints need {} values per frame, the output has {values} (shape {shape:?})",
+        2 * count
+    )]
+    KeypointValues {
+        /// Keypoints the card names.
+        count: usize,
+        /// Values per frame.
+        values: usize,
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// A heatmap output has another rank than its layout.
+    #[error(
+        "a {layout:?} heatmap needs rank {}, the output has shape {shape:?}",
+        if *layout == HeatmapLayout::Nhw { 3 } else { 4 }
+    )]
+    HeatmapRank {
+        /// The card's heatmap layout.
+        layout: HeatmapLayout,
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// The card's heatmap channel does not exist.
+    #[error("heatmap channel {channel} does not exist (the output has {channels})")]
+    HeatmapChannel {
+        /// The channel the card names.
+        channel: usize,
+        /// Channels of the output.
+        channels: usize,
+    },
+    /// The heatmap has no cell.
+    #[error("the heatmap is empty (shape {shape:?})")]
+    EmptyHeatmap {
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// The decoded point or score is NaN or infinite.
+    #[error("the output is not finite")]
+    NotFinite,
 }
 
 /// A model card: what the model is, how to feed it, how to read it.
@@ -336,35 +434,36 @@ impl ModelCard {
     }
 
     fn check(&self, origin: &str) -> Result<(), CardError> {
-        let bad = |message: String| CardError::Invalid {
+        let bad = |problem: CardProblem| CardError::Invalid {
             origin: origin.to_string(),
-            message,
+            problem,
         };
         let i = &self.input;
         if i.width.is_some() != i.height.is_some() {
-            return Err(bad("input.width and input.height go together".into()));
+            return Err(bad(CardProblem::HalfSize));
         }
         if i.width == Some(0) || i.height == Some(0) {
-            return Err(bad("input size must be positive".into()));
+            return Err(bad(CardProblem::ZeroSize));
         }
         if !i.scale.is_finite() || i.mean.iter().any(|m| !m.is_finite()) {
-            return Err(bad("input.scale and input.mean must be finite".into()));
+            return Err(bad(CardProblem::ScaleMean));
         }
         if i.std.iter().any(|s| !s.is_finite() || *s == 0.0) {
-            return Err(bad("input.std must be finite and non-zero".into()));
+            return Err(bad(CardProblem::Std));
         }
         match &self.output {
             OutputSpec::Keypoints { count, index, .. } if index >= count || *count == 0 => {
-                Err(bad(format!(
-                    "output.index {index} is not one of the {count} keypoints"
-                )))
+                Err(bad(CardProblem::KeypointIndex {
+                    index: *index,
+                    count: *count,
+                }))
             }
             OutputSpec::Heatmap {
                 decode: HeatmapDecode::SoftArgmax,
                 temperature,
                 ..
             } if !(temperature.is_finite() && *temperature > 0.0) => {
-                Err(bad("output.temperature must be positive".into()))
+                Err(bad(CardProblem::Temperature))
             }
             _ => Ok(()),
         }
@@ -518,11 +617,11 @@ impl ModelCard {
         score: Option<(&[i64], &[f32])>,
         n: usize,
         input: (u32, u32),
-    ) -> Result<(Option<[f64; 2]>, f32), String> {
+    ) -> Result<(Option<[f64; 2]>, f32), OutputProblem> {
         let (shape, data) = main;
         let per = per_item(shape, data.len())?;
         let item = &data[n * per..(n + 1) * per];
-        let score_of = |idx: usize| -> Result<Option<f32>, String> {
+        let score_of = |idx: usize| -> Result<Option<f32>, OutputProblem> {
             match score {
                 None => Ok(None),
                 Some((s_shape, s_data)) => {
@@ -531,7 +630,10 @@ impl ModelCard {
                     row.get(idx)
                         .copied()
                         .map(Some)
-                        .ok_or_else(|| format!("score index {idx} is outside its {s_per} values"))
+                        .ok_or(OutputProblem::ScoreIndex {
+                            index: idx,
+                            values: s_per,
+                        })
                 }
             }
         };
@@ -539,9 +641,10 @@ impl ModelCard {
         let (point, s) = match &self.output {
             OutputSpec::Point { normalized, .. } => {
                 if per != 2 && per != 3 {
-                    return Err(format!(
-                        "a point output has 2 or 3 values per frame, this one {per} (shape {shape:?})"
-                    ));
+                    return Err(OutputProblem::PointValues {
+                        values: per,
+                        shape: shape.to_vec(),
+                    });
                 }
                 let (mut x, mut y) = (f64::from(item[0]), f64::from(item[1]));
                 if *normalized {
@@ -564,10 +667,11 @@ impl ModelCard {
                 ..
             } => {
                 if per != 2 * count {
-                    return Err(format!(
-                        "{count} keypoints need {} values per frame, the output has {per} (shape {shape:?})",
-                        2 * count
-                    ));
+                    return Err(OutputProblem::KeypointValues {
+                        count: *count,
+                        values: per,
+                        shape: shape.to_vec(),
+                    });
                 }
                 let (xi, yi) = match order {
                     KeypointOrder::Xyxy => (2 * index, 2 * index + 1),
@@ -596,19 +700,22 @@ impl ModelCard {
                     (HeatmapLayout::Nhwc, 4) => (dims[1], dims[2], dims[3]),
                     (HeatmapLayout::Nhw, 3) => (dims[1], dims[2], 1),
                     _ => {
-                        return Err(format!(
-                            "a {layout:?} heatmap needs rank {}, the output has shape {shape:?}",
-                            if *layout == HeatmapLayout::Nhw { 3 } else { 4 }
-                        ));
+                        return Err(OutputProblem::HeatmapRank {
+                            layout: *layout,
+                            shape: shape.to_vec(),
+                        });
                     }
                 };
                 if *channel >= chans {
-                    return Err(format!(
-                        "heatmap channel {channel} does not exist (the output has {chans})"
-                    ));
+                    return Err(OutputProblem::HeatmapChannel {
+                        channel: *channel,
+                        channels: chans,
+                    });
                 }
                 if hh == 0 || hw == 0 {
-                    return Err(format!("the heatmap is empty (shape {shape:?})"));
+                    return Err(OutputProblem::EmptyHeatmap {
+                        shape: shape.to_vec(),
+                    });
                 }
                 let at = |i: usize, j: usize| -> f32 {
                     match layout {
@@ -633,7 +740,7 @@ impl ModelCard {
             }
         };
         if !s.is_finite() || point.iter().any(|v| !v.is_finite()) {
-            return Err("the output is not finite".into());
+            return Err(OutputProblem::NotFinite);
         }
         if s < self.output.min_score() {
             return Ok((None, s));
@@ -642,10 +749,12 @@ impl ModelCard {
     }
 }
 
-fn per_item(shape: &[i64], len: usize) -> Result<usize, String> {
+fn per_item(shape: &[i64], len: usize) -> Result<usize, OutputProblem> {
     let n = shape.first().copied().unwrap_or(0);
     if n <= 0 {
-        return Err(format!("the output has no batch axis (shape {shape:?})"));
+        return Err(OutputProblem::NoBatchAxis {
+            shape: shape.to_vec(),
+        });
     }
     Ok(len / n as usize)
 }
@@ -907,10 +1016,21 @@ layout = "NCHW"
                 .unwrap_err();
         assert!(parse_error(&e).contains("boxes"), "{e}");
         let kp = "[input]\nname='x'\nlayout='NCHW'\n[output]\nkind='keypoints'\nname='k'\ncount=5\nindex=5\n";
-        assert!(matches!(
-            ModelCard::from_toml_str(kp, "t"),
-            Err(CardError::Invalid { .. })
-        ));
+        let e = ModelCard::from_toml_str(kp, "t").unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CardError::Invalid {
+                    problem: CardProblem::KeypointIndex { index: 5, count: 5 },
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "model card t: output.index 5 is not one of the 5 keypoints"
+        );
     }
 
     #[test]

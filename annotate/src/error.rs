@@ -107,16 +107,17 @@ pub enum Error {
         problem: StateProblem,
     },
 
-    /// A point method failed; the text is the method's own (methods may live outside this
-    /// crate).
-    #[error("method `{method}`, episode {episode}: {message}")]
+    /// A point method failed with its own error (methods may live outside this crate, so the
+    /// error is any error type, kept as the source).
+    #[error("method `{method}`, episode {episode}")]
     Method {
         /// The method's name.
         method: String,
         /// The episode.
         episode: i64,
-        /// What went wrong, in the method's words.
-        message: String,
+        /// What went wrong, as the method reports it.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 
     /// A method returned another number of points than the episode has frames.
@@ -394,7 +395,7 @@ pub enum PointProblem {
 }
 
 /// What is wrong with an imported points file.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 #[non_exhaustive]
 pub enum ImportProblem {
     /// The extension names no format this crate reads.
@@ -405,7 +406,7 @@ pub enum ImportProblem {
     NoRows,
     /// The file as a whole cannot be read (no header, an unterminated quote, ...).
     #[error("{0}")]
-    Unreadable(String),
+    Unreadable(FileProblem),
     /// Rows are malformed: the first one's problem, then a few more by line.
     #[error(
         "{first}; {bad} of {total} rows are malformed{}{}{}",
@@ -415,13 +416,13 @@ pub enum ImportProblem {
     )]
     Malformed {
         /// What is wrong with the first malformed row.
-        first: String,
+        first: Box<RowProblem>,
         /// Malformed rows.
         bad: usize,
         /// All rows.
         total: usize,
         /// (line, problem) of the next few malformed rows.
-        also: Vec<(usize, String)>,
+        also: Vec<(usize, RowProblem)>,
         /// Malformed rows not listed.
         more: usize,
     },
@@ -615,4 +616,119 @@ pub enum FitProblem {
     /// An episode to project was not part of the fit.
     #[error("episode {0} was not part of the fit")]
     EpisodeNotFitted(i64),
+}
+
+/// Why an imported points file as a whole cannot be read.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum FileProblem {
+    /// A CSV file without even a header line.
+    #[error("empty file")]
+    Empty,
+    /// The CSV header lacks a column every row needs.
+    #[error("the header has no `{column}` column (it has: {})", header.join(", "))]
+    NoColumn {
+        /// The column (`episode`, `frame`; `_index` names are accepted too).
+        column: &'static str,
+        /// The header's columns, lower case.
+        header: Vec<String>,
+    },
+    /// A quoted CSV field is never closed.
+    #[error("unterminated quoted field")]
+    UnterminatedQuote,
+}
+
+/// What is wrong with one row of an imported points file.
+#[derive(Debug, Clone, thiserror::Error)]
+#[non_exhaustive]
+pub enum RowProblem {
+    /// A JSON Lines row does not parse.
+    #[error("not JSON: {0}")]
+    NotJson(#[source] std::sync::Arc<serde_json::Error>),
+    /// A JSON Lines row is not an object.
+    #[error("not a JSON object")]
+    NotObject,
+    /// A CSV row has another number of fields than the header.
+    #[error("{fields} fields, the header has {header}")]
+    FieldCount {
+        /// Fields of the row.
+        fields: usize,
+        /// Columns of the header.
+        header: usize,
+    },
+    /// The row names no episode.
+    #[error("no episode")]
+    NoEpisode,
+    /// The row names no frame.
+    #[error("no frame (an integer frame_index)")]
+    NoFrame,
+    /// The frame is not an integer.
+    #[error("frame \"{text}\" is not an integer")]
+    Frame {
+        /// The field's text.
+        text: String,
+    },
+    /// A numeric field (`x`, `y`, `score`, `confidence`) is not a number.
+    #[error("{field} \"{text}\" is not a number")]
+    Number {
+        /// The field.
+        field: &'static str,
+        /// Its text.
+        text: String,
+    },
+    /// `x` or `y` is NaN or infinite.
+    #[error("x, y are not finite")]
+    NotFinite,
+    /// Only one of `x` and `y` is given.
+    #[error("x and y go together")]
+    HalfPoint,
+    /// The score is NaN or infinite.
+    #[error("score is not finite")]
+    Score,
+    /// The row's model answer holds a point tag that does not parse.
+    #[error("{0}")]
+    Answer(AnswerProblem),
+}
+
+/// What is wrong with the point tag of a Molmo / Molmo2 answer.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum AnswerProblem {
+    /// A coordinate attribute is not a number.
+    #[error("attribute {name}=\"{value}\" is not a number")]
+    Attribute {
+        /// The attribute (`x`, `y1`, ...).
+        name: &'static str,
+        /// Its text.
+        value: String,
+    },
+    /// The point is NaN or infinite.
+    #[error("the point is not finite")]
+    NotFinite,
+    /// A `<point>` / `<points>` tag has neither x/y attributes nor `coords`.
+    #[error("<{tag}> tag without x/y or coords")]
+    NoCoordinates {
+        /// The tag's name.
+        tag: String,
+    },
+    /// A `coords` value is not a number.
+    #[error("coords value \"{text}\" is not a number")]
+    CoordsValue {
+        /// The value's text.
+        text: String,
+    },
+    /// A `coords` group is not an optional frame id followed by (index x y) triples.
+    #[error("coords \"{group}\" is not [frame] followed by (index x y) triples")]
+    CoordsShape {
+        /// The group's text.
+        group: String,
+    },
+    /// A `coords` point lies outside Molmo2's 0..1000 scale.
+    #[error("coords point ({x}, {y}) is outside 0..1000")]
+    CoordsRange {
+        /// x, on 0..1000.
+        x: f64,
+        /// y, on 0..1000.
+        y: f64,
+    },
 }

@@ -25,7 +25,7 @@ use std::sync::OnceLock;
 use regex::Regex;
 use tracekit_schema::{DatasetReader, EpisodeRecord, format};
 
-use crate::error::{Error, ImportProblem, Result};
+use crate::error::{AnswerProblem, Error, FileProblem, ImportProblem, Result, RowProblem};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
 /// How plain `x`, `y` values are expressed.
@@ -254,17 +254,17 @@ impl ImportedPoints {
             ImportFormat::Csv => parse_csv_rows(&text, opts.units),
             ImportFormat::Jsonl => parse_jsonl_rows(&text, opts.units),
         }
-        .map_err(|(line, message)| Error::Import {
+        .map_err(|(line, problem)| Error::Import {
             file: path.to_path_buf(),
             line,
-            problem: ImportProblem::Unreadable(message),
+            problem: ImportProblem::Unreadable(problem),
         })?;
         if let Some((line, first)) = bad.first() {
             return Err(Error::Import {
                 file: path.to_path_buf(),
                 line: Some(*line),
                 problem: ImportProblem::Malformed {
-                    first: first.clone(),
+                    first: Box::new(first.clone()),
                     bad: bad.len(),
                     total: bad.len() + rows.len(),
                     also: bad.iter().skip(1).take(4).cloned().collect(),
@@ -454,7 +454,7 @@ fn re(cell: &'static OnceLock<Regex>, pattern: &str) -> &'static Regex {
 
 /// Parse the first point of a raw Molmo (`<point x y>`, `<points x1 y1 ...>`, percent) or
 /// Molmo2 (`<points coords="...">`, 0..1000) answer. `Ok(None)`: the answer has no point.
-pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
+pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, AnswerProblem> {
     static TAG: OnceLock<Regex> = OnceLock::new();
     static ATTR: OnceLock<Regex> = OnceLock::new();
     let tag = re(&TAG, r#"(?s)<(points?|tracks?)\b([^>]*)>"#);
@@ -466,14 +466,17 @@ pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
         .captures_iter(&m[2])
         .map(|c| (c[1].to_ascii_lowercase(), c[2].to_string()))
         .collect();
-    let num = |k: &str| -> Result<Option<f64>, String> {
+    let num = |k: &'static str| -> Result<Option<f64>, AnswerProblem> {
         match attrs.get(k) {
             None => Ok(None),
             Some(v) => v
                 .trim()
                 .parse::<f64>()
                 .map(Some)
-                .map_err(|_| format!("attribute {k}=\"{v}\" is not a number")),
+                .map_err(|_| AnswerProblem::Attribute {
+                    name: k,
+                    value: v.clone(),
+                }),
         }
     };
     if let Some(coords) = attrs.get("coords") {
@@ -498,14 +501,16 @@ pub(crate) fn parse_answer(text: &str) -> Result<Option<AnswerPoint>, String> {
             y,
             scale: Scale::Of(100.0),
         })),
-        Some(_) => Err("the point is not finite".into()),
-        None => Err(format!("<{}> tag without x/y or coords", &m[1])),
+        Some(_) => Err(AnswerProblem::NotFinite),
+        None => Err(AnswerProblem::NoCoordinates {
+            tag: m[1].to_string(),
+        }),
     }
 }
 
 /// Molmo2 coords: groups separated by `;` (frames of a video), each `[frame] idx x y [idx x y..]`
 /// (a leading frame id or timestamp when the count is 1 more than a multiple of 3).
-fn parse_coords(coords: &str) -> Result<Option<(f64, f64)>, String> {
+fn parse_coords(coords: &str) -> Result<Option<(f64, f64)>, AnswerProblem> {
     let Some(group) = coords.split(';').map(str::trim).find(|g| !g.is_empty()) else {
         return Ok(None);
     };
@@ -513,17 +518,18 @@ fn parse_coords(coords: &str) -> Result<Option<(f64, f64)>, String> {
         .split(|c: char| c.is_whitespace() || c == ',')
         .filter(|t| !t.is_empty())
         .map(|t| {
-            t.parse::<f64>()
-                .map_err(|_| format!("coords value \"{t}\" is not a number"))
+            t.parse::<f64>().map_err(|_| AnswerProblem::CoordsValue {
+                text: t.to_string(),
+            })
         })
         .collect::<Result<_, _>>()?;
     let start = match nums.len() % 3 {
         0 => 0,
         1 => 1,
         _ => {
-            return Err(format!(
-                "coords \"{group}\" is not [frame] followed by (index x y) triples"
-            ));
+            return Err(AnswerProblem::CoordsShape {
+                group: group.to_string(),
+            });
         }
     };
     if nums.len() < start + 3 {
@@ -531,7 +537,7 @@ fn parse_coords(coords: &str) -> Result<Option<(f64, f64)>, String> {
     }
     let (x, y) = (nums[start + 1], nums[start + 2]);
     if !(0.0..=1000.0).contains(&x) || !(0.0..=1000.0).contains(&y) {
-        return Err(format!("coords point ({x}, {y}) is outside 0..1000"));
+        return Err(AnswerProblem::CoordsRange { x, y });
     }
     Ok(Some((x, y)))
 }
@@ -539,7 +545,8 @@ fn parse_coords(coords: &str) -> Result<Option<(f64, f64)>, String> {
 // ---------------------------------------------------------------------------------------------
 // Files
 
-type ParseResult<T> = std::result::Result<T, (Option<usize>, String)>;
+/// A file-level failure with the line it is at, when it is at one.
+type ParseResult<T> = std::result::Result<T, (Option<usize>, FileProblem)>;
 
 const ANSWER_KEYS: [&str; 4] = ["answer", "text", "output", "response"];
 const SCORE_KEYS: [&str; 2] = ["score", "confidence"];
@@ -556,8 +563,11 @@ enum Field {
     Null,
 }
 
-fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<ImportedRow> {
-    let err = |m: String| (Some(line), m);
+fn row_from(
+    fields: &Fields<'_>,
+    line: usize,
+    units: PointUnits,
+) -> std::result::Result<ImportedRow, RowProblem> {
     let episode = match (fields.get)("episode").or_else(|| (fields.get)("episode_index")) {
         Some(Field::Int(i)) => EpisodeKey::Index(i),
         Some(Field::Num(v)) if v.fract() == 0.0 => EpisodeKey::Index(v as i64),
@@ -565,7 +575,7 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
             Ok(i) => EpisodeKey::Index(i),
             Err(_) => EpisodeKey::Name(t.trim().to_string()),
         },
-        _ => return Err(err("no episode".into())),
+        _ => return Err(RowProblem::NoEpisode),
     };
     let frame = match (fields.get)("frame").or_else(|| (fields.get)("frame_index")) {
         Some(Field::Int(i)) => i,
@@ -573,20 +583,24 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
         Some(Field::Text(t)) => t
             .trim()
             .parse::<i64>()
-            .map_err(|_| err(format!("frame \"{t}\" is not an integer")))?,
-        _ => return Err(err("no frame (an integer frame_index)".into())),
+            .map_err(|_| RowProblem::Frame { text: t.clone() })?,
+        _ => return Err(RowProblem::NoFrame),
     };
-    let number = |name: &str| -> ParseResult<Option<f64>> {
+    let number = |name: &'static str| -> std::result::Result<Option<f64>, RowProblem> {
         match (fields.get)(name) {
             None | Some(Field::Null) => Ok(None),
             Some(Field::Int(i)) => Ok(Some(i as f64)),
             Some(Field::Num(v)) => Ok(Some(v)),
             Some(Field::Text(t)) if t.trim().is_empty() => Ok(None),
-            Some(Field::Text(t)) => t
-                .trim()
-                .parse::<f64>()
-                .map(Some)
-                .map_err(|_| err(format!("{name} \"{t}\" is not a number"))),
+            Some(Field::Text(t)) => {
+                t.trim()
+                    .parse::<f64>()
+                    .map(Some)
+                    .map_err(|_| RowProblem::Number {
+                        field: name,
+                        text: t,
+                    })
+            }
         }
     };
     let score = match SCORE_KEYS.iter().find_map(|k| number(k).transpose()) {
@@ -601,7 +615,7 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
     let (point, scale) = match (x, y, answer) {
         (Some(x), Some(y), _) => {
             if !x.is_finite() || !y.is_finite() {
-                return Err(err("x, y are not finite".into()));
+                return Err(RowProblem::NotFinite);
             }
             let scale = match units {
                 PointUnits::Pixels => Scale::Pixels,
@@ -609,17 +623,17 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
             };
             (Some([x, y]), scale)
         }
-        (None, None, Some(text)) => match parse_answer(&text).map_err(err)? {
+        (None, None, Some(text)) => match parse_answer(&text).map_err(RowProblem::Answer)? {
             Some(p) => (Some([p.x, p.y]), p.scale),
             None => (None, Scale::Pixels),
         },
         (None, None, None) => (None, Scale::Pixels),
-        _ => return Err(err("x and y go together".into())),
+        _ => return Err(RowProblem::HalfPoint),
     };
     if let Some(s) = score
         && !s.is_finite()
     {
-        return Err(err("score is not finite".into()));
+        return Err(RowProblem::Score);
     }
     Ok(ImportedRow {
         line,
@@ -631,26 +645,30 @@ fn row_from(fields: &Fields<'_>, line: usize, units: PointUnits) -> ParseResult<
     })
 }
 
-/// Rows that parsed, and (line, message) of those that did not.
-type Parsed = (Vec<ImportedRow>, Vec<(usize, String)>);
+/// Rows that parsed, and (line, problem) of those that did not.
+type Parsed = (Vec<ImportedRow>, Vec<(usize, RowProblem)>);
+
+/// The line and the message of the first failure.
+#[cfg(test)]
+type Strict<T> = std::result::Result<T, (Option<usize>, String)>;
 
 #[cfg(test)]
 /// The first malformed row as the error.
-fn strict(parsed: ParseResult<Parsed>) -> ParseResult<Vec<ImportedRow>> {
-    let (rows, bad) = parsed?;
+fn strict(parsed: ParseResult<Parsed>) -> Strict<Vec<ImportedRow>> {
+    let (rows, bad) = parsed.map_err(|(line, p)| (line, p.to_string()))?;
     match bad.into_iter().next() {
-        Some((line, message)) => Err((Some(line), message)),
+        Some((line, problem)) => Err((Some(line), problem.to_string())),
         None => Ok(rows),
     }
 }
 
 #[cfg(test)]
-fn parse_jsonl(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
+fn parse_jsonl(text: &str, units: PointUnits) -> Strict<Vec<ImportedRow>> {
     strict(parse_jsonl_rows(text, units))
 }
 
 #[cfg(test)]
-fn parse_csv(text: &str, units: PointUnits) -> ParseResult<Vec<ImportedRow>> {
+fn parse_csv(text: &str, units: PointUnits) -> Strict<Vec<ImportedRow>> {
     strict(parse_csv_rows(text, units))
 }
 
@@ -665,12 +683,12 @@ fn parse_jsonl_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
         let value: serde_json::Value = match serde_json::from_str(raw) {
             Ok(v) => v,
             Err(e) => {
-                bad.push((line, format!("not JSON: {e}")));
+                bad.push((line, RowProblem::NotJson(std::sync::Arc::new(e))));
                 continue;
             }
         };
         let Some(obj) = value.as_object() else {
-            bad.push((line, "not a JSON object".to_string()));
+            bad.push((line, RowProblem::NotObject));
             continue;
         };
         let get = |k: &str| -> Option<Field> {
@@ -686,7 +704,7 @@ fn parse_jsonl_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
         };
         match row_from(&Fields { get: &get }, line, units) {
             Ok(row) => rows.push(row),
-            Err((_, message)) => bad.push((line, message)),
+            Err(problem) => bad.push((line, problem)),
         }
     }
     Ok((rows, bad))
@@ -695,7 +713,7 @@ fn parse_jsonl_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
 fn parse_csv_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
     let records = csv_records(text)?;
     let Some((_, header)) = records.first() else {
-        return Err((None, "empty file".into()));
+        return Err((None, FileProblem::Empty));
     };
     let header: Vec<String> = header
         .iter()
@@ -708,10 +726,10 @@ fn parse_csv_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
         {
             return Err((
                 Some(1),
-                format!(
-                    "the header has no `{need}` column (it has: {})",
-                    header.join(", ")
-                ),
+                FileProblem::NoColumn {
+                    column: need,
+                    header,
+                },
             ));
         }
     }
@@ -724,7 +742,10 @@ fn parse_csv_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
         if rec.len() != header.len() {
             bad.push((
                 *line,
-                format!("{} fields, the header has {}", rec.len(), header.len()),
+                RowProblem::FieldCount {
+                    fields: rec.len(),
+                    header: header.len(),
+                },
             ));
             continue;
         }
@@ -736,7 +757,7 @@ fn parse_csv_rows(text: &str, units: PointUnits) -> ParseResult<Parsed> {
         };
         match row_from(&Fields { get: &get }, *line, units) {
             Ok(row) => rows.push(row),
-            Err((_, message)) => bad.push((*line, message)),
+            Err(problem) => bad.push((*line, problem)),
         }
     }
     Ok((rows, bad))
@@ -788,7 +809,7 @@ fn csv_records(text: &str) -> ParseResult<Vec<(usize, Vec<String>)>> {
         }
     }
     if quoted {
-        return Err((Some(start), "unterminated quoted field".into()));
+        return Err((Some(start), FileProblem::UnterminatedQuote));
     }
     if any {
         fields.push(field);

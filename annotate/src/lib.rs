@@ -42,12 +42,12 @@ mod stage;
 mod trace;
 
 pub use card::{
-    CardError, ColorOrder, FrameTransform, HeatmapDecode, HeatmapLayout, InputSpec, KeypointOrder,
-    Layout, METADATA_KEY, ModelCard, ModelInfo, OutputSpec, Resize,
+    CardError, CardProblem, ColorOrder, FrameTransform, HeatmapDecode, HeatmapLayout, InputSpec,
+    KeypointOrder, Layout, METADATA_KEY, ModelCard, ModelInfo, OutputProblem, OutputSpec, Resize,
 };
 pub use error::{
-    Error, FitProblem, ImageProblem, ImportProblem, MergeProblem, PointProblem, Result,
-    StaleProblem, StateProblem,
+    AnswerProblem, Error, FileProblem, FitProblem, ImageProblem, ImportProblem, MergeProblem,
+    PointProblem, Result, RowProblem, StaleProblem, StateProblem,
 };
 pub use fit::{
     CameraFit, CameraGroup, EpisodeCheck, FitMethod, FitModel, FitOptions, FitReport, fit_camera,
@@ -59,7 +59,9 @@ pub use import::{
     Scale,
 };
 pub use method::{EpisodeInput, FramePoint, PointMethod};
-pub use pointer::{Detection, PointerError, PointerMethod, PointerOptions, PointerTimings};
+pub use pointer::{
+    Detection, PointerError, PointerMethod, PointerOptions, PointerTimings, TensorProblem,
+};
 pub use projection::{Projection, ProjectionOptions, parse_tool_offset};
 pub use quality::{EpisodeQuality, QualityOptions};
 pub use stage::{Shard, StageOptions, Summary, annotate, camera_of, merge};

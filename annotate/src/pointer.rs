@@ -23,7 +23,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 use rayon::prelude::*;
 
-use crate::card::{CardError, FrameTransform, Layout, METADATA_KEY, ModelCard};
+use crate::card::{CardError, FrameTransform, Layout, METADATA_KEY, ModelCard, OutputProblem};
 use crate::error::{Error, ImageProblem};
 use crate::method::{EpisodeInput, FramePoint, PointMethod};
 
@@ -110,14 +110,14 @@ pub enum PointerError {
         available: String,
     },
     /// A tensor has another type or shape than the card says, or could not be read.
-    #[error("model {model}, tensor '{tensor}': {message}")]
+    #[error("model {model}, tensor '{tensor}': {problem}")]
     Tensor {
         /// The model file.
         model: String,
         /// The tensor.
         tensor: String,
         /// What is wrong.
-        message: String,
+        problem: TensorProblem,
     },
     /// An output is NaN or infinite.
     #[error("model {model}, output '{tensor}' is not finite (NaN or infinity) for frame {frame}")]
@@ -137,6 +137,12 @@ pub enum PointerError {
         /// ONNX Runtime's error.
         message: String,
     },
+    /// An earlier inference on the same session panicked, so the session is not used again.
+    #[error("model {model}: inference failed: an earlier inference panicked")]
+    WorkerPanicked {
+        /// The model file.
+        model: String,
+    },
     /// An image could not be decoded.
     #[error("frame {frame}: cannot decode the image")]
     Image {
@@ -146,6 +152,75 @@ pub enum PointerError {
         #[source]
         source: image::ImageError,
     },
+}
+
+/// What is wrong with one of the model's tensors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TensorProblem {
+    /// ONNX Runtime refused to build or read the tensor; its error text (ort's error is not
+    /// kept as a type: it is not `Sync`).
+    #[error("{text}")]
+    Runtime {
+        /// ONNX Runtime's error text.
+        text: String,
+    },
+    /// The input is not a tensor (a sequence or a map).
+    #[error("is not a tensor")]
+    NotTensor,
+    /// The input's element type is not float32.
+    #[error("is {element:?}; only float32 image inputs are supported")]
+    InputType {
+        /// The element type the model declares.
+        element: TensorElementType,
+    },
+    /// An output's element type is not float32.
+    #[error("is {element:?}; float32 outputs are read")]
+    OutputType {
+        /// The element type the model declares.
+        element: TensorElementType,
+    },
+    /// The input is not of rank 4.
+    #[error("has shape {shape:?}; an image input has rank 4 ({layout:?})")]
+    Rank {
+        /// The input's shape (-1: dynamic).
+        shape: Vec<i64>,
+        /// The card's layout.
+        layout: Layout,
+    },
+    /// The axis the card's layout makes the colour axis does not hold 3 channels.
+    #[error(
+        "has {channels} channels where the card's {layout:?} layout puts the colour axis (shape {shape:?})"
+    )]
+    Channels {
+        /// The size of that axis.
+        channels: i64,
+        /// The card's layout.
+        layout: Layout,
+        /// The input's shape.
+        shape: Vec<i64>,
+    },
+    /// The input's fixed size differs from the size the card feeds.
+    #[error("has shape {shape:?} but the card feeds {width}x{height} (width x height)")]
+    InputSize {
+        /// The input's shape.
+        shape: Vec<i64>,
+        /// The card's input width.
+        width: u32,
+        /// The card's input height.
+        height: u32,
+    },
+    /// An output does not hold one row per frame given.
+    #[error("expected {frames} frames along the first axis, got shape {shape:?}")]
+    FrameAxis {
+        /// Frames given.
+        frames: usize,
+        /// The output's shape.
+        shape: Vec<i64>,
+    },
+    /// The output cannot be read the way the card says.
+    #[error("{0}")]
+    Output(OutputProblem),
 }
 
 /// `Result` with [`PointerError`] as the default error type.
@@ -593,14 +668,16 @@ impl PointerMethod {
             TensorRef::from_array_view((shape, data)).map_err(|e| PointerError::Tensor {
                 model: self.model.clone(),
                 tensor: input_name.to_string(),
-                message: e.to_string(),
+                problem: TensorProblem::Runtime {
+                    text: e.to_string(),
+                },
             })?;
-        let mut session = self.sessions[worker]
-            .lock()
-            .map_err(|_| PointerError::Inference {
-                model: self.model.clone(),
-                message: "an earlier inference panicked".into(),
-            })?;
+        let mut session =
+            self.sessions[worker]
+                .lock()
+                .map_err(|_| PointerError::WorkerPanicked {
+                    model: self.model.clone(),
+                })?;
         let outputs = session
             .run(ort::inputs![input_name => tensor])
             .map_err(|e| PointerError::Inference {
@@ -622,16 +699,16 @@ impl PointerMethod {
                     .map_err(|e| PointerError::Tensor {
                         model: self.model.clone(),
                         tensor: name.to_string(),
-                        message: e.to_string(),
+                        problem: TensorProblem::Runtime {
+                            text: e.to_string(),
+                        },
                     })?;
             let shape: Vec<i64> = shape.iter().copied().collect();
             if shape.first().copied() != Some(n as i64) {
                 return Err(PointerError::Tensor {
                     model: self.model.clone(),
                     tensor: name.to_string(),
-                    message: format!(
-                        "expected {n} frames along the first axis, got shape {shape:?}"
-                    ),
+                    problem: TensorProblem::FrameAxis { frames: n, shape },
                 });
             }
             let per = values.len() / n.max(1);
@@ -660,10 +737,10 @@ impl PointerMethod {
                         k,
                         (w, h),
                     )
-                    .map_err(|message| PointerError::Tensor {
+                    .map_err(|problem| PointerError::Tensor {
                         model: self.model.clone(),
                         tensor: main_name.to_string(),
-                        message,
+                        problem: TensorProblem::Output(problem),
                     })?;
                 Ok(Detection {
                     point_px: point.map(|p| transforms[k].to_frame(p)),
@@ -725,28 +802,25 @@ fn check_card(
             available: names(session.inputs()),
         });
     };
-    let tensor_err = |tensor: &str, message: String| PointerError::Tensor {
+    let tensor_err = |tensor: &str, problem: TensorProblem| PointerError::Tensor {
         model: model.to_string(),
         tensor: tensor.to_string(),
-        message,
+        problem,
     };
     let ValueType::Tensor { ty, shape, .. } = input.dtype() else {
-        return Err(tensor_err(want, "is not a tensor".into()));
+        return Err(tensor_err(want, TensorProblem::NotTensor));
     };
     if *ty != TensorElementType::Float32 {
-        return Err(tensor_err(
-            want,
-            format!("is {ty:?}; only float32 image inputs are supported"),
-        ));
+        return Err(tensor_err(want, TensorProblem::InputType { element: *ty }));
     }
     let dims: Vec<i64> = shape.iter().copied().collect();
     if dims.len() != 4 {
         return Err(tensor_err(
             want,
-            format!(
-                "has shape {dims:?}; an image input has rank 4 ({:?})",
-                card.input.layout
-            ),
+            TensorProblem::Rank {
+                shape: dims,
+                layout: card.input.layout,
+            },
         ));
     }
     let (c, h, w) = match card.input.layout {
@@ -756,10 +830,11 @@ fn check_card(
     if c != 3 && c >= 0 {
         return Err(tensor_err(
             want,
-            format!(
-                "has {c} channels where the card's {:?} layout puts the colour axis (shape {dims:?})",
-                card.input.layout
-            ),
+            TensorProblem::Channels {
+                channels: c,
+                layout: card.input.layout,
+                shape: dims,
+            },
         ));
     }
     let mut fixed = None;
@@ -768,7 +843,11 @@ fn check_card(
             if (w >= 0 && w != i64::from(cw)) || (h >= 0 && h != i64::from(ch)) {
                 return Err(tensor_err(
                     want,
-                    format!("has shape {dims:?} but the card feeds {cw}x{ch} (width x height)"),
+                    TensorProblem::InputSize {
+                        shape: dims,
+                        width: cw,
+                        height: ch,
+                    },
                 ));
             }
         }
@@ -798,10 +877,7 @@ fn check_card(
         if let ValueType::Tensor { ty, .. } = out.dtype()
             && *ty != TensorElementType::Float32
         {
-            return Err(tensor_err(
-                name,
-                format!("is {ty:?}; float32 outputs are read"),
-            ));
+            return Err(tensor_err(name, TensorProblem::OutputType { element: *ty }));
         }
     }
     Ok((batch, fixed))

@@ -135,6 +135,7 @@ pub fn hint(error: Error) -> anyhow::Error {
             Some(format!("run it (again) with --shard {index}/{count}"))
         }
         Error::OutputNotEmpty { .. } => Some("choose a new --out folder".to_string()),
+        Error::Schema(source) => super::hint::schema(source),
         Error::ZeroFrames => {
             return anyhow::anyhow!("--per-episode and --every must be at least 1");
         }
