@@ -158,8 +158,8 @@ pub enum PointerError {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
 pub enum TensorProblem {
-    /// ONNX Runtime refused to build or read the tensor; its error text (ort's error is not
-    /// kept as a type: it is not `Sync`).
+    /// ONNX Runtime refused to build or read the tensor: its error text, kept as text like the
+    /// other ONNX Runtime failures of [`PointerError`].
     #[error("{text}")]
     Runtime {
         /// ONNX Runtime's error text.
