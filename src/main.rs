@@ -68,7 +68,7 @@ fn main() -> ExitCode {
         Err(err) => {
             #[allow(clippy::print_stderr)]
             {
-                eprintln!("error: {err:#}");
+                eprintln!("error: {}", tracekit_schema::error_chain(err.as_ref()));
             }
             ExitCode::FAILURE
         }

@@ -370,7 +370,7 @@ fn validation_finds_inconsistent_annotations() {
     let ds = make_dataset(&tmp.path().join("ds"), 3, true);
     let reader = DatasetReader::open(&ds).unwrap();
     tracekit_annotate::annotate(&reader, &projection(&reader), &StageOptions::new(), &()).unwrap();
-    assert_eq!(validate_annotations(&reader), []);
+    assert!(validate_annotations(&reader).is_empty());
 
     // Rewrite the annotations with a wrong mask, a frame past the end, and one episode missing.
     let ann = Annotations::open(&ds).unwrap();

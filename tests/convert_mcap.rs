@@ -237,6 +237,25 @@ fn inspect_into_a_closed_pipe_exits_quietly() {
 }
 
 #[test]
+fn a_missing_input_is_named_once_with_its_reason_once() {
+    // The message of a missing input already says why; the command line does not repeat the
+    // source error's text after it.
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("missing.mcap");
+    let out = common::run(&[
+        "convert",
+        missing.to_str().unwrap(),
+        "--out",
+        tmp.path().join("ds").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert_eq!(err.matches("missing.mcap").count(), 1, "{err}");
+    assert_eq!(err.matches("no such file or folder").count(), 1, "{err}");
+    assert!(!tmp.path().join("ds").exists());
+}
+
+#[test]
 fn inspect_reads_a_folder_without_metadata_yaml_only_when_it_holds_one_recording() {
     let tmp = tempfile::tempdir().unwrap();
     let folder = tmp.path().join("bag_without_metadata");

@@ -1075,27 +1075,6 @@ pub struct AnnotationProblem {
     pub cause: Option<std::sync::Arc<Error>>,
 }
 
-/// Problems compare by what they say; the error behind one is not compared.
-impl PartialEq for AnnotationProblem {
-    fn eq(&self, other: &Self) -> bool {
-        (
-            &self.file,
-            self.episode,
-            self.frame,
-            &self.column,
-            &self.message,
-        ) == (
-            &other.file,
-            other.episode,
-            other.frame,
-            &other.column,
-            &other.message,
-        )
-    }
-}
-
-impl Eq for AnnotationProblem {}
-
 /// Problems reported before the rest are summarised in one line.
 const MAX_PROBLEMS: usize = 200;
 

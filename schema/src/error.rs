@@ -222,14 +222,20 @@ pub enum Error {
     },
 }
 
-/// The error and its sources as one line, `: ` between them (as the command line prints
-/// error chains), for reports that hold text.
-pub(crate) fn chain(error: &dyn std::error::Error) -> String {
+/// The error and its sources as one line, `: ` between them, as the command line prints
+/// errors: a source whose text ends the message already (`{path}: {source}`) is not
+/// repeated. For reports that hold text and for advice that follows the whole chain.
+pub fn chain(error: &dyn std::error::Error) -> String {
     let mut text = error.to_string();
     let mut source = error.source();
     while let Some(e) = source {
-        text.push_str(": ");
-        text.push_str(&e.to_string());
+        let part = e.to_string();
+        // A message that already ends with its source's text (`{path}: {source}`) is not
+        // followed by that text a second time.
+        if !text.ends_with(&part) {
+            text.push_str(": ");
+            text.push_str(&part);
+        }
         source = e.source();
     }
     text
@@ -956,4 +962,32 @@ pub enum ShardsProblem {
         /// The feature.
         feature: String,
     },
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn chain_does_not_repeat_a_source_the_message_ends_with() {
+        let io = || std::io::Error::new(std::io::ErrorKind::NotFound, "gone");
+        // `{path}: {source}` with the source chained as well.
+        #[derive(Debug)]
+        struct Repeats(std::io::Error);
+        impl std::fmt::Display for Repeats {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "x.mcap: {}", self.0)
+            }
+        }
+        impl std::error::Error for Repeats {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.0)
+            }
+        }
+        assert_eq!(chain(&Repeats(io())), "x.mcap: gone");
+        assert_eq!(
+            chain(&Error::io("reading", "x.json", io())),
+            "x.json: reading: gone"
+        );
+    }
 }

@@ -57,7 +57,7 @@ pub use episodes::EpisodeRanges;
 pub use error::{
     AnnotationsProblem, CameraProblem, ColumnProblem, DatasetProblem, EpisodeProblem,
     EpisodeSpecProblem, Error, MergeProblem, PoseProblem, Result, ShardSpecProblem, ShardsProblem,
-    SplitProblem, SplitsProblem,
+    SplitProblem, SplitsProblem, chain as error_chain,
 };
 pub use geometry::{
     Pose, PoseDelta, PoseRecord, StampedPose, UNIT_QUATERNION_TOLERANCE, interpolate, lerp_slerp,

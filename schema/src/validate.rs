@@ -66,27 +66,6 @@ pub struct Problem {
     pub cause: Option<Arc<Error>>,
 }
 
-/// Problems compare by what they say; the error behind one is not compared.
-impl PartialEq for Problem {
-    fn eq(&self, other: &Self) -> bool {
-        (
-            &self.file,
-            self.episode,
-            self.frame,
-            &self.column,
-            &self.message,
-        ) == (
-            &other.file,
-            other.episode,
-            other.frame,
-            &other.column,
-            &other.message,
-        )
-    }
-}
-
-impl Eq for Problem {}
-
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{}", self.file)?;

@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+use super::hint::chain;
 use anyhow::{Context, bail};
 use tracekit_annotate::PointMethod;
 use tracekit_annotate::QualityOptions;
@@ -155,18 +156,6 @@ fn pointer_hint(error: PointerError) -> anyhow::Error {
         }
         _ => anyhow::Error::new(error),
     }
-}
-
-/// The error and its sources, as `{:#}` prints them: a hint follows the whole chain.
-fn chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(e) = source {
-        text.push_str(": ");
-        text.push_str(&e.to_string());
-        source = e.source();
-    }
-    text
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {

@@ -101,17 +101,8 @@ impl fmt::Display for Hinted {
 // The sources are part of the message: a chained source would print after the hint.
 impl std::error::Error for Hinted {}
 
-/// The error and its sources, as `{:#}` prints them.
-pub fn chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(e) = source {
-        text.push_str(": ");
-        text.push_str(&e.to_string());
-        source = e.source();
-    }
-    text
-}
+/// The error and its sources, as the command line prints them.
+pub use tracekit_schema::error_chain as chain;
 
 #[cfg(test)]
 mod tests {
