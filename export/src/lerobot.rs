@@ -39,7 +39,7 @@ use tracekit_schema::shards::SplitName;
 use crate::error::{Error, ImageError, Result, create_parent, file_size};
 use crate::plan::{EpisodeData, Plan};
 use crate::shards::{StagedParquet, writer_properties};
-use crate::stats::{Moments, StatsAccumulator};
+use crate::stats::{Moments, PixelStats, StatsAccumulator};
 use crate::video::VideoEncoder;
 
 /// The LeRobot dataset format written (`info.json`'s `codebase_version`).
@@ -335,7 +335,7 @@ enum Values {
 enum Acc {
     Float(StatsAccumulator),
     Int(Vec<i64>),
-    Image(StatsAccumulator, u64),
+    Image(PixelStats, u64),
 }
 
 /// Accumulators of every feature for one scope.
@@ -350,7 +350,7 @@ impl FeatureSet {
                 .iter()
                 .map(|f| match f.kind() {
                     Kind::Int => Acc::Int(Vec::new()),
-                    Kind::Image => Acc::Image(StatsAccumulator::new(3), 0),
+                    Kind::Image => Acc::Image(PixelStats::default(), 0),
                     _ => Acc::Float(StatsAccumulator::new(f.components())),
                 })
                 .collect(),
@@ -364,7 +364,7 @@ impl FeatureSet {
                 (Acc::Float(a), Values::Float(x, Some(mask))) => a.push_rows(x, |i| mask[i]),
                 (Acc::Int(a), Values::Int(x)) => a.extend_from_slice(x),
                 (Acc::Image(a, frames), Values::Pixels(px, n)) => {
-                    a.push_rgb8(px, 1);
+                    a.push_rgb8(px);
                     *frames += n;
                 }
                 _ => {}

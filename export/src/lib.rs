@@ -53,5 +53,5 @@ pub use lerobot::{
 pub use plan::{EpisodeData, MOLMOACT_BINS, Plan, PlanOptions, transform_traces};
 pub use shards::{ShardOptions, ShardWriter, ShardsSource, TRACE_MOLMOACT};
 pub use staging::Staging;
-pub use stats::{Moments, QUANTILE_SAMPLE, StatsAccumulator, TrainStats, quantile};
+pub use stats::{Moments, PixelStats, QUANTILE_SAMPLE, StatsAccumulator, TrainStats, quantile};
 pub use video::{VideoEncoder, VideoFile, VideoStream};

@@ -45,16 +45,6 @@ impl StatsAccumulator {
         }
     }
 
-    /// Pushes every `stride`-th pixel of packed RGB8 `pixels` as three components in [0, 1]
-    /// (LeRobot's image statistics).
-    pub fn push_rgb8(&mut self, pixels: &[u8], stride: usize) {
-        for p in pixels.chunks_exact(3).step_by(stride.max(1)) {
-            for (c, v) in p.iter().enumerate() {
-                self.push(c % self.count.len(), f32::from(*v) / 255.0);
-            }
-        }
-    }
-
     fn push(&mut self, c: usize, v: f32) {
         let x = f64::from(v);
         self.count[c] += 1;
@@ -129,6 +119,93 @@ impl StatsAccumulator {
             q01,
             q99,
         }
+    }
+}
+
+/// Exact statistics of packed RGB8 pixels as three components in [0, 1] (LeRobot's image
+/// statistics): a histogram of the 256 values of each channel. A pixel costs three increments,
+/// and every quantile is exact however many frames are counted (the general accumulator would
+/// sort a million-value sample per channel, and reservoir-sample beyond it).
+pub struct PixelStats {
+    histogram: Box<[[u64; 256]; 3]>,
+}
+
+impl Default for PixelStats {
+    fn default() -> Self {
+        PixelStats {
+            histogram: Box::new([[0; 256]; 3]),
+        }
+    }
+}
+
+impl PixelStats {
+    /// Counts every pixel of packed RGB8 `pixels` (a trailing partial pixel is ignored).
+    pub fn push_rgb8(&mut self, pixels: &[u8]) {
+        let [r, g, b] = &mut *self.histogram;
+        for p in pixels.chunks_exact(3) {
+            r[usize::from(p[0])] += 1;
+            g[usize::from(p[1])] += 1;
+            b[usize::from(p[2])] += 1;
+        }
+    }
+
+    /// Count, mean, population std, min, max and the quantiles `qs` (numpy's linear ones) of
+    /// each channel, its values taken as `f32` byte / 255 like the general accumulator's; NaN
+    /// for a channel without values.
+    pub fn moments(&self, qs: &[f64]) -> Moments {
+        let value = |k: usize| f64::from(k as f32 / 255.0);
+        let mut m = Moments {
+            count: Vec::with_capacity(3),
+            mean: Vec::with_capacity(3),
+            std: Vec::with_capacity(3),
+            min: Vec::with_capacity(3),
+            max: Vec::with_capacity(3),
+            quantiles: vec![Vec::with_capacity(3); qs.len()],
+        };
+        for h in self.histogram.iter() {
+            let n: u64 = h.iter().sum();
+            m.count.push(n);
+            if n == 0 {
+                for v in [&mut m.mean, &mut m.std, &mut m.min, &mut m.max] {
+                    v.push(f64::NAN);
+                }
+                for q in &mut m.quantiles {
+                    q.push(f64::NAN);
+                }
+                continue;
+            }
+            let bins = || h.iter().enumerate().filter(|(_, c)| **c > 0);
+            let mean = bins().map(|(k, c)| *c as f64 * value(k)).sum::<f64>() / n as f64;
+            let var = bins()
+                .map(|(k, c)| *c as f64 * (value(k) - mean).powi(2))
+                .sum::<f64>()
+                / n as f64;
+            m.mean.push(mean);
+            m.std.push(var.sqrt());
+            m.min
+                .push(bins().next().map_or(f64::NAN, |(k, _)| value(k)));
+            m.max
+                .push(bins().next_back().map_or(f64::NAN, |(k, _)| value(k)));
+            // The value at index `i` of the sorted values: the first bin whose running count
+            // passes `i`.
+            let at = |i: u64| {
+                let mut seen = 0;
+                for (k, c) in bins() {
+                    seen += c;
+                    if seen > i {
+                        return value(k);
+                    }
+                }
+                value(255)
+            };
+            for (out, q) in m.quantiles.iter_mut().zip(qs) {
+                let pos = q * (n - 1) as f64;
+                let (lo, hi) = (pos.floor(), pos.ceil());
+                let (a, b) = (at(lo as u64), at(hi as u64));
+                out.push(a + (b - a) * (pos - lo));
+            }
+        }
+        m
     }
 }
 
@@ -249,5 +326,51 @@ mod tests {
         let text = std::fs::read_to_string(dir.path().join("stats.json")).unwrap();
         assert!(!text.contains("null"), "{text}");
         assert_eq!(Stats::load(dir.path()).unwrap(), stats);
+    }
+
+    /// The histogram gives what sorting every value gives: the same quantiles, min and max
+    /// exactly, mean and std to rounding.
+    #[test]
+    fn pixel_statistics_match_the_general_accumulator() {
+        let mut rng = Rng::with_stream(7, 1);
+        let pixels: Vec<u8> = (0..3 * 5000)
+            .map(|i| {
+                if i % 3 == 2 {
+                    200
+                } else {
+                    (rng.below(97) * 2) as u8
+                }
+            })
+            .collect();
+        let mut exact = StatsAccumulator::new(3);
+        let as_f32: Vec<f32> = pixels.iter().map(|v| f32::from(*v) / 255.0).collect();
+        exact.push_rows(&as_f32, |_| true);
+        let mut hist = PixelStats::default();
+        hist.push_rgb8(&pixels[..3 * 2500]);
+        hist.push_rgb8(&pixels[3 * 2500..]);
+        let qs = [0.0, 0.01, 0.1, 0.5, 0.9, 0.99, 1.0];
+        let (a, b) = (exact.moments(&qs), hist.moments(&qs));
+        assert_eq!(a.count, b.count);
+        assert_eq!((&a.min, &a.max), (&b.min, &b.max));
+        assert_eq!(a.quantiles, b.quantiles);
+        for c in 0..3 {
+            assert!(
+                (a.mean[c] - b.mean[c]).abs() < 1e-12,
+                "{a:?} {b:?}",
+                a = a.mean,
+                b = b.mean
+            );
+            assert!((a.std[c] - b.std[c]).abs() < 1e-12);
+        }
+        assert_eq!(b.std[2], 0.0);
+        let empty = PixelStats::default().moments(&qs);
+        assert_eq!(empty.count, [0, 0, 0]);
+        assert!(
+            empty
+                .mean
+                .iter()
+                .chain(&empty.quantiles[3])
+                .all(|v| v.is_nan())
+        );
     }
 }
