@@ -8,15 +8,16 @@
 #
 # DEV_BIN defaults to target/debug/tracekit and RELEASE_BIN to target/release/tracekit (build it
 # with `cargo build --release --bin tracekit`: about 45 CPU-minutes on this machine). The two
-# binaries run alternately, so a change of the machine's load touches both alike.
-# Environment: BENCH_EPISODES (recordings, default 48), BENCH_RUNS (default 3),
+# binaries run alternately, each first in every other run, so a change of the machine's load
+# touches both alike.
+# Environment: BENCH_EPISODES (recordings, default 48), BENCH_RUNS (default 4),
 # BENCH_TRAIN_STEPS (default 60).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 dev="${1:-$root/target/debug/tracekit}"
 release="${2:-$root/target/release/tracekit}"
 episodes="${BENCH_EPISODES:-48}"
-runs="${BENCH_RUNS:-3}"
+runs="${BENCH_RUNS:-4}"
 train_steps="${BENCH_TRAIN_STEPS:-60}"
 for b in "$dev" "$release"; do
     if [ ! -x "$b" ]; then
@@ -57,7 +58,11 @@ time_it() {
 
 commands=(convert "annotate projection" "annotate model" "export shards" "export lerobot" train)
 for run in $(seq 1 "$runs"); do
-    for profile in dev release; do
+    # Odd runs start with dev, even runs with release: a command that runs right after the
+    # other binary's training (caches, the machine's clock) is each binary's turn equally.
+    order=(dev release)
+    ((run % 2 == 0)) && order=(release dev)
+    for profile in "${order[@]}"; do
         bin="$dev"
         [ "$profile" = release ] && bin="$release"
         d="$work/$profile"
