@@ -4,9 +4,10 @@
 //!
 //! The reader streams: it drives the `mcap` crate's sans-io [`MessageReader`] from a buffered
 //! file, so at most one (decompressed) chunk is in memory at a time, whatever the recording's
-//! length. A whole file (its summary reads) with compressed chunks is read a window of chunks at
-//! a time instead, the window's chunks decompressed in parallel, one thread each (a few chunks
-//! in memory; the messages come out in the same order). Chunked and unchunked files, zstd/lz4/uncompressed chunks, with or without summary
+//! length. A whole file (its summary reads) with compressed chunks is read differently: its
+//! chunks are decompressed ahead of their consumer, a window of them at once, one thread each,
+//! while the messages of the chunk before are handed out (a few chunks in memory; the messages
+//! come out in the same order). Chunked and unchunked files, zstd/lz4/uncompressed chunks, with or without summary
 //! and indexes all read the same way, in file order (the conversion core sorts streams by
 //! time). Only the topics asked for are decoded; other channels are skipped, whatever their
 //! encoding. A container error (truncated file, unclosed chunk, bad CRC) ends the stream with
@@ -408,20 +409,32 @@ fn linear_chunk_records(
     Ok(out)
 }
 
-/// A record of the data section in file order: needed outside chunks, or a chunk's body.
-enum Item {
+/// Records read ahead of their consumer at most (chunks count as one).
+const MAX_PENDING: usize = 64;
+
+/// A record of the data section in file order, as [`ParallelChunks`] queues it: needed outside
+/// chunks, or a chunk being decompressed on a thread of its own.
+enum Pending {
     Record(DataRecord),
-    Chunk(Vec<u8>),
+    Chunk(std::thread::JoinHandle<std::result::Result<Vec<DataRecord>, mcap::McapError>>),
+    /// A chunk decompressed where no thread could be started.
+    Decoded(std::result::Result<Vec<DataRecord>, mcap::McapError>),
 }
 
-/// Messages of a whole MCAP file, its compressed chunks decompressed [`chunk_window`] at a
-/// time in parallel, in file order, checked like [`MessageReader`] checks them (schemas and
-/// channels through the `mcap` crate's `ChannelAccumulator`; the summary section is read to the
-/// end magic, its records not re-checked).
+/// Messages of a whole MCAP file, its compressed chunks decompressed in parallel ahead of their
+/// consumer ([`chunk_window`] at a time, each on a thread of its own, while the records of the
+/// chunk before are handed out), in file order, checked like [`MessageReader`] checks them
+/// (schemas and channels through the `mcap` crate's `ChannelAccumulator`; the summary section
+/// is read to the end magic, its records not re-checked).
 struct ParallelChunks {
     reader: LinearReader,
     limit: usize,
+    window: usize,
     channels: ChannelAccumulator<'static>,
+    /// Records and chunks read, in file order, not yet handed out.
+    pending: VecDeque<Pending>,
+    /// Chunks in `pending`.
+    in_flight: usize,
     ready: VecDeque<DataRecord>,
     /// How the file's read ended, once it has (`None` inside: at its end magic); reported
     /// after the records before it.
@@ -435,7 +448,10 @@ impl ParallelChunks {
         Self {
             reader: LinearReader::new_with_options(options.with_emit_chunks(true)),
             limit,
+            window: chunk_window(),
             channels: ChannelAccumulator::default(),
+            pending: VecDeque::new(),
+            in_flight: 0,
             ready: VecDeque::new(),
             end: None,
             past_data_end: false,
@@ -452,7 +468,9 @@ impl ParallelChunks {
                 return None;
             }
             let Some(record) = self.ready.pop_front() else {
-                if let Some(end) = self.end.take() {
+                if self.pending.is_empty()
+                    && let Some(end) = self.end.take()
+                {
                     self.done = true;
                     return end.map(Err);
                 }
@@ -488,13 +506,13 @@ impl ParallelChunks {
         }
     }
 
-    /// Read on to the next [`chunk_window`] chunks (or the end), decompress them in
-    /// parallel, and queue their records and those between them in file order.
+    /// Read on until [`chunk_window`] chunks are being decompressed beyond the first pending
+    /// one (or to the end), then queue the records up to and including that first chunk's.
     fn fill(&mut self, input: &mut dyn Read) {
-        let window = chunk_window();
-        let mut items: Vec<Item> = Vec::new();
-        let mut chunks = 0;
-        while chunks < window && self.end.is_none() {
+        while self.in_flight <= self.window
+            && self.pending.len() < MAX_PENDING
+            && self.end.is_none()
+        {
             match self.reader.next_event() {
                 None => self.end = Some(None),
                 Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
@@ -512,12 +530,20 @@ impl ParallelChunks {
                     }
                     match opcode {
                         op::CHUNK => {
-                            items.push(Item::Chunk(data.to_vec()));
-                            chunks += 1;
+                            let body = data.to_vec();
+                            let limit = self.limit;
+                            let chunk = std::thread::Builder::new()
+                                .name("mcap-chunk".into())
+                                .spawn(move || chunk_records(&body, limit));
+                            self.pending.push_back(match chunk {
+                                Ok(handle) => Pending::Chunk(handle),
+                                Err(_) => Pending::Decoded(chunk_records(data, limit)),
+                            });
+                            self.in_flight += 1;
                         }
                         op::DATA_END => self.past_data_end = true,
                         _ => match data_record(opcode, data) {
-                            Some(Ok(record)) => items.push(Item::Record(record)),
+                            Some(Ok(record)) => self.pending.push_back(Pending::Record(record)),
                             Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
                             None => {}
                         },
@@ -525,40 +551,31 @@ impl ParallelChunks {
                 }
             }
         }
-        let limit = self.limit;
-        let mut decoded = std::thread::scope(|scope| {
-            let mut bodies = items.iter().filter_map(|item| match item {
-                Item::Chunk(body) => Some(body.as_slice()),
-                Item::Record(_) => None,
-            });
-            let first = bodies.next();
-            let others: Vec<_> = bodies
-                .map(|body| scope.spawn(move || chunk_records(body, limit)))
-                .collect();
-            let mut decoded = Vec::with_capacity(chunks);
-            decoded.extend(first.map(|body| chunk_records(body, limit)));
-            for handle in others {
-                decoded.push(handle.join().unwrap_or_else(|_| {
+        while let Some(item) = self.pending.pop_front() {
+            let decoded = match item {
+                Pending::Record(record) => {
+                    self.ready.push_back(record);
+                    continue;
+                }
+                Pending::Chunk(handle) => handle.join().unwrap_or_else(|_| {
                     Err(mcap::McapError::DecompressionError(
                         "a chunk's decompression failed".into(),
                     ))
-                }));
+                }),
+                Pending::Decoded(decoded) => decoded,
+            };
+            self.in_flight -= 1;
+            match decoded {
+                Ok(records) => self.ready.extend(records),
+                Err(e) => {
+                    // The file's read ends here, after the records before this chunk; the
+                    // chunks after it are not waited for.
+                    self.pending.clear();
+                    self.in_flight = 0;
+                    self.end = Some(Some(Fail::Mcap(e)));
+                }
             }
-            decoded.into_iter()
-        });
-        for item in items {
-            match item {
-                Item::Record(record) => self.ready.push_back(record),
-                Item::Chunk(_) => match decoded.next() {
-                    Some(Ok(records)) => self.ready.extend(records),
-                    Some(Err(e)) => {
-                        // The file's read ends here, after the records before this chunk.
-                        self.end = Some(Some(Fail::Mcap(e)));
-                        return;
-                    }
-                    None => {}
-                },
-            }
+            return;
         }
     }
 }

@@ -4,6 +4,7 @@
 //! trainer reads, so the two sides cannot drift apart.
 
 use std::fs::File;
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -28,6 +29,8 @@ use crate::stats::TrainStats;
 
 /// A row group is closed at an episode boundary once it holds this many bytes.
 pub(crate) const ROW_GROUP_BYTES: usize = 32 * 1024 * 1024;
+/// What an exported file buffers before a write to the kernel.
+const WRITE_BUFFER: usize = 1 << 20;
 /// The MolmoAct trace column.
 pub const TRACE_MOLMOACT: &str = "trace_molmoact";
 
@@ -37,7 +40,8 @@ pub(crate) fn writer_properties(image_columns: &[String]) -> WriterProperties {
     let mut b = WriterProperties::builder()
         .set_compression(Compression::ZSTD(ZstdLevel::default()))
         .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")))
-        .set_max_row_group_row_count(None);
+        .set_max_row_group_row_count(None)
+        .set_write_batch_size(format::IMAGE_ROWS_PER_PAGE);
     for c in image_columns {
         let col = ColumnPath::new(vec![c.clone(), format::IMAGE_BYTES.to_string()]);
         b = b
@@ -52,7 +56,7 @@ pub(crate) fn writer_properties(image_columns: &[String]) -> WriterProperties {
 pub(crate) struct StagedParquet {
     pub(crate) tmp: PathBuf,
     pub(crate) path: PathBuf,
-    pub(crate) writer: ArrowWriter<File>,
+    pub(crate) writer: ArrowWriter<BufWriter<File>>,
 }
 
 impl StagedParquet {
@@ -69,6 +73,9 @@ impl StagedParquet {
             action: "creating",
             source,
         })?;
+        // Row groups are megabytes of images: hand them to the kernel in large pieces, not
+        // in the Parquet writer's own 8 KiB.
+        let f = BufWriter::with_capacity(WRITE_BUFFER, f);
         let writer =
             ArrowWriter::try_new(f, schema, Some(props)).map_err(|source| Error::Parquet {
                 path: tmp.clone(),
@@ -101,10 +108,18 @@ impl StagedParquet {
     /// Finishes the file, syncs it and renames it into place; returns its path.
     pub(crate) fn close(self) -> Result<PathBuf> {
         let StagedParquet { tmp, path, writer } = self;
-        let file = writer.into_inner().map_err(|source| Error::Parquet {
-            path: tmp.clone(),
-            source,
-        })?;
+        let file = writer
+            .into_inner()
+            .map_err(|source| Error::Parquet {
+                path: tmp.clone(),
+                source,
+            })?
+            .into_inner()
+            .map_err(|e| Error::Io {
+                path: tmp.clone(),
+                action: "writing",
+                source: e.into_error(),
+            })?;
         file.sync_all().map_err(|source| Error::Io {
             path: tmp.clone(),
             action: "writing",

@@ -38,6 +38,12 @@ pub fn part_file(n: usize) -> String {
 pub const STATE_DIM: usize = 8;
 /// delta position xyz (m), delta rotation axis-angle (rad), gripper command.
 pub const ACTION_DIM: usize = 7;
+/// Rows a Parquet writer of images takes at a time, and so the rows of an image data page at
+/// most (`WriterProperties::set_write_batch_size`): 32 rig frames (640x480 JPEG, 30-60 KB) make
+/// a page of one or two megabytes. With the writer's default of 1024 rows, a row group's whole
+/// image column became one page, whose buffers (tens of megabytes) were mapped fresh and
+/// faulted in for every row group.
+pub const IMAGE_ROWS_PER_PAGE: usize = 32;
 /// Trace points per step unless `--points` says otherwise.
 pub const DEFAULT_TRACE_POINTS: usize = 5;
 

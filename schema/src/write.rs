@@ -113,6 +113,44 @@ struct OpenPart {
     /// aborted episode takes the part with it).
     first_global_index: i64,
     tasks_before: usize,
+    /// The part's data written back to disk on a thread of its own while the next row groups
+    /// are encoded (see [`BACKGROUND_SYNC_BYTES`]), and the bytes written when it started.
+    syncing: Option<(std::thread::JoinHandle<std::io::Result<()>>, usize)>,
+    synced: usize,
+}
+
+impl OpenPart {
+    /// Starts writing back what the part holds so far when [`BACKGROUND_SYNC_BYTES`] are
+    /// unsynced and no write-back is running, so that closing the part only waits for the
+    /// last row groups.
+    fn sync_behind(&mut self) {
+        if let Some((handle, at)) = self.syncing.take_if(|(handle, _)| handle.is_finished())
+            && matches!(handle.join(), Ok(Ok(())))
+        {
+            self.synced = at;
+        }
+        let written = self.writer.bytes_written();
+        if self.syncing.is_some() || written - self.synced < BACKGROUND_SYNC_BYTES {
+            return;
+        }
+        // A failed clone or write-back only leaves the work to the sync at close.
+        let Ok(file) = self.writer.inner().get_ref().try_clone() else {
+            return;
+        };
+        if let Ok(handle) = std::thread::Builder::new()
+            .name("part-sync".into())
+            .spawn(move || file.sync_data())
+        {
+            self.syncing = Some((handle, written));
+        }
+    }
+
+    /// Waits for a running write-back.
+    fn wait_sync(&mut self) {
+        if let Some((handle, _)) = self.syncing.take() {
+            let _ = handle.join();
+        }
+    }
 }
 
 /// What the writer records about an episode besides its steps.
@@ -145,6 +183,11 @@ pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
 
 /// What a part's file buffers before a write to the kernel.
 const PART_WRITE_BUFFER: usize = 1 << 20;
+
+/// Unsynced bytes of a part after which its data is written back to disk in the background
+/// ([`OpenPart::sync_behind`]): the sync that closes a part of a long recording (tens of
+/// milliseconds per 100 MB, on the writing thread) then overlaps the encoding instead.
+const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
 
 /// Streams episodes into a dataset directory; see the module docs.
 pub struct DatasetWriter {
@@ -468,6 +511,7 @@ impl DatasetWriter {
             .write(batch)
             .map_err(|e| Error::parquet(&tmp, e))?;
         part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
+        part.sync_behind();
         self.next_global_index += rows as i64;
         if let Some(current) = self.current.as_mut() {
             current.rows_written += rows;
@@ -592,8 +636,9 @@ impl DatasetWriter {
     /// Closes the last part and writes the metadata files.
     pub fn finish(mut self) -> Result<WriteSummary> {
         let _ = self.abort_episode();
-        self.close_part()?;
-        self.write_metadata()?;
+        if !self.close_part()? {
+            self.write_metadata()?;
+        }
         self.finished = true;
         let mut bytes = 0;
         let mut parts = HashSet::new();
@@ -640,6 +685,8 @@ impl DatasetWriter {
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
             .set_max_row_group_row_count(Some(self.options.rows_per_group))
+            // image pages of a megabyte or two, not a row group's whole column
+            .set_write_batch_size(format::IMAGE_ROWS_PER_PAGE)
             .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")));
         for camera in self.meta.camera_names() {
             let path = ColumnPath::new(vec![format::image_column(&camera), IMAGE_BYTES.into()]);
@@ -658,18 +705,23 @@ impl DatasetWriter {
             episodes: Vec::new(),
             first_global_index: self.next_global_index,
             tasks_before: self.tasks.len(),
+            syncing: None,
+            synced: 0,
         });
         Ok(())
     }
 
-    fn close_part(&mut self) -> Result<()> {
-        let Some(part) = self.part.take() else {
-            return Ok(());
+    /// Closes the open part, if it holds episodes, and then rewrites the metadata; returns
+    /// whether it did.
+    fn close_part(&mut self) -> Result<bool> {
+        let Some(mut part) = self.part.take() else {
+            return Ok(false);
         };
+        part.wait_sync();
         if part.episodes.is_empty() {
             drop(part.writer);
             let _ = std::fs::remove_file(&part.tmp_path);
-            return Ok(());
+            return Ok(false);
         }
         let final_path = self.dir.join(format::part_file(part.number));
         let file = part
@@ -686,7 +738,8 @@ impl DatasetWriter {
             self.sources.insert(e.source.clone());
         }
         self.episodes.extend(part.episodes);
-        self.write_metadata()
+        self.write_metadata()?;
+        Ok(true)
     }
 
     fn write_metadata(&self) -> Result<()> {
