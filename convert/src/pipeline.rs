@@ -1167,7 +1167,7 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
         }
         Ok(())
     })?;
-    s.spill = spill;
+    s.spill = spill.and_then(Spill::finish);
     logged.sort_by_key(|(t, seq, _)| (*t, *seq));
     let mut last_frame: Vec<Option<i64>> = vec![None; n];
     let mut last_pose: Option<i64> = None;

@@ -18,6 +18,8 @@
 use std::fs::File;
 use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender};
+use std::thread::JoinHandle;
 
 /// The temporary disk space all spills of a process may take together.
 pub const SPILL_BUDGET_BYTES: u64 = 8 << 30;
@@ -25,26 +27,69 @@ pub const SPILL_BUDGET_BYTES: u64 = 8 << 30;
 /// Reads of the spill are this large (a few frames each), not one system call per frame.
 const READ_BUFFER: usize = 1 << 20;
 
+/// Frames are handed to the spill's writing thread in batches of about this many bytes.
+const WRITE_BATCH: usize = 1 << 20;
+
+/// Batches on their way to the writing thread at most (so a few MB in memory).
+const WRITE_BATCHES: usize = 4;
+
 /// Bytes the live spills hold.
 static IN_USE: AtomicU64 = AtomicU64::new(0);
 
-/// Camera payloads in file order, on disk.
+/// Camera payloads in file order, on disk. The writes happen on a thread of their own: the
+/// kernel's copy into the page cache is the busiest part of a first pass over a compressed
+/// MCAP, and overlaps the reading this way.
 pub(crate) struct Spill {
     file: File,
     /// Per frame, in the order pushed: its camera and length.
     entries: Vec<(u32, u32)>,
-    /// Bytes written, reserved from the budget.
+    /// Bytes pushed, reserved from the budget.
     bytes: u64,
+    /// Frames not yet handed to the writer.
+    batch: Vec<u8>,
+    writer: Option<Writer>,
+}
+
+/// The spill's writing thread: batches go to it, emptied buffers come back for reuse.
+struct Writer {
+    batches: SyncSender<Vec<u8>>,
+    emptied: Receiver<Vec<u8>>,
+    thread: JoinHandle<io::Result<()>>,
 }
 
 impl Spill {
-    /// A new, empty spill; `None` when no temporary file can be made.
+    /// A new, empty spill; `None` when no temporary file (or its writing thread) can be made.
     pub(crate) fn new() -> Option<Self> {
-        match tempfile::tempfile() {
-            Ok(file) => Some(Self {
+        let made = tempfile::tempfile().and_then(|file| {
+            let mut out = file.try_clone()?;
+            let (batches, incoming) = std::sync::mpsc::sync_channel::<Vec<u8>>(WRITE_BATCHES);
+            let (give_back, emptied) = std::sync::mpsc::channel();
+            let thread = std::thread::Builder::new().name("spill".into()).spawn(
+                move || -> io::Result<()> {
+                    for mut batch in incoming {
+                        out.write_all(&batch)?;
+                        batch.clear();
+                        let _ = give_back.send(batch);
+                    }
+                    Ok(())
+                },
+            )?;
+            Ok((
+                file,
+                Writer {
+                    batches,
+                    emptied,
+                    thread,
+                },
+            ))
+        });
+        match made {
+            Ok((file, writer)) => Some(Self {
                 file,
                 entries: Vec::new(),
                 bytes: 0,
+                batch: Vec::new(),
+                writer: Some(writer),
             }),
             Err(e) => {
                 tracing::debug!(
@@ -56,7 +101,8 @@ impl Spill {
     }
 
     /// Append one frame of `camera`. `false` when it does not fit the budget or cannot be
-    /// written: the spill is then incomplete and must be dropped.
+    /// handed to the writer: the spill is then incomplete and must be dropped. (A failed write
+    /// is found by [`Spill::finish`].)
     pub(crate) fn push(&mut self, camera: usize, data: &[u8]) -> bool {
         let (Ok(camera), Ok(len)) = (u32::try_from(camera), u32::try_from(data.len())) else {
             return false;
@@ -68,16 +114,54 @@ impl Spill {
             return false;
         }
         self.bytes += n;
-        if let Err(e) = self.file.write_all(data) {
-            tracing::debug!("temporary file for the camera frames: {e}; they are read twice");
-            return false;
-        }
         self.entries.push((camera, len));
-        true
+        self.batch.extend_from_slice(data);
+        self.batch.len() < WRITE_BATCH || self.send()
     }
 
-    /// Read the frames back, in the order they were pushed.
+    /// Hands the frames gathered so far to the writer.
+    fn send(&mut self) -> bool {
+        let Some(writer) = &self.writer else {
+            return false;
+        };
+        let next = writer
+            .emptied
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(WRITE_BATCH + (WRITE_BATCH >> 2)));
+        let batch = std::mem::replace(&mut self.batch, next);
+        writer.batches.send(batch).is_ok()
+    }
+
+    /// Writes what is left and waits for the writer; `None` (the spill dropped) when a write
+    /// failed.
+    pub(crate) fn finish(mut self) -> Option<Self> {
+        let sent = self.batch.is_empty() || self.send();
+        match self.wait() {
+            Ok(()) if sent => Some(self),
+            Ok(()) => None,
+            Err(e) => {
+                tracing::debug!("temporary file for the camera frames: {e}; they are read twice");
+                None
+            }
+        }
+    }
+
+    fn wait(&mut self) -> io::Result<()> {
+        let Some(Writer {
+            batches, thread, ..
+        }) = self.writer.take()
+        else {
+            return Ok(());
+        };
+        drop(batches);
+        thread
+            .join()
+            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+    }
+
+    /// Read the frames back, in the order they were pushed ([`Spill::finish`] first).
     pub(crate) fn replay(&mut self) -> io::Result<Replay<'_>> {
+        self.wait()?;
         self.file.seek(SeekFrom::Start(0))?;
         Ok(Replay {
             file: BufReader::with_capacity(READ_BUFFER, &self.file),
@@ -88,6 +172,7 @@ impl Spill {
 
 impl Drop for Spill {
     fn drop(&mut self) {
+        let _ = self.wait();
         IN_USE.fetch_sub(self.bytes, Ordering::Relaxed);
     }
 }
@@ -141,6 +226,7 @@ mod tests {
         for (camera, data) in &frames {
             assert!(spill.push(*camera, data));
         }
+        let mut spill = spill.finish().unwrap();
         let mut replay = spill.replay().unwrap();
         for (i, (camera, data)) in frames.iter().enumerate() {
             let (c, len) = replay.next_frame().unwrap();
