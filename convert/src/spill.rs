@@ -135,10 +135,8 @@ impl Spill {
     /// Writes what is left and waits for the writer; `None` (the spill dropped) when a write
     /// failed.
     pub(crate) fn finish(mut self) -> Option<Self> {
-        let sent = self.batch.is_empty() || self.send();
-        match self.wait() {
-            Ok(()) if sent => Some(self),
-            Ok(()) => None,
+        match self.flush() {
+            Ok(()) => Some(self),
             Err(e) => {
                 tracing::debug!("temporary file for the camera frames: {e}; they are read twice");
                 None
@@ -146,6 +144,16 @@ impl Spill {
         }
     }
 
+    /// Hands the last frames to the writer and waits for it to write them all.
+    fn flush(&mut self) -> io::Result<()> {
+        if !self.batch.is_empty() && !self.send() {
+            let _ = self.wait();
+            return Err(io::Error::other("the writing thread stopped early"));
+        }
+        self.wait()
+    }
+
+    /// Stops the writer after what it was handed and waits for it.
     fn wait(&mut self) -> io::Result<()> {
         let Some(Writer {
             batches, thread, ..
@@ -159,9 +167,9 @@ impl Spill {
             .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
     }
 
-    /// Read the frames back, in the order they were pushed ([`Spill::finish`] first).
+    /// Read the frames back, in the order they were pushed (all written first).
     pub(crate) fn replay(&mut self) -> io::Result<Replay<'_>> {
-        self.wait()?;
+        self.flush()?;
         self.file.seek(SeekFrom::Start(0))?;
         Ok(Replay {
             file: BufReader::with_capacity(READ_BUFFER, &self.file),
@@ -242,5 +250,21 @@ mod tests {
         let mut again = spill.replay().unwrap();
         let (_, len) = again.next_frame().unwrap();
         assert_eq!(again.read(len).unwrap(), frames[0].1);
+    }
+
+    #[test]
+    fn a_replay_writes_the_last_batch_first() {
+        let mut spill = Spill::new().unwrap();
+        // More than one batch, the last one partial.
+        let frames: Vec<Vec<u8>> = (0..40u8).map(|i| vec![i; 60_000]).collect();
+        for data in &frames {
+            assert!(spill.push(0, data));
+        }
+        let mut replay = spill.replay().unwrap();
+        for data in &frames {
+            let (_, len) = replay.next_frame().unwrap();
+            assert_eq!(&replay.read(len).unwrap(), data);
+        }
+        assert!(replay.next_frame().is_none());
     }
 }

@@ -185,8 +185,8 @@ pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
 const PART_WRITE_BUFFER: usize = 1 << 20;
 
 /// Unsynced bytes of a part after which its data is written back to disk in the background
-/// ([`OpenPart::sync_behind`]): the sync that closes a part of a long recording (tens of
-/// milliseconds per 100 MB, on the writing thread) then overlaps the encoding instead.
+/// ([`OpenPart::sync_behind`]): the sync that closes a part of a long recording (about 0.1 s
+/// per 100 MB, on the writing thread) then mostly overlaps the encoding instead.
 const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
 
 /// Streams episodes into a dataset directory; see the module docs.
