@@ -46,7 +46,31 @@ enum Command {
     Train(cmd::train::Args),
 }
 
+/// glibc's allocator returns freed memory to the system eagerly (a block over 128 KiB-32 MiB
+/// is its own mapping, unmapped when freed; free memory at the heap's top over 128 KiB is
+/// trimmed), so every buffer of a page, a chunk or a row group that a conversion allocates
+/// again touches fresh pages: 35-45 thousand page faults for a 120 MB recording, taken under
+/// the process's memory lock by all its threads at once. Keeping blocks up to 32 MiB in the
+/// heap and trimming only past 512 MiB free reuses them instead: a third fewer faults, for a
+/// few MB more peak RSS (docs/convert.md, "Since then").
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn tune_allocator() {
+    const MMAP_THRESHOLD: libc::c_int = 32 << 20;
+    const TRIM_THRESHOLD: libc::c_int = 512 << 20;
+    // SAFETY: mallopt only sets parameters of glibc's allocator; it is called first thing in
+    // main, before any thread exists, and an unknown or refused parameter is a no-op.
+    #[allow(unsafe_code)]
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn tune_allocator() {}
+
 fn main() -> ExitCode {
+    tune_allocator();
     let cli = Cli::parse();
     cmd::init_logging(cli.verbose);
     let result = match cli.command {

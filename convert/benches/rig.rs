@@ -13,7 +13,8 @@
 //! The bench binary itself only writes files and starts processes, so its own profile does
 //! not matter: `cargo bench --profile dev` avoids a release build.
 //! Environment: `TRACEKIT_BENCH_SECONDS` (length of the 1x recordings, default 10),
-//! `TRACEKIT_BENCH_RUNS` (runs per measurement, the best is kept; default 3). Besides wall
+//! `TRACEKIT_BENCH_RUNS` (runs per measurement, the best is kept; default 3),
+//! `TRACEKIT_BENCH_KEEP=DIR` (write the recordings to DIR and keep them). Besides wall
 //! time (frames/s, MB/s, the ratio) it prints each side's CPU time (user + system) of that
 //! run and their ratio, which the load of a shared machine moves much less.
 
@@ -49,10 +50,8 @@ fn jpeg(seed: u32) -> Vec<u8> {
     out
 }
 
-/// Wall seconds, peak RSS (KiB) and CPU seconds (user + system) of the best (by wall time) of
-/// `runs` runs of `cmd` (after `prepare`). CPU time moves much less than wall time with the
-/// load of a shared machine.
-fn measure(cmd: &[String], runs: usize, prepare: impl Fn()) -> (f64, u64, f64) {
+/// Wall seconds, peak RSS (KiB) and CPU seconds (user + system) of one run of `cmd`.
+fn run_once(cmd: &[String]) -> (f64, u64, f64) {
     const WRAP: &str = "import resource, subprocess, sys, time\n\
         t = time.perf_counter()\n\
         r = subprocess.run(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)\n\
@@ -60,26 +59,48 @@ fn measure(cmd: &[String], runs: usize, prepare: impl Fn()) -> (f64, u64, f64) {
         if r.returncode: sys.exit(r.stderr.decode())\n\
         u = resource.getrusage(resource.RUSAGE_CHILDREN)\n\
         print(dt, u.ru_maxrss, u.ru_utime + u.ru_stime)";
-    let mut best = (f64::INFINITY, 0, 0.0);
-    for _ in 0..runs {
-        prepare();
-        let out = Command::new(python())
-            .args(["-c", WRAP])
-            .args(cmd)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{cmd:?}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let text = String::from_utf8_lossy(&out.stdout);
-        let v: Vec<f64> = text
-            .split_whitespace()
-            .map(|w| w.parse().unwrap())
-            .collect();
-        if v[0] < best.0 {
-            best = (v[0], v[1] as u64, v[2]);
+    let out = Command::new(python())
+        .args(["-c", WRAP])
+        .args(cmd)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|w| w.parse().unwrap())
+        .collect();
+    (v[0], v[1] as u64, v[2])
+}
+
+/// The best (by wall time) of `runs` runs of each command, the two taking turns (`prepare`
+/// before each run of `ours`), so that both see the machine in the same states: its speed
+/// moves by tens of percent within a minute here. CPU time moves much less than wall time
+/// with the load of a shared machine.
+fn measure_in_turn(
+    ours: &[String],
+    theirs: &[String],
+    runs: usize,
+    prepare: impl Fn(),
+) -> [(f64, u64, f64); 2] {
+    let mut best = [(f64::INFINITY, 0, 0.0); 2];
+    for run in 0..runs {
+        // who goes first alternates too
+        let order = if run % 2 == 0 { [0, 1] } else { [1, 0] };
+        for side in order {
+            let r = if side == 0 {
+                prepare();
+                run_once(ours)
+            } else {
+                run_once(theirs)
+            };
+            if r.0 < best[side].0 {
+                best[side] = r;
+            }
         }
     }
     best
@@ -115,8 +136,16 @@ fn main() {
         "{} is missing: run `cargo build` first (or set TRACEKIT_BIN)",
         bin.display()
     );
+    // TRACEKIT_BENCH_KEEP=DIR: the recordings are written to DIR and kept (to profile them).
+    let keep = std::env::var_os("TRACEKIT_BENCH_KEEP").map(PathBuf::from);
     let tmp = tempfile::tempdir().unwrap();
-    let dir = tmp.path();
+    let dir = match &keep {
+        Some(d) => {
+            std::fs::create_dir_all(d).unwrap();
+            d.as_path()
+        }
+        None => tmp.path(),
+    };
     // 64 different frames per camera: more than an MCAP chunk holds, so that compression does
     // not find a frame again within a chunk (real frames never repeat).
     let mut jpeg_args = Vec::new();
@@ -171,6 +200,11 @@ fn main() {
             String::from_utf8_lossy(&status.stderr)
         );
         let files = files_of(&rec);
+        // The recording just written is still being written back to disk: wait for that, so
+        // that the first runs do not read it while the disk is busy with it.
+        for f in &files {
+            std::fs::File::open(f).unwrap().sync_all().unwrap();
+        }
         let bytes: u64 = files
             .iter()
             .map(|f| std::fs::metadata(f).unwrap().len())
@@ -187,19 +221,13 @@ fn main() {
         }
         let frames = (30 * secs + 1) as f64;
         let out = dir.join("ds");
-        let ours = measure(
-            &[
-                bin.display().to_string(),
-                "convert".into(),
-                rec.display().to_string(),
-                "--out".into(),
-                out.display().to_string(),
-            ],
-            runs,
-            || {
-                let _ = std::fs::remove_dir_all(&out);
-            },
-        );
+        let ours_cmd = [
+            bin.display().to_string(),
+            "convert".into(),
+            rec.display().to_string(),
+            "--out".into(),
+            out.display().to_string(),
+        ];
         let reference: Vec<String> = if format.contains("mcap") {
             vec![
                 root()
@@ -221,9 +249,11 @@ fn main() {
                 dir.join("ref.parquet").display().to_string(),
             ]
         };
-        let mut cmd = vec![python().display().to_string()];
-        cmd.extend(reference);
-        let theirs = measure(&cmd, runs, || {});
+        let mut theirs_cmd = vec![python().display().to_string()];
+        theirs_cmd.extend(reference);
+        let [ours, theirs] = measure_in_turn(&ours_cmd, &theirs_cmd, runs, || {
+            let _ = std::fs::remove_dir_all(&out);
+        });
         println!(
             "{:<26} {:>7.1} {:>9.0} | {:>9.0} {:>8.0} {:>8.0} {:>6.2} | {:>9.0} {:>8.0} {:>6.2} | {:>5.1}x {:>5.1}x",
             format!("{format} {length}x ({secs} s)"),
@@ -239,7 +269,9 @@ fn main() {
             theirs.0 / ours.0,
             theirs.2 / ours.2,
         );
-        let _ = std::fs::remove_dir_all(&rec);
-        let _ = std::fs::remove_file(&rec);
+        if keep.is_none() {
+            let _ = std::fs::remove_dir_all(&rec);
+            let _ = std::fs::remove_file(&rec);
+        }
     }
 }

@@ -916,7 +916,8 @@ impl StepStream {
     }
 
     /// [`StepStream::run`] over the frames the first pass kept (compressed images only, in
-    /// the order it read them), without reading the recording again.
+    /// the order it read them), without reading the recording again. The spill is read on a
+    /// thread of its own, ahead of the encoding, like a recording's second read.
     fn run_spilled(
         &mut self,
         writer: &mut DatasetWriter,
@@ -929,22 +930,73 @@ impl StepStream {
             path: path.to_path_buf(),
             source,
         };
-        let mut ordinals = vec![0usize; self.cameras];
         let mut replay = spill.replay().map_err(spill_err)?;
-        while let Some((k, len)) = replay.next_frame() {
-            let ordinal = ordinals[k];
-            ordinals[k] += 1;
-            let Some(users) = self.wanted[k].remove(&ordinal) else {
-                replay.skip(len).map_err(spill_err)?;
-                continue;
-            };
-            let bytes = replay.read(len).map_err(spill_err)?;
-            self.place(k, users, bytes);
-            self.drain(writer, out)?;
-            if self.next == total {
-                break;
+        // Which frames, in spill order, a step uses: the others are passed over unread.
+        let mut ordinals = vec![0usize; self.cameras];
+        let wanted: Vec<bool> = replay
+            .cameras()
+            .map(|k| {
+                let ordinal = ordinals[k];
+                ordinals[k] += 1;
+                self.wanted[k].contains_key(&ordinal)
+            })
+            .collect();
+        let cameras = self.cameras;
+        std::thread::scope(|scope| -> Result<()> {
+            type Batch = std::io::Result<Vec<(usize, usize, Vec<u8>)>>;
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(PREFETCH_BATCHES);
+            scope.spawn(move || {
+                let mut ordinals = vec![0usize; cameras];
+                let mut batch = Vec::with_capacity(PREFETCH_BATCH);
+                for wanted in wanted {
+                    let Some((k, len)) = replay.next_frame() else {
+                        break;
+                    };
+                    let ordinal = ordinals[k];
+                    ordinals[k] += 1;
+                    if !wanted {
+                        if let Err(e) = replay.skip(len) {
+                            let _ = tx.send(Err(e));
+                            return;
+                        }
+                        continue;
+                    }
+                    match replay.read(len) {
+                        Ok(bytes) => batch.push((k, ordinal, bytes)),
+                        Err(e) => {
+                            let _ = tx.send(Err(e));
+                            return;
+                        }
+                    }
+                    if batch.len() == PREFETCH_BATCH
+                        && tx
+                            .send(Ok(std::mem::replace(
+                                &mut batch,
+                                Vec::with_capacity(PREFETCH_BATCH),
+                            )))
+                            .is_err()
+                    {
+                        return;
+                    }
+                }
+                if !batch.is_empty() {
+                    let _ = tx.send(Ok(batch));
+                }
+            });
+            'frames: for batch in rx {
+                for (k, ordinal, bytes) in batch.map_err(spill_err)? {
+                    let Some(users) = self.wanted[k].remove(&ordinal) else {
+                        continue;
+                    };
+                    self.place(k, users, bytes);
+                    self.drain(writer, out)?;
+                    if self.next == total {
+                        break 'frames;
+                    }
+                }
             }
-        }
+            Ok(())
+        })?;
         if self.next < total {
             return Err(Error::SpillIncomplete {
                 path: path.to_path_buf(),

@@ -18,8 +18,8 @@
 use std::fs::File;
 use std::io::{self, BufReader, Read, Seek, SeekFrom, Write};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender};
-use std::thread::JoinHandle;
+
+use tracekit_schema::fsio::WriteBehind;
 
 /// The temporary disk space all spills of a process may take together.
 pub const SPILL_BUDGET_BYTES: u64 = 8 << 30;
@@ -27,7 +27,7 @@ pub const SPILL_BUDGET_BYTES: u64 = 8 << 30;
 /// Reads of the spill are this large (a few frames each), not one system call per frame.
 const READ_BUFFER: usize = 1 << 20;
 
-/// Frames are handed to the spill's writing thread in batches of about this many bytes.
+/// Frames are handed to the spill's writing thread in batches of this many bytes.
 const WRITE_BATCH: usize = 1 << 20;
 
 /// Batches on their way to the writing thread at most (so a few MB in memory).
@@ -36,60 +36,32 @@ const WRITE_BATCHES: usize = 4;
 /// Bytes the live spills hold.
 static IN_USE: AtomicU64 = AtomicU64::new(0);
 
-/// Camera payloads in file order, on disk. The writes happen on a thread of their own: the
-/// kernel's copy into the page cache is the busiest part of a first pass over a compressed
-/// MCAP, and overlaps the reading this way.
+/// Camera payloads in file order, on disk. The writes happen on a thread of their own
+/// ([`WriteBehind`]): the kernel's copy into the page cache is the busiest part of a first
+/// pass over a compressed MCAP, and overlaps the reading this way.
 pub(crate) struct Spill {
     file: File,
     /// Per frame, in the order pushed: its camera and length.
     entries: Vec<(u32, u32)>,
     /// Bytes pushed, reserved from the budget.
     bytes: u64,
-    /// Frames not yet handed to the writer.
-    batch: Vec<u8>,
-    writer: Option<Writer>,
-}
-
-/// The spill's writing thread: batches go to it, emptied buffers come back for reuse.
-struct Writer {
-    batches: SyncSender<Vec<u8>>,
-    emptied: Receiver<Vec<u8>>,
-    thread: JoinHandle<io::Result<()>>,
+    writer: WriteBehind,
 }
 
 impl Spill {
     /// A new, empty spill; `None` when no temporary file (or its writing thread) can be made.
     pub(crate) fn new() -> Option<Self> {
         let made = tempfile::tempfile().and_then(|file| {
-            let mut out = file.try_clone()?;
-            let (batches, incoming) = std::sync::mpsc::sync_channel::<Vec<u8>>(WRITE_BATCHES);
-            let (give_back, emptied) = std::sync::mpsc::channel();
-            let thread = std::thread::Builder::new().name("spill".into()).spawn(
-                move || -> io::Result<()> {
-                    for mut batch in incoming {
-                        out.write_all(&batch)?;
-                        batch.clear();
-                        let _ = give_back.send(batch);
-                    }
-                    Ok(())
-                },
-            )?;
-            Ok((
-                file,
-                Writer {
-                    batches,
-                    emptied,
-                    thread,
-                },
-            ))
+            let writer =
+                WriteBehind::with_buffers(file.try_clone()?, WRITE_BATCH, WRITE_BATCHES, "spill")?;
+            Ok((file, writer))
         });
         match made {
             Ok((file, writer)) => Some(Self {
                 file,
                 entries: Vec::new(),
                 bytes: 0,
-                batch: Vec::new(),
-                writer: Some(writer),
+                writer,
             }),
             Err(e) => {
                 tracing::debug!(
@@ -115,27 +87,13 @@ impl Spill {
         }
         self.bytes += n;
         self.entries.push((camera, len));
-        self.batch.extend_from_slice(data);
-        self.batch.len() < WRITE_BATCH || self.send()
-    }
-
-    /// Hands the frames gathered so far to the writer.
-    fn send(&mut self) -> bool {
-        let Some(writer) = &self.writer else {
-            return false;
-        };
-        let next = writer
-            .emptied
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(WRITE_BATCH + (WRITE_BATCH >> 2)));
-        let batch = std::mem::replace(&mut self.batch, next);
-        writer.batches.send(batch).is_ok()
+        self.writer.write_all(data).is_ok()
     }
 
     /// Writes what is left and waits for the writer; `None` (the spill dropped) when a write
     /// failed.
     pub(crate) fn finish(mut self) -> Option<Self> {
-        match self.flush() {
+        match self.writer.flush() {
             Ok(()) => Some(self),
             Err(e) => {
                 tracing::debug!("temporary file for the camera frames: {e}; they are read twice");
@@ -144,32 +102,9 @@ impl Spill {
         }
     }
 
-    /// Hands the last frames to the writer and waits for it to write them all.
-    fn flush(&mut self) -> io::Result<()> {
-        if !self.batch.is_empty() && !self.send() {
-            let _ = self.wait();
-            return Err(io::Error::other("the writing thread stopped early"));
-        }
-        self.wait()
-    }
-
-    /// Stops the writer after what it was handed and waits for it.
-    fn wait(&mut self) -> io::Result<()> {
-        let Some(Writer {
-            batches, thread, ..
-        }) = self.writer.take()
-        else {
-            return Ok(());
-        };
-        drop(batches);
-        thread
-            .join()
-            .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
-    }
-
     /// Read the frames back, in the order they were pushed (all written first).
     pub(crate) fn replay(&mut self) -> io::Result<Replay<'_>> {
-        self.flush()?;
+        self.writer.flush()?;
         self.file.seek(SeekFrom::Start(0))?;
         Ok(Replay {
             file: BufReader::with_capacity(READ_BUFFER, &self.file),
@@ -180,7 +115,6 @@ impl Spill {
 
 impl Drop for Spill {
     fn drop(&mut self) {
-        let _ = self.wait();
         IN_USE.fetch_sub(self.bytes, Ordering::Relaxed);
     }
 }
@@ -192,6 +126,11 @@ pub(crate) struct Replay<'a> {
 }
 
 impl Replay<'_> {
+    /// The camera of each frame not yet announced, in order.
+    pub(crate) fn cameras(&self) -> impl Iterator<Item = usize> + '_ {
+        self.entries.clone().map(|&(camera, _)| camera as usize)
+    }
+
     /// The camera and length of the next frame; read it with [`Replay::read`] or pass over it
     /// with [`Replay::skip`] before asking for the next.
     pub(crate) fn next_frame(&mut self) -> Option<(usize, u32)> {
@@ -236,7 +175,11 @@ mod tests {
         }
         let mut spill = spill.finish().unwrap();
         let mut replay = spill.replay().unwrap();
+        let cameras: Vec<usize> = replay.cameras().collect();
+        assert_eq!(cameras, frames.iter().map(|(c, _)| *c).collect::<Vec<_>>());
         for (i, (camera, data)) in frames.iter().enumerate() {
+            // what is left to announce, this frame first
+            assert_eq!(replay.cameras().count(), frames.len() - i);
             let (c, len) = replay.next_frame().unwrap();
             assert_eq!((c, len as usize), (*camera, data.len()));
             if i % 3 == 0 {

@@ -4,7 +4,6 @@
 //! trainer reads, so the two sides cannot drift apart.
 
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -18,6 +17,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::{EnabledStatistics, WriterProperties};
 use parquet::schema::types::ColumnPath;
 use tracekit_schema::format::{self, ACTION_DIM, STATE_DIM};
+use tracekit_schema::fsio::WriteBehind;
 use tracekit_schema::shards::{
     MANIFEST_JSON, Manifest, ManifestTask, SHARDS_FORMAT, SHARDS_VERSION, STATS_JSON, ShardCamera,
     ShardEpisode, ShardRecord, SplitName, shard_file, shard_schema,
@@ -56,7 +56,7 @@ pub(crate) fn writer_properties(image_columns: &[String]) -> WriterProperties {
 pub(crate) struct StagedParquet {
     pub(crate) tmp: PathBuf,
     pub(crate) path: PathBuf,
-    pub(crate) writer: ArrowWriter<BufWriter<File>>,
+    pub(crate) writer: ArrowWriter<WriteBehind>,
 }
 
 impl StagedParquet {
@@ -68,14 +68,16 @@ impl StagedParquet {
     ) -> Result<Self> {
         create_parent(&path)?;
         let tmp = tracekit_schema::fsio::temp_path(&path);
-        let f = File::create(&tmp).map_err(|source| Error::Io {
-            path: tmp.clone(),
-            action: "creating",
-            source,
-        })?;
         // Row groups are megabytes of images: hand them to the kernel in large pieces, not
-        // in the Parquet writer's own 8 KiB.
-        let f = BufWriter::with_capacity(WRITE_BUFFER, f);
+        // in the Parquet writer's own 8 KiB, and on a thread of its own while the next row
+        // group is encoded.
+        let f = File::create(&tmp)
+            .and_then(|f| WriteBehind::new(f, WRITE_BUFFER, "shard-write"))
+            .map_err(|source| Error::Io {
+                path: tmp.clone(),
+                action: "creating",
+                source,
+            })?;
         let writer =
             ArrowWriter::try_new(f, schema, Some(props)).map_err(|source| Error::Parquet {
                 path: tmp.clone(),
@@ -114,11 +116,11 @@ impl StagedParquet {
                 path: tmp.clone(),
                 source,
             })?
-            .into_inner()
-            .map_err(|e| Error::Io {
+            .into_file()
+            .map_err(|source| Error::Io {
                 path: tmp.clone(),
                 action: "writing",
-                source: e.into_error(),
+                source,
             })?;
         file.sync_all().map_err(|source| Error::Io {
             path: tmp.clone(),

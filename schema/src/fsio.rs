@@ -105,6 +105,157 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     })
 }
 
+/// A file written on a thread of its own: writes are gathered into buffers of `capacity`
+/// bytes that the thread hands to the kernel while the caller goes on (encoding the next
+/// row group, say). The kernel's copy into the page cache and the file system's block
+/// reservation are a third of writing a dataset part; they overlap the encoding this way.
+///
+/// [`Write::flush`] returns once everything written has reached the file; a failed write is
+/// returned by the next `write` or `flush` (or [`WriteBehind::into_file`]). Dropping it
+/// waits for the writes in flight and drops the file.
+pub struct WriteBehind {
+    buffer: Vec<u8>,
+    capacity: usize,
+    /// The same file, for [`WriteBehind::get_ref`] (a background sync, its metadata).
+    file: File,
+    /// Full buffers to the thread; `None` once it ended.
+    full: Option<std::sync::mpsc::SyncSender<Vec<u8>>>,
+    /// Buffers the thread wrote, back for reuse.
+    emptied: std::sync::mpsc::Receiver<Vec<u8>>,
+    /// Buffers sent and not yet back.
+    in_flight: usize,
+    thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
+}
+
+/// Buffers on their way to a [`WriteBehind`]'s thread at most, by default: a Parquet writer
+/// hands over a whole row group (16 MiB of images) at once, and the encoding of the next one
+/// should not wait for the kernel to take the last.
+const WRITE_BEHIND_BUFFERS: usize = 20;
+
+impl WriteBehind {
+    /// `file`, written through buffers of `capacity` bytes on a thread named `name`, up to 20
+    /// of them on their way.
+    pub fn new(file: File, capacity: usize, name: &str) -> std::io::Result<Self> {
+        Self::with_buffers(file, capacity, WRITE_BEHIND_BUFFERS, name)
+    }
+
+    /// [`WriteBehind::new`] with at most `buffers` full buffers on their way.
+    pub fn with_buffers(
+        file: File,
+        capacity: usize,
+        buffers: usize,
+        name: &str,
+    ) -> std::io::Result<Self> {
+        let mut out = file.try_clone()?;
+        let (full, incoming) = std::sync::mpsc::sync_channel::<Vec<u8>>(buffers.max(1));
+        let (give_back, emptied) = std::sync::mpsc::channel();
+        let thread = std::thread::Builder::new().name(name.into()).spawn(
+            move || -> std::io::Result<()> {
+                for mut buffer in incoming {
+                    out.write_all(&buffer)?;
+                    buffer.clear();
+                    if give_back.send(buffer).is_err() {
+                        break;
+                    }
+                }
+                Ok(())
+            },
+        )?;
+        Ok(Self {
+            buffer: Vec::with_capacity(capacity),
+            capacity: capacity.max(1),
+            file,
+            full: Some(full),
+            emptied,
+            in_flight: 0,
+            thread: Some(thread),
+        })
+    }
+
+    /// The file (for a sync or its metadata; bytes still in buffers are not in it yet).
+    pub fn get_ref(&self) -> &File {
+        &self.file
+    }
+
+    /// Everything written, in the file; the file.
+    pub fn into_file(mut self) -> std::io::Result<File> {
+        self.flush()?;
+        self.stop()?;
+        self.file.try_clone()
+    }
+
+    /// Hands the buffer to the thread.
+    fn send(&mut self) -> std::io::Result<()> {
+        if self.buffer.is_empty() {
+            return Ok(());
+        }
+        let next = match self.emptied.try_recv() {
+            Ok(reused) => {
+                self.in_flight -= 1;
+                reused
+            }
+            Err(_) => Vec::with_capacity(self.capacity),
+        };
+        let buffer = std::mem::replace(&mut self.buffer, next);
+        let sent = self
+            .full
+            .as_ref()
+            .is_some_and(|full| full.send(buffer).is_ok());
+        if !sent {
+            return Err(self.failure());
+        }
+        self.in_flight += 1;
+        Ok(())
+    }
+
+    /// Ends the thread: its error, if a write failed.
+    fn stop(&mut self) -> std::io::Result<()> {
+        self.full = None;
+        match self.thread.take().map(std::thread::JoinHandle::join) {
+            None | Some(Ok(Ok(()))) => Ok(()),
+            Some(Ok(Err(e))) => Err(e),
+            Some(Err(_)) => Err(std::io::Error::other("the writing thread panicked")),
+        }
+    }
+
+    /// Why the thread ended early.
+    fn failure(&mut self) -> std::io::Error {
+        match self.stop() {
+            Err(e) => e,
+            Ok(()) => std::io::Error::other("the writing thread has ended"),
+        }
+    }
+}
+
+impl Write for WriteBehind {
+    fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
+        let room = self.capacity - self.buffer.len();
+        let n = data.len().min(room);
+        self.buffer.extend_from_slice(&data[..n]);
+        if self.buffer.len() == self.capacity {
+            self.send()?;
+        }
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.send()?;
+        while self.in_flight > 0 {
+            if self.emptied.recv().is_err() {
+                return Err(self.failure());
+            }
+            self.in_flight -= 1;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for WriteBehind {
+    fn drop(&mut self) {
+        let _ = self.stop();
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -161,5 +312,50 @@ mod tests {
                 .to_string_lossy()
                 .starts_with(".x.json.")
         );
+    }
+
+    #[test]
+    fn write_behind_writes_every_byte_in_order_and_flush_waits_for_them() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("w.bin");
+        let mut w = WriteBehind::new(File::create(&path).unwrap(), 1000, "test-write").unwrap();
+        let mut expected = Vec::new();
+        // pieces smaller than, equal to and larger than a buffer
+        for (i, len) in [1usize, 999, 1000, 2500, 7, 0, 4096]
+            .into_iter()
+            .enumerate()
+        {
+            let piece: Vec<u8> = (0..len).map(|j| (i * 31 + j) as u8).collect();
+            w.write_all(&piece).unwrap();
+            expected.extend(piece);
+        }
+        w.flush().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), expected);
+        w.write_all(b"tail").unwrap();
+        let file = w.into_file().unwrap();
+        expected.extend(b"tail");
+        assert_eq!(file.metadata().unwrap().len(), expected.len() as u64);
+        assert_eq!(std::fs::read(&path).unwrap(), expected);
+    }
+
+    #[test]
+    fn a_failed_write_behind_is_an_error_of_a_later_call() {
+        // /dev/full refuses every write with ENOSPC.
+        let Ok(full) = File::options().write(true).open("/dev/full") else {
+            return;
+        };
+        let mut w = WriteBehind::new(full, 64, "test-full").unwrap();
+        let mut failed = None;
+        for _ in 0..100 {
+            if let Err(e) = w.write_all(&[7u8; 64]) {
+                failed = Some(e);
+                break;
+            }
+        }
+        let e = match failed {
+            Some(e) => e,
+            None => w.flush().unwrap_err(),
+        };
+        assert_eq!(e.raw_os_error(), Some(28), "{e}");
     }
 }

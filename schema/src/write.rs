@@ -26,7 +26,6 @@
 
 use std::collections::{HashMap, HashSet};
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -43,6 +42,7 @@ use parquet::schema::types::ColumnPath;
 use crate::data::{Episode, EpisodeRecord, Step, TaskRecord};
 use crate::error::{DatasetProblem, EpisodeProblem};
 use crate::format::{self, ACTION_DIM, IMAGE_BYTES, STATE_DIM};
+use crate::fsio::WriteBehind;
 use crate::meta::DatasetMeta;
 use crate::read::{read_episodes, read_tasks};
 use crate::{Error, Result};
@@ -107,7 +107,7 @@ pub struct WriteSummary {
 struct OpenPart {
     number: usize,
     tmp_path: PathBuf,
-    writer: ArrowWriter<BufWriter<File>>,
+    writer: ArrowWriter<WriteBehind>,
     episodes: Vec<EpisodeRecord>,
     /// The global step index and the task count when the part was opened (restored when an
     /// aborted episode takes the part with it).
@@ -677,11 +677,11 @@ impl DatasetWriter {
         let final_rel = format::part_file(number);
         let tmp_path = crate::fsio::temp_path(&self.dir.join(&final_rel));
         // Image row groups are megabytes: hand them to the kernel in large pieces, not in the
-        // Parquet writer's own 8 KiB (tens of thousands of system calls per part).
-        let file = BufWriter::with_capacity(
-            PART_WRITE_BUFFER,
-            File::create(&tmp_path).map_err(|e| Error::io("creating", &tmp_path, e))?,
-        );
+        // Parquet writer's own 8 KiB (tens of thousands of system calls per part), and on a
+        // thread of its own while the next row group is encoded.
+        let file = File::create(&tmp_path)
+            .and_then(|file| WriteBehind::new(file, PART_WRITE_BUFFER, "part-write"))
+            .map_err(|e| Error::io("creating", &tmp_path, e))?;
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
             .set_max_row_group_row_count(Some(self.options.rows_per_group))
@@ -728,8 +728,8 @@ impl DatasetWriter {
             .writer
             .into_inner()
             .map_err(|e| Error::parquet(&part.tmp_path, e))?
-            .into_inner()
-            .map_err(|e| Error::io("writing", &part.tmp_path, e.into_error()))?;
+            .into_file()
+            .map_err(|e| Error::io("writing", &part.tmp_path, e))?;
         file.sync_all()
             .map_err(|e| Error::io("syncing", &part.tmp_path, e))?;
         drop(file);
