@@ -78,8 +78,9 @@ fn run_once(cmd: &[String]) -> (f64, u64, f64) {
 }
 
 /// The best (by wall time) of `runs` runs of each command, the two taking turns (`prepare`
-/// before each run of `ours`), so that both see the machine in the same states: its speed
-/// moves by tens of percent within a minute here. CPU time moves much less than wall time
+/// before each run of `ours`, the page cache written back before every run), so that both
+/// see the machine in the same states: its speed moves by tens of percent within a minute
+/// here. CPU time moves much less than wall time
 /// with the load of a shared machine.
 fn measure_in_turn(
     ours: &[String],
@@ -92,6 +93,10 @@ fn measure_in_turn(
         // who goes first alternates too
         let order = if run % 2 == 0 { [0, 1] } else { [1, 0] };
         for side in order {
+            // Each run starts with nothing left to write back: the reference does not sync
+            // its output, and its write-back would otherwise fall into tracekit's next run
+            // (whose parts are synced before they are renamed into place).
+            let _ = Command::new("sync").status();
             let r = if side == 0 {
                 prepare();
                 run_once(ours)
