@@ -412,18 +412,87 @@ fn linear_chunk_records(
 /// Records read ahead of their consumer at most (chunks count as one).
 const MAX_PENDING: usize = 64;
 
+/// A chunk's records, or why they cannot be read.
+type ChunkRecords = std::result::Result<Vec<DataRecord>, mcap::McapError>;
+
 /// A record of the data section in file order, as [`ParallelChunks`] queues it: needed outside
-/// chunks, or a chunk being decompressed on a thread of its own.
+/// chunks, or a chunk being decompressed by a [`Decompressors`] thread.
 enum Pending {
     Record(DataRecord),
-    Chunk(std::thread::JoinHandle<std::result::Result<Vec<DataRecord>, mcap::McapError>>),
-    /// A chunk decompressed where no thread could be started.
-    Decoded(std::result::Result<Vec<DataRecord>, mcap::McapError>),
+    Chunk(std::sync::mpsc::Receiver<ChunkRecords>),
+    /// A chunk decompressed where no thread could take it.
+    Decoded(ChunkRecords),
+}
+
+/// A chunk to decompress: its record body, the record length limit, where its records go.
+type ChunkJob = (Vec<u8>, usize, std::sync::mpsc::SyncSender<ChunkRecords>);
+
+/// The threads that decompress a file's chunks ([`chunk_window`] of them, started once per
+/// file: starting one per chunk cost a fresh stack, faulted in, for every megabyte read).
+struct Decompressors {
+    jobs: Option<std::sync::mpsc::Sender<ChunkJob>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+}
+
+impl Decompressors {
+    fn new(n: usize) -> Self {
+        let (jobs, incoming) = std::sync::mpsc::channel::<ChunkJob>();
+        let incoming = Arc::new(Mutex::new(incoming));
+        let threads = (0..n)
+            .filter_map(|_| {
+                let incoming = Arc::clone(&incoming);
+                std::thread::Builder::new()
+                    .name("mcap-chunk".into())
+                    .spawn(move || {
+                        loop {
+                            // The lock is held only while waiting for the next job.
+                            let job = match incoming.lock() {
+                                Ok(rx) => rx.recv(),
+                                Err(_) => return,
+                            };
+                            let Ok((body, limit, done)) = job else {
+                                return;
+                            };
+                            let _ = done.send(chunk_records(&body, limit));
+                        }
+                    })
+                    .ok()
+            })
+            .collect();
+        Self {
+            jobs: Some(jobs),
+            threads,
+        }
+    }
+
+    /// Queues `body` for a thread; `Err` gives it back when there is none.
+    fn submit(
+        &self,
+        body: Vec<u8>,
+        limit: usize,
+    ) -> std::result::Result<std::sync::mpsc::Receiver<ChunkRecords>, Vec<u8>> {
+        let Some(jobs) = self.jobs.as_ref().filter(|_| !self.threads.is_empty()) else {
+            return Err(body);
+        };
+        let (done, result) = std::sync::mpsc::sync_channel(1);
+        jobs.send((body, limit, done))
+            .map(|()| result)
+            .map_err(|std::sync::mpsc::SendError((body, _, _))| body)
+    }
+}
+
+impl Drop for Decompressors {
+    fn drop(&mut self) {
+        self.jobs = None;
+        for thread in self.threads.drain(..) {
+            let _ = thread.join();
+        }
+    }
 }
 
 /// Messages of a whole MCAP file, its compressed chunks decompressed in parallel ahead of their
-/// consumer ([`chunk_window`] at a time, each on a thread of its own, while the records of the
-/// chunk before are handed out), in file order, checked like [`MessageReader`] checks them
+/// consumer ([`chunk_window`] threads, [`Decompressors`], while the records of the chunk
+/// before are handed out), in file order, checked like [`MessageReader`] checks them
 /// (schemas and channels through the `mcap` crate's `ChannelAccumulator`; the summary section
 /// is read to the end magic, its records not re-checked).
 struct ParallelChunks {
@@ -431,6 +500,7 @@ struct ParallelChunks {
     limit: usize,
     window: usize,
     channels: ChannelAccumulator<'static>,
+    decompressors: Decompressors,
     /// Records and chunks read, in file order, not yet handed out.
     pending: VecDeque<Pending>,
     /// Chunks in `pending`.
@@ -449,6 +519,7 @@ impl ParallelChunks {
             reader: LinearReader::new_with_options(options.with_emit_chunks(true)),
             limit,
             window: chunk_window(),
+            decompressors: Decompressors::new(chunk_window()),
             channels: ChannelAccumulator::default(),
             pending: VecDeque::new(),
             in_flight: 0,
@@ -530,14 +601,10 @@ impl ParallelChunks {
                     }
                     match opcode {
                         op::CHUNK => {
-                            let body = data.to_vec();
-                            let limit = self.limit;
-                            let chunk = std::thread::Builder::new()
-                                .name("mcap-chunk".into())
-                                .spawn(move || chunk_records(&body, limit));
+                            let chunk = self.decompressors.submit(data.to_vec(), self.limit);
                             self.pending.push_back(match chunk {
-                                Ok(handle) => Pending::Chunk(handle),
-                                Err(_) => Pending::Decoded(chunk_records(data, limit)),
+                                Ok(result) => Pending::Chunk(result),
+                                Err(body) => Pending::Decoded(chunk_records(&body, self.limit)),
                             });
                             self.in_flight += 1;
                         }
@@ -557,7 +624,7 @@ impl ParallelChunks {
                     self.ready.push_back(record);
                     continue;
                 }
-                Pending::Chunk(handle) => handle.join().unwrap_or_else(|_| {
+                Pending::Chunk(result) => result.recv().unwrap_or_else(|_| {
                     Err(mcap::McapError::DecompressionError(
                         "a chunk's decompression failed".into(),
                     ))
