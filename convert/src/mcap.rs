@@ -291,8 +291,8 @@ impl Iterator for RawMessages {
     }
 }
 
-/// How many compressed chunks are decompressed at once, each on a thread of its own (a few MB
-/// in memory: every chunk is held compressed and decompressed).
+/// How many compressed chunks are decompressed at once, by as many [`Decompressors`] threads
+/// (a few MB in memory: every chunk is held compressed and decompressed).
 fn chunk_window() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get().min(4))
 }
@@ -515,11 +515,12 @@ struct ParallelChunks {
 
 impl ParallelChunks {
     fn new(options: LinearReaderOptions, limit: usize) -> Self {
+        let window = chunk_window();
         Self {
             reader: LinearReader::new_with_options(options.with_emit_chunks(true)),
             limit,
-            window: chunk_window(),
-            decompressors: Decompressors::new(chunk_window()),
+            window,
+            decompressors: Decompressors::new(window),
             channels: ChannelAccumulator::default(),
             pending: VecDeque::new(),
             in_flight: 0,

@@ -931,38 +931,33 @@ impl StepStream {
             source,
         };
         let mut replay = spill.replay().map_err(spill_err)?;
-        // Which frames, in spill order, a step uses: the others are passed over unread.
+        // Each frame's ordinal among its camera's frames, in spill order, when a step uses it;
+        // the others are passed over unread.
         let mut ordinals = vec![0usize; self.cameras];
-        let wanted: Vec<bool> = replay
+        let wanted: Vec<Option<usize>> = replay
             .cameras()
             .map(|k| {
                 let ordinal = ordinals[k];
                 ordinals[k] += 1;
-                self.wanted[k].contains_key(&ordinal)
+                self.wanted[k].contains_key(&ordinal).then_some(ordinal)
             })
             .collect();
-        let cameras = self.cameras;
         std::thread::scope(|scope| -> Result<()> {
             type Batch = std::io::Result<Vec<(usize, usize, Vec<u8>)>>;
             let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(PREFETCH_BATCHES);
             scope.spawn(move || {
-                let mut ordinals = vec![0usize; cameras];
                 let mut batch = Vec::with_capacity(PREFETCH_BATCH);
                 for wanted in wanted {
                     let Some((k, len)) = replay.next_frame() else {
                         break;
                     };
-                    let ordinal = ordinals[k];
-                    ordinals[k] += 1;
-                    if !wanted {
-                        if let Err(e) = replay.skip(len) {
-                            let _ = tx.send(Err(e));
-                            return;
-                        }
-                        continue;
-                    }
-                    match replay.read(len) {
-                        Ok(bytes) => batch.push((k, ordinal, bytes)),
+                    let read = match wanted {
+                        None => replay.skip(len).map(|()| None),
+                        Some(ordinal) => replay.read(len).map(|bytes| Some((k, ordinal, bytes))),
+                    };
+                    match read {
+                        Ok(None) => continue,
+                        Ok(Some(frame)) => batch.push(frame),
                         Err(e) => {
                             let _ = tx.send(Err(e));
                             return;
