@@ -69,10 +69,10 @@ impl StagedParquet {
         create_parent(&path)?;
         let tmp = tracekit_schema::fsio::temp_path(&path);
         // Row groups are megabytes of images: hand them to the kernel in large pieces, not
-        // in the Parquet writer's own 8 KiB, and on a thread of its own while the next row
-        // group is encoded.
+        // in the Parquet writer's own 8 KiB, on a thread of its own while the next row group
+        // is encoded, and past the page cache (the shard is synced before it is renamed).
         let f = File::create(&tmp)
-            .and_then(|f| WriteBehind::new(f, WRITE_BUFFER, "shard-write"))
+            .and_then(|f| WriteBehind::direct(f, WRITE_BUFFER, "shard-write"))
             .map_err(|source| Error::Io {
                 path: tmp.clone(),
                 action: "creating",

@@ -109,21 +109,24 @@ pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 /// bytes that the thread hands to the kernel while the caller goes on (encoding the next
 /// row group, say). The kernel's copy into the page cache and the file system's block
 /// reservation are a third of writing a dataset part; they overlap the encoding this way.
+/// [`WriteBehind::direct`] skips the page cache as well.
 ///
 /// [`Write::flush`] returns once everything written has reached the file; a failed write is
 /// returned by the next `write` or `flush` (or [`WriteBehind::into_file`]). Dropping it
 /// waits for the writes in flight and drops the file.
 pub struct WriteBehind {
-    buffer: Vec<u8>,
+    buffer: Block,
     capacity: usize,
     /// The same file, for [`WriteBehind::get_ref`] (a background sync, its metadata).
     file: File,
     /// Full buffers to the thread; `None` once it ended.
-    full: Option<std::sync::mpsc::SyncSender<Vec<u8>>>,
+    full: Option<std::sync::mpsc::SyncSender<Block>>,
     /// Buffers the thread wrote, back for reuse.
-    emptied: std::sync::mpsc::Receiver<Vec<u8>>,
+    emptied: std::sync::mpsc::Receiver<Block>,
     /// Buffers sent and not yet back.
     in_flight: usize,
+    /// Where the next buffer starts in the file.
+    offset: u64,
     thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
 }
 
@@ -132,11 +135,60 @@ pub struct WriteBehind {
 /// should not wait for the kernel to take the last.
 const WRITE_BEHIND_BUFFERS: usize = 20;
 
+/// What direct I/O needs aligned: buffer addresses, file offsets and lengths (the logical
+/// block size of every common file system and disk is this or a divisor of it).
+const DIRECT_ALIGN: usize = 4096;
+
+/// A write buffer whose bytes start at the alignment direct I/O needs for the file offset
+/// they go to: an over-allocated `Vec` and an offset into it, reused from write to write.
+struct Block {
+    mem: Vec<u8>,
+    start: usize,
+    len: usize,
+}
+
+impl Block {
+    fn new(capacity: usize, offset: u64) -> Self {
+        let mut block = Self {
+            mem: vec![0; capacity + DIRECT_ALIGN],
+            start: 0,
+            len: 0,
+        };
+        block.reset(offset);
+        block
+    }
+
+    /// Empty, its bytes to start at `offset` of the file: at an address with the same
+    /// remainder, so that the page-aligned parts of the file are page-aligned in memory.
+    fn reset(&mut self, offset: u64) {
+        let aligned = self.mem.as_ptr().align_offset(DIRECT_ALIGN);
+        self.start = aligned + (offset % DIRECT_ALIGN as u64) as usize;
+        if self.start >= DIRECT_ALIGN {
+            self.start -= DIRECT_ALIGN;
+        }
+        self.len = 0;
+    }
+
+    fn room(&self) -> usize {
+        self.mem.len() - DIRECT_ALIGN - self.len
+    }
+
+    fn push(&mut self, data: &[u8]) {
+        let at = self.start + self.len;
+        self.mem[at..at + data.len()].copy_from_slice(data);
+        self.len += data.len();
+    }
+
+    fn data(&self) -> &[u8] {
+        &self.mem[self.start..self.start + self.len]
+    }
+}
+
 impl WriteBehind {
     /// `file`, written through buffers of `capacity` bytes on a thread named `name`, up to 20
     /// of them on their way.
     pub fn new(file: File, capacity: usize, name: &str) -> std::io::Result<Self> {
-        Self::with_buffers(file, capacity, WRITE_BEHIND_BUFFERS, name)
+        Self::spawn(file, capacity, WRITE_BEHIND_BUFFERS, name, false)
     }
 
     /// [`WriteBehind::new`] with at most `buffers` full buffers on their way.
@@ -146,28 +198,71 @@ impl WriteBehind {
         buffers: usize,
         name: &str,
     ) -> std::io::Result<Self> {
+        Self::spawn(file, capacity, buffers, name, false)
+    }
+
+    /// [`WriteBehind::new`] for a large file that is synced when complete (a dataset part, a
+    /// shard): whole buffers go to the disk directly (`O_DIRECT`), past the page cache, where
+    /// the file system allows it; the rest (the last, partial buffer) the usual way.
+    ///
+    /// The data has to reach the disk before the file is renamed into place anyway. Written
+    /// through the page cache it is first copied into freshly allocated cache pages, the
+    /// costliest part of writing on some machines (in virtual machines that hand free memory
+    /// back to the host, every new page is a fault there): a 140 MB part took 0.06-0.46 s to
+    /// copy into the cache, 0.12-0.16 s with its sync, and 0.11-0.12 s written directly. The
+    /// file's pages are not left in the cache either. `capacity` should be a multiple of 4096.
+    pub fn direct(file: File, capacity: usize, name: &str) -> std::io::Result<Self> {
+        Self::spawn(file, capacity, WRITE_BEHIND_BUFFERS, name, true)
+    }
+
+    fn spawn(
+        file: File,
+        capacity: usize,
+        buffers: usize,
+        name: &str,
+        direct: bool,
+    ) -> std::io::Result<Self> {
+        use std::io::Seek;
         let mut out = file.try_clone()?;
-        let (full, incoming) = std::sync::mpsc::sync_channel::<Vec<u8>>(buffers.max(1));
+        let offset = out.stream_position()?;
+        let mut direct = if direct { open_direct(&file) } else { None };
+        let capacity = capacity.max(1);
+        let (full, incoming) = std::sync::mpsc::sync_channel::<Block>(buffers.max(1));
         let (give_back, emptied) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new().name(name.into()).spawn(
             move || -> std::io::Result<()> {
-                for mut buffer in incoming {
-                    out.write_all(&buffer)?;
-                    buffer.clear();
+                let mut at = offset;
+                // Whether direct writes went by the file's cursor since it was last moved.
+                let mut passed = false;
+                for buffer in incoming {
+                    let data = buffer.data();
+                    if write_direct(&mut direct, data, at)? {
+                        passed = true;
+                    } else {
+                        if std::mem::take(&mut passed) {
+                            out.seek(std::io::SeekFrom::Start(at))?;
+                        }
+                        out.write_all(data)?;
+                    }
+                    at += data.len() as u64;
                     if give_back.send(buffer).is_err() {
                         break;
                     }
+                }
+                if passed {
+                    out.seek(std::io::SeekFrom::Start(at))?;
                 }
                 Ok(())
             },
         )?;
         Ok(Self {
-            buffer: Vec::with_capacity(capacity),
-            capacity: capacity.max(1),
+            buffer: Block::new(capacity, offset),
+            capacity,
             file,
             full: Some(full),
             emptied,
             in_flight: 0,
+            offset,
             thread: Some(thread),
         })
     }
@@ -186,16 +281,18 @@ impl WriteBehind {
 
     /// Hands the buffer to the thread.
     fn send(&mut self) -> std::io::Result<()> {
-        if self.buffer.is_empty() {
+        if self.buffer.len == 0 {
             return Ok(());
         }
-        let next = match self.emptied.try_recv() {
+        self.offset += self.buffer.len as u64;
+        let mut next = match self.emptied.try_recv() {
             Ok(reused) => {
                 self.in_flight -= 1;
                 reused
             }
-            Err(_) => Vec::with_capacity(self.capacity),
+            Err(_) => Block::new(self.capacity, self.offset),
         };
+        next.reset(self.offset);
         let buffer = std::mem::replace(&mut self.buffer, next);
         let sent = self
             .full
@@ -227,12 +324,69 @@ impl WriteBehind {
     }
 }
 
+/// A second handle on `file` that writes past the page cache (`O_DIRECT`), when the system
+/// supports it (Linux; regular files only). Its writes must be aligned to [`DIRECT_ALIGN`] in
+/// memory, in the file and in length.
+fn open_direct(file: &File) -> Option<File> {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::fd::AsRawFd;
+        use std::os::unix::fs::OpenOptionsExt;
+        if !file.metadata().ok()?.is_file() {
+            return None;
+        }
+        File::options()
+            .write(true)
+            .custom_flags(libc::O_DIRECT)
+            .open(format!("/proc/self/fd/{}", file.as_raw_fd()))
+            .ok()
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = file;
+        None
+    }
+}
+
+/// Writes `data` at `offset` through the direct handle when both are aligned; `false` when it
+/// is not written (no handle, not aligned). A file system that refuses direct writes after
+/// all (`EINVAL`) loses the handle, and the write is left to the caller.
+fn write_direct(direct: &mut Option<File>, data: &[u8], offset: u64) -> std::io::Result<bool> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileExt;
+        let Some(handle) = direct.as_ref() else {
+            return Ok(false);
+        };
+        let align = DIRECT_ALIGN as u64;
+        if data.is_empty()
+            || !offset.is_multiple_of(align)
+            || !data.len().is_multiple_of(DIRECT_ALIGN)
+            || data.as_ptr().align_offset(DIRECT_ALIGN) != 0
+        {
+            return Ok(false);
+        }
+        match handle.write_all_at(data, offset) {
+            Ok(()) => Ok(true),
+            Err(e) if e.raw_os_error() == Some(libc::EINVAL) => {
+                *direct = None;
+                Ok(false)
+            }
+            Err(e) => Err(e),
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (direct, data, offset);
+        Ok(false)
+    }
+}
+
 impl Write for WriteBehind {
     fn write(&mut self, data: &[u8]) -> std::io::Result<usize> {
-        let room = self.capacity - self.buffer.len();
-        let n = data.len().min(room);
-        self.buffer.extend_from_slice(&data[..n]);
-        if self.buffer.len() == self.capacity {
+        let n = data.len().min(self.buffer.room());
+        self.buffer.push(&data[..n]);
+        if self.buffer.len == self.capacity {
             self.send()?;
         }
         Ok(n)
@@ -336,6 +490,49 @@ mod tests {
         expected.extend(b"tail");
         assert_eq!(file.metadata().unwrap().len(), expected.len() as u64);
         assert_eq!(std::fs::read(&path).unwrap(), expected);
+    }
+
+    #[test]
+    fn direct_writes_keep_every_byte_in_order_at_any_alignment() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("d.bin");
+        let mut file = File::create(&path).unwrap();
+        // The file's cursor is not at 0: the writer starts where it is.
+        file.write_all(b"head").unwrap();
+        let mut expected = b"head".to_vec();
+        let mut w = WriteBehind::direct(file, 2 * DIRECT_ALIGN, "test-direct").unwrap();
+        for (i, len) in [8188usize, 3 * DIRECT_ALIGN, 1, 5000, 2 * DIRECT_ALIGN]
+            .into_iter()
+            .enumerate()
+        {
+            let piece: Vec<u8> = (0..len).map(|j| (i * 17 + j * 7) as u8).collect();
+            w.write_all(&piece).unwrap();
+            expected.extend(piece);
+            if i == 2 {
+                // a flush mid-way leaves the next buffers off the alignment
+                w.flush().unwrap();
+            }
+        }
+        w.flush().unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), expected);
+        w.write_all(b"tail").unwrap();
+        let mut file = w.into_file().unwrap();
+        expected.extend(b"tail");
+        // The cursor is at the end, as after plain writes.
+        file.write_all(b"!").unwrap();
+        expected.push(b'!');
+        assert_eq!(std::fs::read(&path).unwrap(), expected);
+    }
+
+    #[test]
+    fn blocks_align_their_bytes_like_the_file_offset() {
+        for offset in [0u64, 1, 4095, 4096, 4097, 1 << 20] {
+            let mut block = Block::new(DIRECT_ALIGN, offset);
+            block.push(&[1, 2, 3]);
+            let address = block.data().as_ptr() as u64;
+            assert_eq!(address % DIRECT_ALIGN as u64, offset % DIRECT_ALIGN as u64);
+            assert_eq!(block.room(), DIRECT_ALIGN - 3);
+        }
     }
 
     #[test]

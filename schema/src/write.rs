@@ -47,6 +47,10 @@ use crate::meta::DatasetMeta;
 use crate::read::{read_episodes, read_tasks};
 use crate::{Error, Result};
 
+mod encoder;
+
+use encoder::PartEncoder;
+
 /// How a [`DatasetWriter`] lays out its files.
 #[derive(Debug, Clone)]
 pub struct WriterOptions {
@@ -107,50 +111,13 @@ pub struct WriteSummary {
 struct OpenPart {
     number: usize,
     tmp_path: PathBuf,
-    writer: ArrowWriter<WriteBehind>,
+    /// The part's Parquet writer, on a thread of its own.
+    encoder: PartEncoder,
     episodes: Vec<EpisodeRecord>,
     /// The global step index and the task count when the part was opened (restored when an
     /// aborted episode takes the part with it).
     first_global_index: i64,
     tasks_before: usize,
-    /// The part's data written back to disk on a thread of its own while the next row groups
-    /// are encoded (see [`BACKGROUND_SYNC_BYTES`]), and the bytes written when it started.
-    syncing: Option<(std::thread::JoinHandle<std::io::Result<()>>, usize)>,
-    synced: usize,
-}
-
-impl OpenPart {
-    /// Starts writing back what the part holds so far when [`BACKGROUND_SYNC_BYTES`] are
-    /// unsynced and no write-back is running, so that closing the part only waits for the
-    /// last row groups.
-    fn sync_behind(&mut self) {
-        if let Some((handle, at)) = self.syncing.take_if(|(handle, _)| handle.is_finished())
-            && matches!(handle.join(), Ok(Ok(())))
-        {
-            self.synced = at;
-        }
-        let written = self.writer.bytes_written();
-        if self.syncing.is_some() || written - self.synced < BACKGROUND_SYNC_BYTES {
-            return;
-        }
-        // A failed clone or write-back only leaves the work to the sync at close.
-        let Ok(file) = self.writer.inner().get_ref().try_clone() else {
-            return;
-        };
-        if let Ok(handle) = std::thread::Builder::new()
-            .name("part-sync".into())
-            .spawn(move || file.sync_data())
-        {
-            self.syncing = Some((handle, written));
-        }
-    }
-
-    /// Waits for a running write-back.
-    fn wait_sync(&mut self) {
-        if let Some((handle, _)) = self.syncing.take() {
-            let _ = handle.join();
-        }
-    }
 }
 
 /// What the writer records about an episode besides its steps.
@@ -183,11 +150,6 @@ pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
 
 /// What a part's file buffers before a write to the kernel.
 const PART_WRITE_BUFFER: usize = 1 << 20;
-
-/// Unsynced bytes of a part after which its data is written back to disk in the background
-/// ([`OpenPart::sync_behind`]): the sync that closes a part of a long recording (about 0.1 s
-/// per 100 MB, on the writing thread) then mostly overlaps the encoding instead.
-const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
 
 /// Streams episodes into a dataset directory; see the module docs.
 pub struct DatasetWriter {
@@ -407,6 +369,15 @@ impl DatasetWriter {
     /// returns its index. An episode without steps is an error (and is aborted).
     pub fn end_episode(&mut self) -> Result<i64> {
         self.flush_buffer()?;
+        // Every row group of the episode written (a failed write is found here, the episode
+        // still open), and the part's size then.
+        let size = match self.part.as_mut() {
+            Some(part) => part
+                .encoder
+                .bytes_written()
+                .map_err(|e| Error::parquet(&part.tmp_path, e))? as u64,
+            None => 0,
+        };
         let current = self
             .current
             .take()
@@ -433,7 +404,6 @@ impl DatasetWriter {
             start_time_ns: current.info.start_time_ns,
             steps_file: format::part_file(part.number),
         });
-        let size = part.writer.bytes_written() as u64 + part.writer.in_progress_size() as u64;
         if size >= self.options.part_size_bytes {
             self.close_part()?;
         }
@@ -458,7 +428,7 @@ impl DatasetWriter {
                 dropped = part.episodes.len(),
                 "an episode failed after part of it was written: its part is removed"
             );
-            drop(part.writer);
+            drop(part.encoder);
             let _ = std::fs::remove_file(&part.tmp_path);
             self.next_global_index = part.first_global_index;
             for task in self.tasks.drain(part.tasks_before..) {
@@ -496,22 +466,19 @@ impl DatasetWriter {
             current.rows_written,
             &current.info.source,
         )?;
-        self.write_row_group(&batch)
+        self.write_row_group(batch)
     }
 
     /// Writes a batch of rows of the episode in progress as one row group.
-    fn write_row_group(&mut self, batch: &RecordBatch) -> Result<()> {
+    fn write_row_group(&mut self, batch: RecordBatch) -> Result<()> {
         let rows = batch.num_rows();
         let part = self
             .part
             .as_mut()
             .ok_or_else(|| Error::misuse("no open part"))?;
-        let tmp = part.tmp_path.clone();
-        part.writer
+        part.encoder
             .write(batch)
-            .map_err(|e| Error::parquet(&tmp, e))?;
-        part.writer.flush().map_err(|e| Error::parquet(&tmp, e))?;
-        part.sync_behind();
+            .map_err(|e| Error::parquet(&part.tmp_path, e))?;
         self.next_global_index += rows as i64;
         if let Some(current) = self.current.as_mut() {
             current.rows_written += rows;
@@ -558,7 +525,7 @@ impl DatasetWriter {
                         },
                     }
                 })?;
-                self.write_row_group(&batch)?;
+                self.write_row_group(batch)?;
             }
             self.end_episode()
         })();
@@ -680,7 +647,7 @@ impl DatasetWriter {
         // Parquet writer's own 8 KiB (tens of thousands of system calls per part), and on a
         // thread of its own while the next row group is encoded.
         let file = File::create(&tmp_path)
-            .and_then(|file| WriteBehind::new(file, PART_WRITE_BUFFER, "part-write"))
+            .and_then(|file| WriteBehind::direct(file, PART_WRITE_BUFFER, "part-write"))
             .map_err(|e| Error::io("creating", &tmp_path, e))?;
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
@@ -695,18 +662,27 @@ impl DatasetWriter {
                 .set_column_dictionary_enabled(path.clone(), false)
                 .set_column_statistics_enabled(path, EnabledStatistics::None);
         }
-        let writer = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
-            .map_err(|e| Error::parquet(&tmp_path, e))?;
+        let encoder = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
+            .map_err(|e| Error::parquet(&tmp_path, e))
+            .and_then(|writer| {
+                PartEncoder::new(writer)
+                    .map_err(|e| Error::io("starting a thread for", &tmp_path, e))
+            });
+        let encoder = match encoder {
+            Ok(encoder) => encoder,
+            Err(e) => {
+                let _ = std::fs::remove_file(&tmp_path);
+                return Err(e);
+            }
+        };
         tracing::debug!(part = %final_rel, "opened part");
         self.part = Some(OpenPart {
             number,
             tmp_path,
-            writer,
+            encoder,
             episodes: Vec::new(),
             first_global_index: self.next_global_index,
             tasks_before: self.tasks.len(),
-            syncing: None,
-            synced: 0,
         });
         Ok(())
     }
@@ -714,25 +690,35 @@ impl DatasetWriter {
     /// Closes the open part, if it holds episodes, and then rewrites the metadata; returns
     /// whether it did.
     fn close_part(&mut self) -> Result<bool> {
-        let Some(mut part) = self.part.take() else {
+        let Some(part) = self.part.take() else {
             return Ok(false);
         };
-        part.wait_sync();
         if part.episodes.is_empty() {
-            drop(part.writer);
+            drop(part.encoder);
             let _ = std::fs::remove_file(&part.tmp_path);
             return Ok(false);
         }
         let final_path = self.dir.join(format::part_file(part.number));
-        let file = part
-            .writer
-            .into_inner()
-            .map_err(|e| Error::parquet(&part.tmp_path, e))?
-            .into_file()
-            .map_err(|e| Error::io("writing", &part.tmp_path, e))?;
-        file.sync_all()
-            .map_err(|e| Error::io("syncing", &part.tmp_path, e))?;
-        drop(file);
+        let tmp = &part.tmp_path;
+        let written = part
+            .encoder
+            .finish()
+            .map_err(|e| Error::parquet(tmp, e))
+            .and_then(|mut encoded| {
+                encoded.wait_sync();
+                let file = encoded
+                    .writer
+                    .into_inner()
+                    .map_err(|e| Error::parquet(tmp, e))?
+                    .into_file()
+                    .map_err(|e| Error::io("writing", tmp, e))?;
+                file.sync_all().map_err(|e| Error::io("syncing", tmp, e))
+            });
+        if let Err(e) = written {
+            // A part that could not be finished is no data: nothing may mistake it for some.
+            let _ = std::fs::remove_file(tmp);
+            return Err(e);
+        }
         crate::fsio::commit(&part.tmp_path, &final_path)?;
         for e in &part.episodes {
             self.sources.insert(e.source.clone());
@@ -849,7 +835,7 @@ impl Drop for DatasetWriter {
             && let Some(part) = self.part.take()
         {
             // The part never got its footer: remove it so nothing mistakes it for data.
-            drop(part.writer);
+            drop(part.encoder);
             let _ = std::fs::remove_file(&part.tmp_path);
         }
     }
