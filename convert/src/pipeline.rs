@@ -768,11 +768,10 @@ fn write_streamed(
         Some(mut spill) => stream.run_spilled(writer, &mut spill, recording.path(), out),
         None => stream.run(writer, recording, &topics, codec, out),
     };
-    match streamed {
-        Ok(()) => {
-            writer.end_episode().map_err(schema_err)?;
-            Ok(())
-        }
+    // A failed write can also surface when the episode ends (its row groups are written on a
+    // thread of their own): it takes the episode and its part the same way.
+    match streamed.and_then(|()| writer.end_episode().map(drop).map_err(schema_err)) {
+        Ok(()) => Ok(()),
         Err(e) => {
             if writer.abort_episode() {
                 return Err(Error::PartLost {

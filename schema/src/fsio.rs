@@ -210,7 +210,8 @@ impl WriteBehind {
     /// costliest part of writing on some machines (in virtual machines that hand free memory
     /// back to the host, every new page is a fault there): a 140 MB part took 0.06-0.46 s to
     /// copy into the cache, 0.12-0.16 s with its sync, and 0.11-0.12 s written directly. The
-    /// file's pages are not left in the cache either. `capacity` should be a multiple of 4096.
+    /// file's pages are not left in the cache either. `capacity` should be a multiple of 4096;
+    /// `file` must not be opened to append (direct writes go to the offsets written so far).
     pub fn direct(file: File, capacity: usize, name: &str) -> std::io::Result<Self> {
         Self::spawn(file, capacity, WRITE_BEHIND_BUFFERS, name, true)
     }
@@ -224,8 +225,13 @@ impl WriteBehind {
     ) -> std::io::Result<Self> {
         use std::io::Seek;
         let mut out = file.try_clone()?;
-        let offset = out.stream_position()?;
-        let mut direct = if direct { open_direct(&file) } else { None };
+        // Where the writes begin (a pipe has no position: it is never written directly).
+        let position = out.stream_position();
+        let offset = *position.as_ref().unwrap_or(&0);
+        let mut direct = match position {
+            Ok(_) if direct => open_direct(&file),
+            _ => None,
+        };
         let capacity = capacity.max(1);
         let (full, incoming) = std::sync::mpsc::sync_channel::<Block>(buffers.max(1));
         let (give_back, emptied) = std::sync::mpsc::channel();

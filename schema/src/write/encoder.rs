@@ -81,7 +81,7 @@ impl PartEncoder {
             return Ok(());
         }
         // The thread is gone: it stopped at an error (or panicked), which is the answer.
-        Err(self.stop().and_then(|e| e.error).unwrap_or_else(gone))
+        Err(self.failure())
     }
 
     /// The part's size once every queued row group is written, or the first failed write.
@@ -93,7 +93,7 @@ impl PartEncoder {
             .is_some_and(|jobs| jobs.send(Job::BytesWritten(answer)).is_ok());
         match size.recv() {
             Ok(bytes) if asked => Ok(bytes),
-            _ => Err(self.stop().and_then(|e| e.error).unwrap_or_else(gone)),
+            _ => Err(self.failure()),
         }
     }
 
@@ -107,6 +107,15 @@ impl PartEncoder {
             }
             None => Ok(encoded),
         }
+    }
+
+    /// Why the thread ended: its failed write (once its write-back is done).
+    fn failure(&mut self) -> ParquetError {
+        let Some(mut encoded) = self.stop() else {
+            return gone();
+        };
+        encoded.wait_sync();
+        encoded.error.unwrap_or_else(gone)
     }
 
     /// Ends the queue and joins the thread; `None` when it panicked or was stopped before.
