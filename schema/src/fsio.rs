@@ -127,6 +127,8 @@ pub struct WriteBehind {
     in_flight: usize,
     /// Where the next buffer starts in the file.
     offset: u64,
+    /// Bytes the thread wrote past the page cache.
+    direct_bytes: std::sync::Arc<std::sync::atomic::AtomicU64>,
     thread: Option<std::thread::JoinHandle<std::io::Result<()>>>,
 }
 
@@ -235,6 +237,8 @@ impl WriteBehind {
         let capacity = capacity.max(1);
         let (full, incoming) = std::sync::mpsc::sync_channel::<Block>(buffers.max(1));
         let (give_back, emptied) = std::sync::mpsc::channel();
+        let direct_bytes = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let counted = std::sync::Arc::clone(&direct_bytes);
         let thread = std::thread::Builder::new().name(name.into()).spawn(
             move || -> std::io::Result<()> {
                 let mut at = offset;
@@ -244,6 +248,7 @@ impl WriteBehind {
                     let data = buffer.data();
                     if write_direct(&mut direct, data, at)? {
                         passed = true;
+                        counted.fetch_add(data.len() as u64, std::sync::atomic::Ordering::Relaxed);
                     } else {
                         if std::mem::take(&mut passed) {
                             out.seek(std::io::SeekFrom::Start(at))?;
@@ -269,8 +274,15 @@ impl WriteBehind {
             emptied,
             in_flight: 0,
             offset,
+            direct_bytes,
             thread: Some(thread),
         })
+    }
+
+    /// Bytes written past the page cache so far ([`WriteBehind::direct`]; after a flush, all of
+    /// them).
+    pub fn direct_bytes(&self) -> u64 {
+        self.direct_bytes.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The file (for a sync or its metadata; bytes still in buffers are not in it yet).
@@ -291,14 +303,14 @@ impl WriteBehind {
             return Ok(());
         }
         self.offset += self.buffer.len as u64;
-        let mut next = match self.emptied.try_recv() {
-            Ok(reused) => {
+        let next = match self.emptied.try_recv() {
+            Ok(mut reused) => {
                 self.in_flight -= 1;
+                reused.reset(self.offset);
                 reused
             }
             Err(_) => Block::new(self.capacity, self.offset),
         };
-        next.reset(self.offset);
         let buffer = std::mem::replace(&mut self.buffer, next);
         let sent = self
             .full
@@ -502,25 +514,30 @@ mod tests {
     fn direct_writes_keep_every_byte_in_order_at_any_alignment() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("d.bin");
-        let mut file = File::create(&path).unwrap();
-        // The file's cursor is not at 0: the writer starts where it is.
-        file.write_all(b"head").unwrap();
-        let mut expected = b"head".to_vec();
-        let mut w = WriteBehind::direct(file, 2 * DIRECT_ALIGN, "test-direct").unwrap();
-        for (i, len) in [8188usize, 3 * DIRECT_ALIGN, 1, 5000, 2 * DIRECT_ALIGN]
+        let capacity = 2 * DIRECT_ALIGN;
+        let mut w =
+            WriteBehind::direct(File::create(&path).unwrap(), capacity, "test-direct").unwrap();
+        // Whole buffers from offset 0 go direct; a flush mid-way leaves the next buffers off
+        // the alignment, so they go through the page cache, at the right offsets.
+        let mut expected = Vec::new();
+        for (i, len) in [3 * capacity, 1, 5000, 2 * capacity, 8188]
             .into_iter()
             .enumerate()
         {
             let piece: Vec<u8> = (0..len).map(|j| (i * 17 + j * 7) as u8).collect();
             w.write_all(&piece).unwrap();
             expected.extend(piece);
-            if i == 2 {
-                // a flush mid-way leaves the next buffers off the alignment
+            if i == 1 {
                 w.flush().unwrap();
             }
         }
         w.flush().unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), expected);
+        // Where the file system takes direct writes (a probe handle opens), the first three
+        // buffers went that way, and only they.
+        if open_direct(&File::options().write(true).open(&path).unwrap()).is_some() {
+            assert_eq!(w.direct_bytes(), 3 * capacity as u64);
+        }
         w.write_all(b"tail").unwrap();
         let mut file = w.into_file().unwrap();
         expected.extend(b"tail");
@@ -528,6 +545,23 @@ mod tests {
         file.write_all(b"!").unwrap();
         expected.push(b'!');
         assert_eq!(std::fs::read(&path).unwrap(), expected);
+    }
+
+    #[test]
+    fn a_direct_writer_starts_at_the_files_cursor() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.bin");
+        let mut file = File::create(&path).unwrap();
+        file.write_all(b"head").unwrap();
+        let mut w = WriteBehind::direct(file, DIRECT_ALIGN, "test-direct").unwrap();
+        let body: Vec<u8> = (0..3 * DIRECT_ALIGN).map(|j| j as u8).collect();
+        w.write_all(&body).unwrap();
+        w.flush().unwrap();
+        let mut expected = b"head".to_vec();
+        expected.extend(body);
+        assert_eq!(std::fs::read(&path).unwrap(), expected);
+        // None of its buffers starts at an aligned offset.
+        assert_eq!(w.direct_bytes(), 0);
     }
 
     #[test]

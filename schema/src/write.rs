@@ -469,7 +469,8 @@ impl DatasetWriter {
         self.write_row_group(batch)
     }
 
-    /// Writes a batch of rows of the episode in progress as one row group.
+    /// Queues a batch of rows of the episode in progress as the part's next row group (a failed
+    /// write of an earlier one is the error here or at [`Self::end_episode`]).
     fn write_row_group(&mut self, batch: RecordBatch) -> Result<()> {
         let rows = batch.num_rows();
         let part = self
@@ -704,10 +705,8 @@ impl DatasetWriter {
             .encoder
             .finish()
             .map_err(|e| Error::parquet(tmp, e))
-            .and_then(|mut encoded| {
-                encoded.wait_sync();
-                let file = encoded
-                    .writer
+            .and_then(|writer| {
+                let file = writer
                     .into_inner()
                     .map_err(|e| Error::parquet(tmp, e))?
                     .into_file()

@@ -26,7 +26,7 @@ const QUEUED_ROW_GROUPS: usize = 1;
 /// Unsynced bytes of a part after which its data is written back to disk in the background:
 /// the sync that closes a part of a long recording (about 0.1 s per 100 MB) then mostly
 /// overlaps the encoding instead.
-pub(super) const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
+const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
 
 enum Job {
     RowGroup(RecordBatch),
@@ -34,19 +34,47 @@ enum Job {
     BytesWritten(SyncSender<usize>),
 }
 
-/// The writer and what it did, handed back when the thread ends.
-pub(super) struct Encoded {
-    pub(super) writer: ArrowWriter<WriteBehind>,
+/// The encoding thread's writer and what it did, handed back when the thread ends.
+struct Encoded {
+    writer: ArrowWriter<WriteBehind>,
     /// The first failed write; nothing was written after it.
-    pub(super) error: Option<ParquetError>,
-    /// A write-back of the part running on a thread of its own.
-    syncing: Option<JoinHandle<std::io::Result<()>>>,
+    error: Option<ParquetError>,
+    /// A write-back of the part running on a thread of its own, and the bytes written when it
+    /// started.
+    syncing: Option<(JoinHandle<std::io::Result<()>>, usize)>,
+    /// Bytes a finished write-back covered.
+    synced: usize,
 }
 
 impl Encoded {
+    /// Starts writing back what the part holds so far when [`BACKGROUND_SYNC_BYTES`] are
+    /// unsynced and no write-back is running, so that closing the part only waits for the
+    /// last row groups.
+    fn sync_behind(&mut self) {
+        if let Some((handle, at)) = self.syncing.take_if(|(handle, _)| handle.is_finished())
+            && matches!(handle.join(), Ok(Ok(())))
+        {
+            self.synced = at;
+        }
+        let written = self.writer.bytes_written();
+        if self.syncing.is_some() || written - self.synced < BACKGROUND_SYNC_BYTES {
+            return;
+        }
+        // A failed clone or write-back only leaves the work to the sync at close.
+        let Ok(file) = self.writer.inner().get_ref().try_clone() else {
+            return;
+        };
+        if let Ok(handle) = std::thread::Builder::new()
+            .name("part-sync".into())
+            .spawn(move || File::sync_data(&file))
+        {
+            self.syncing = Some((handle, written));
+        }
+    }
+
     /// Waits for a running write-back (its failure is left to the sync that closes the part).
-    pub(super) fn wait_sync(&mut self) {
-        if let Some(handle) = self.syncing.take() {
+    fn wait_sync(&mut self) {
+        if let Some((handle, _)) = self.syncing.take() {
             let _ = handle.join();
         }
     }
@@ -81,7 +109,7 @@ impl PartEncoder {
             return Ok(());
         }
         // The thread is gone: it stopped at an error (or panicked), which is the answer.
-        Err(self.failure())
+        Err(self.finish_writing().err().unwrap_or_else(gone))
     }
 
     /// The part's size once every queued row group is written, or the first failed write.
@@ -93,43 +121,35 @@ impl PartEncoder {
             .is_some_and(|jobs| jobs.send(Job::BytesWritten(answer)).is_ok());
         match size.recv() {
             Ok(bytes) if asked => Ok(bytes),
-            _ => Err(self.failure()),
+            _ => Err(self.finish_writing().err().unwrap_or_else(gone)),
         }
     }
 
-    /// Writes what is queued and hands the writer back, or the first failed write.
-    pub(super) fn finish(mut self) -> Result<Encoded, ParquetError> {
-        let mut encoded = self.stop().ok_or_else(gone)?;
-        match encoded.error.take() {
-            Some(e) => {
-                encoded.wait_sync();
-                Err(e)
-            }
-            None => Ok(encoded),
-        }
+    /// Writes what is queued, waits for the part's write-back and hands the writer back, or
+    /// the first failed write.
+    pub(super) fn finish(mut self) -> Result<ArrowWriter<WriteBehind>, ParquetError> {
+        self.finish_writing()
     }
 
-    /// Why the thread ended: its failed write (once its write-back is done).
-    fn failure(&mut self) -> ParquetError {
-        let Some(mut encoded) = self.stop() else {
-            return gone();
-        };
-        encoded.wait_sync();
-        encoded.error.unwrap_or_else(gone)
-    }
-
-    /// Ends the queue and joins the thread; `None` when it panicked or was stopped before.
-    fn stop(&mut self) -> Option<Encoded> {
+    /// Ends the queue, joins the thread and its write-back: the writer, or why it stopped.
+    fn finish_writing(&mut self) -> Result<ArrowWriter<WriteBehind>, ParquetError> {
         self.jobs = None;
-        self.thread.take()?.join().ok()
+        let mut encoded = self
+            .thread
+            .take()
+            .and_then(|thread| thread.join().ok())
+            .ok_or_else(gone)?;
+        encoded.wait_sync();
+        match encoded.error {
+            Some(e) => Err(e),
+            None => Ok(encoded.writer),
+        }
     }
 }
 
 impl Drop for PartEncoder {
     fn drop(&mut self) {
-        if let Some(mut encoded) = self.stop() {
-            encoded.wait_sync();
-        }
+        let _ = self.finish_writing();
     }
 }
 
@@ -143,9 +163,8 @@ fn encode(writer: ArrowWriter<WriteBehind>, queue: Receiver<Job>) -> Encoded {
         writer,
         error: None,
         syncing: None,
+        synced: 0,
     };
-    let mut synced = 0usize;
-    let mut syncing_at = 0usize;
     for job in queue {
         match job {
             Job::RowGroup(batch) => {
@@ -157,7 +176,7 @@ fn encode(writer: ArrowWriter<WriteBehind>, queue: Receiver<Job>) -> Encoded {
                     state.error = Some(e);
                     break;
                 }
-                sync_behind(&mut state, &mut synced, &mut syncing_at);
+                state.sync_behind();
             }
             Job::BytesWritten(answer) => {
                 let _ = answer.send(state.writer.bytes_written());
@@ -165,31 +184,6 @@ fn encode(writer: ArrowWriter<WriteBehind>, queue: Receiver<Job>) -> Encoded {
         }
     }
     state
-}
-
-/// Starts writing back what the part holds so far when [`BACKGROUND_SYNC_BYTES`] are unsynced
-/// and no write-back is running, so that closing the part only waits for the last row groups.
-fn sync_behind(state: &mut Encoded, synced: &mut usize, syncing_at: &mut usize) {
-    if let Some(handle) = state.syncing.take_if(|handle| handle.is_finished())
-        && matches!(handle.join(), Ok(Ok(())))
-    {
-        *synced = *syncing_at;
-    }
-    let written = state.writer.bytes_written();
-    if state.syncing.is_some() || written - *synced < BACKGROUND_SYNC_BYTES {
-        return;
-    }
-    // A failed clone or write-back only leaves the work to the sync at close.
-    let Ok(file) = state.writer.inner().get_ref().try_clone() else {
-        return;
-    };
-    if let Ok(handle) = std::thread::Builder::new()
-        .name("part-sync".into())
-        .spawn(move || File::sync_data(&file))
-    {
-        state.syncing = Some(handle);
-        *syncing_at = written;
-    }
 }
 
 #[cfg(test)]
@@ -223,9 +217,7 @@ mod tests {
             part.write(batch(rows, 1000)).unwrap();
         }
         assert!(part.bytes_written().unwrap() > 9000);
-        let mut encoded = part.finish().unwrap();
-        encoded.wait_sync();
-        encoded.writer.close().unwrap();
+        part.finish().unwrap().close().unwrap();
         let file = File::open(&path).unwrap();
         let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
             .unwrap()
