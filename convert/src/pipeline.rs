@@ -784,18 +784,36 @@ fn write_streamed(
     }
 }
 
-/// Messages a reader thread may be ahead of their consumer (a few MB of compressed frames;
-/// raw frames are bounded the same way in count): [`PREFETCH_BATCHES`] batches of
-/// [`PREFETCH_BATCH`], handed over a batch at a time so that the two threads wake each other
-/// once per batch, not once per message.
-const PREFETCH_BATCH: usize = 16;
+/// Messages a reader thread may be ahead of their consumer: [`PREFETCH_BATCHES`] batches, each
+/// closed at [`PREFETCH_BATCH`] messages or [`PREFETCH_BATCH_BYTES`] of image data, whichever
+/// comes first, handed over a batch at a time so that the two threads wake each other once per
+/// batch, not once per message. The count bounds the small messages (a 200 Hz pose stream
+/// would otherwise wake the consumer every few dozen microseconds), the bytes the frames (a
+/// few MB in flight, raw frames included).
+const PREFETCH_BATCH: usize = 256;
+const PREFETCH_BATCH_BYTES: usize = 1 << 20;
 const PREFETCH_BATCHES: usize = 2;
 
+/// The bytes of image data a message carries (0 for the small kinds).
+fn image_bytes(message: &Result<TimedMessage>) -> usize {
+    match message {
+        Ok(TimedMessage {
+            message: Message::CompressedImage(c),
+            ..
+        }) => c.data.len(),
+        Ok(TimedMessage {
+            message: Message::Image(i),
+            ..
+        }) => i.data.len(),
+        _ => 0,
+    }
+}
+
 /// `consume` over `messages`, which are read on a thread of their own up to
-/// [`PREFETCH_BATCH`] x ([`PREFETCH_BATCHES`] + 1) ahead: reading (decompression, decoding) and
-/// what is done with the messages (collecting, placing images, writing steps) overlap on two
-/// cores, in the same order. When `consume` returns early it drops its receiver, and the
-/// reader stops at its next batch.
+/// ([`PREFETCH_BATCHES`] + 1) batches ahead: reading (decompression, decoding) and what is done
+/// with the messages (collecting, placing images, writing steps) overlap on two cores, in the
+/// same order. When `consume` returns early it drops its receiver, and the reader stops at its
+/// next batch.
 fn prefetched<R>(
     messages: MessageIter<'_>,
     consume: impl FnOnce(&mut dyn Iterator<Item = Result<TimedMessage>>) -> R,
@@ -804,10 +822,12 @@ fn prefetched<R>(
         let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Result<TimedMessage>>>(PREFETCH_BATCHES);
         scope.spawn(move || {
             let mut batch = Vec::with_capacity(PREFETCH_BATCH);
+            let mut bytes = 0;
             for m in messages {
                 let failed = m.is_err();
+                bytes += image_bytes(&m);
                 batch.push(m);
-                if (batch.len() == PREFETCH_BATCH || failed)
+                if (batch.len() == PREFETCH_BATCH || bytes >= PREFETCH_BATCH_BYTES || failed)
                     && tx
                         .send(std::mem::replace(
                             &mut batch,
@@ -816,6 +836,9 @@ fn prefetched<R>(
                         .is_err()
                 {
                     return;
+                }
+                if batch.is_empty() {
+                    bytes = 0;
                 }
             }
             if !batch.is_empty() {
@@ -946,6 +969,7 @@ impl StepStream {
             let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(PREFETCH_BATCHES);
             scope.spawn(move || {
                 let mut batch = Vec::with_capacity(PREFETCH_BATCH);
+                let mut bytes = 0;
                 for wanted in wanted {
                     let Some((k, len)) = replay.next_frame() else {
                         break;
@@ -956,21 +980,22 @@ impl StepStream {
                     };
                     match read {
                         Ok(None) => continue,
-                        Ok(Some(frame)) => batch.push(frame),
+                        Ok(Some(frame)) => {
+                            bytes += frame.2.len();
+                            batch.push(frame);
+                        }
                         Err(e) => {
                             let _ = tx.send(Err(e));
                             return;
                         }
                     }
-                    if batch.len() == PREFETCH_BATCH
-                        && tx
-                            .send(Ok(std::mem::replace(
-                                &mut batch,
-                                Vec::with_capacity(PREFETCH_BATCH),
-                            )))
-                            .is_err()
-                    {
-                        return;
+                    if batch.len() == PREFETCH_BATCH || bytes >= PREFETCH_BATCH_BYTES {
+                        bytes = 0;
+                        let full =
+                            std::mem::replace(&mut batch, Vec::with_capacity(PREFETCH_BATCH));
+                        if tx.send(Ok(full)).is_err() {
+                            return;
+                        }
                     }
                 }
                 if !batch.is_empty() {
