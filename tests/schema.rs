@@ -363,6 +363,21 @@ fn info(e: &Episode) -> EpisodeInfo {
     }
 }
 
+/// The two datasets' episodes, tasks and first step part are the same bytes.
+fn assert_same_tables(a: &Path, b: &Path) {
+    for name in [
+        "episodes.parquet",
+        "tasks.parquet",
+        "steps/part-00000.parquet",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(name)).unwrap(),
+            std::fs::read(b.join(name)).unwrap(),
+            "{name}"
+        );
+    }
+}
+
 #[test]
 fn streamed_episodes_equal_whole_ones_and_aborts_leave_no_trace() {
     let whole = tempfile::tempdir().unwrap();
@@ -389,17 +404,7 @@ fn streamed_episodes_equal_whole_ones_and_aborts_leave_no_trace() {
     }
     w.finish().unwrap();
     // Same rows, same row groups (8 rows each), same bytes.
-    for name in [
-        "episodes.parquet",
-        "tasks.parquet",
-        "steps/part-00000.parquet",
-    ] {
-        assert_eq!(
-            std::fs::read(whole.path().join(name)).unwrap(),
-            std::fs::read(streamed.path().join(name)).unwrap(),
-            "{name}"
-        );
-    }
+    assert_same_tables(whole.path(), streamed.path());
 
     // An episode that fails after some of its rows were written takes its part with it; the
     // dataset stays valid with the closed parts.
@@ -435,6 +440,48 @@ fn streamed_episodes_equal_whole_ones_and_aborts_leave_no_trace() {
         episodes[1].steps
     );
     assert!(validate(tmp.path(), &ValidateOptions::new()).is_clean());
+}
+
+#[test]
+fn a_long_row_group_handed_over_in_slices_is_the_whole_row_group_and_aborts_for_free() {
+    // 150 steps, one row group: the streamed episode reaches the encoder 64 rows at a time.
+    let long = episode(150, 3, "stack the cups");
+    let short = episode(9, 4, "poke the lion");
+    let whole = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(whole.path(), meta(), WriterOptions::new()).unwrap();
+    w.write_episode(&long).unwrap();
+    w.write_episode(&short).unwrap();
+    w.finish().unwrap();
+
+    let streamed = tempfile::tempdir().unwrap();
+    let mut w = DatasetWriter::create(streamed.path(), meta(), WriterOptions::new()).unwrap();
+    // Two slices of a row group are encoded, a third buffered, and the episode is given up:
+    // none of it reached the part, so the part and the next global index are untouched.
+    w.begin_episode(EpisodeInfo {
+        task: "a task nobody finished".into(),
+        ..info(&long)
+    })
+    .unwrap();
+    for step in &long.steps[..140] {
+        w.push_step(step.clone()).unwrap();
+    }
+    assert!(!w.abort_episode(), "the row group was still in progress");
+    for e in [&long, &short] {
+        w.begin_episode(info(e)).unwrap();
+        for step in &e.steps {
+            w.push_step(step.clone()).unwrap();
+        }
+        w.end_episode().unwrap();
+    }
+    w.finish().unwrap();
+    assert_same_tables(whole.path(), streamed.path());
+    let r = DatasetReader::open(streamed.path()).unwrap();
+    assert_eq!(r.read_steps(0, &StepProjection::all()).unwrap(), long.steps);
+    assert_eq!(
+        r.read_steps(1, &StepProjection::all()).unwrap(),
+        short.steps
+    );
+    assert!(validate(streamed.path(), &ValidateOptions::new()).is_clean());
 }
 
 #[test]

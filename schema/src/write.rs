@@ -140,13 +140,24 @@ struct OpenEpisode {
     info: EpisodeInfo,
     episode_index: i64,
     task_index: i64,
+    /// Rows in the part's finished row groups.
     rows_written: usize,
+    /// Rows and image bytes handed to the encoder for the row group in progress.
+    group_rows: usize,
+    group_bytes: usize,
+    /// Steps not handed to the encoder yet.
     buffer: Vec<Step>,
     buffer_bytes: usize,
 }
 
 /// Image bytes a streamed episode buffers before they are written as a row group.
 pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
+
+/// Rows of a streamed episode handed to the part's encoder at a time, so that it encodes them
+/// while the next are gathered (a few MB of rig images). A multiple of
+/// [`format::IMAGE_ROWS_PER_PAGE`]: the Parquet writer cuts its pages per that many rows of
+/// each call, so the pages (and the file's bytes) are those of the whole row group in one call.
+const SLICE_ROWS: usize = 2 * format::IMAGE_ROWS_PER_PAGE;
 
 /// What a part's file buffers before a write to the kernel.
 const PART_WRITE_BUFFER: usize = 1 << 20;
@@ -343,6 +354,8 @@ impl DatasetWriter {
             episode_index,
             task_index,
             rows_written: 0,
+            group_rows: 0,
+            group_bytes: 0,
             buffer: Vec::new(),
             buffer_bytes: 0,
         });
@@ -357,10 +370,12 @@ impl DatasetWriter {
             .ok_or_else(|| Error::misuse("push_step: no episode begun"))?;
         current.buffer_bytes += step.images.iter().map(|i| i.bytes.len()).sum::<usize>();
         current.buffer.push(step);
-        if current.buffer.len() >= self.options.rows_per_group
-            || current.buffer_bytes >= STREAM_BUFFER_BYTES
+        if current.group_rows + current.buffer.len() >= self.options.rows_per_group
+            || current.group_bytes + current.buffer_bytes >= STREAM_BUFFER_BYTES
         {
             self.flush_buffer()?;
+        } else if current.buffer.len() >= SLICE_ROWS {
+            self.send_buffer()?;
         }
         Ok(())
     }
@@ -419,7 +434,16 @@ impl DatasetWriter {
         let Some(current) = self.current.take() else {
             return false;
         };
-        if current.rows_written == 0 {
+        // The row group in progress is only in the encoder's memory: dropped, it costs nothing
+        // (unless the encoder is gone, which the part does not survive either).
+        let kept = current.rows_written == 0
+            && (current.group_rows == 0
+                || self
+                    .part
+                    .as_mut()
+                    .is_some_and(|part| part.encoder.discard_row_group().is_ok()));
+        if kept {
+            self.next_global_index -= current.group_rows as i64;
             return false;
         }
         if let Some(part) = self.part.take() {
@@ -438,7 +462,14 @@ impl DatasetWriter {
         true
     }
 
+    /// Hands the buffered steps to the encoder and ends the row group in progress.
     fn flush_buffer(&mut self) -> Result<()> {
+        self.send_buffer()?;
+        self.end_row_group()
+    }
+
+    /// Hands the buffered steps to the encoder as the next rows of the row group in progress.
+    fn send_buffer(&mut self) -> Result<()> {
         let Some(current) = self.current.as_mut() else {
             return Ok(());
         };
@@ -447,11 +478,19 @@ impl DatasetWriter {
         }
         let steps = std::mem::take(&mut current.buffer);
         current.buffer_bytes = 0;
-        self.write_rows(&steps)
+        self.send_rows(&steps)
     }
 
     /// Writes `steps` of the episode in progress as one row group.
     fn write_rows(&mut self, steps: &[Step]) -> Result<()> {
+        for slice in steps.chunks(SLICE_ROWS) {
+            self.send_rows(slice)?;
+        }
+        self.end_row_group()
+    }
+
+    /// Hands `steps` to the encoder as the next rows of the row group in progress.
+    fn send_rows(&mut self, steps: &[Step]) -> Result<()> {
         if steps.is_empty() {
             return Ok(());
         }
@@ -463,26 +502,61 @@ impl DatasetWriter {
             steps,
             current.episode_index,
             current.task_index,
-            current.rows_written,
+            current.rows_written + current.group_rows,
             &current.info.source,
         )?;
-        self.write_row_group(batch)
+        self.send_batch(batch)?;
+        if let Some(current) = self.current.as_mut() {
+            current.group_bytes += steps
+                .iter()
+                .flat_map(|s| &s.images)
+                .map(|i| i.bytes.len())
+                .sum::<usize>();
+        }
+        Ok(())
     }
 
     /// Queues a batch of rows of the episode in progress as the part's next row group (a failed
     /// write of an earlier one is the error here or at [`Self::end_episode`]).
     fn write_row_group(&mut self, batch: RecordBatch) -> Result<()> {
+        self.send_batch(batch)?;
+        self.end_row_group()
+    }
+
+    /// Ends the row group in progress, if rows were handed over: it goes into the part.
+    fn end_row_group(&mut self) -> Result<()> {
+        let Some(current) = self.current.as_mut() else {
+            return Ok(());
+        };
+        if current.group_rows == 0 {
+            return Ok(());
+        }
+        let part = self
+            .part
+            .as_mut()
+            .ok_or_else(|| Error::misuse("no open part"))?;
+        part.encoder
+            .end_row_group()
+            .map_err(|e| Error::parquet(&part.tmp_path, e))?;
+        current.rows_written += std::mem::take(&mut current.group_rows);
+        current.group_bytes = 0;
+        Ok(())
+    }
+
+    /// Hands a batch of rows of the episode in progress to the encoder (a failed write of an
+    /// earlier row group is the error here or at [`Self::end_episode`]).
+    fn send_batch(&mut self, batch: RecordBatch) -> Result<()> {
         let rows = batch.num_rows();
         let part = self
             .part
             .as_mut()
             .ok_or_else(|| Error::misuse("no open part"))?;
         part.encoder
-            .write(batch)
+            .write_rows(batch)
             .map_err(|e| Error::parquet(&part.tmp_path, e))?;
         self.next_global_index += rows as i64;
         if let Some(current) = self.current.as_mut() {
-            current.rows_written += rows;
+            current.group_rows += rows;
         }
         Ok(())
     }
@@ -666,7 +740,7 @@ impl DatasetWriter {
         let encoder = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
             .map_err(|e| Error::parquet(&tmp_path, e))
             .and_then(|writer| {
-                PartEncoder::new(writer)
+                PartEncoder::new(writer, self.schema.clone())
                     .map_err(|e| Error::io("starting a thread for", &tmp_path, e))
             });
         let encoder = match encoder {

@@ -2,26 +2,31 @@
 //!
 //! Encoding a row group (gathering its values into pages) and copying it into the part's file
 //! buffers are most of a streamed episode's writing thread: for image row groups, four copies
-//! of every byte. The [`DatasetWriter`](super::DatasetWriter) builds the next row group's
-//! arrays while this thread encodes and writes the one before, so the two halves run on two
-//! cores. Row groups keep their order (one queue); a failed write is the error of the next
+//! of every byte. The [`DatasetWriter`](super::DatasetWriter) hands a row group over in slices
+//! of rows, each encoded into the row group's column writers while the caller builds the next
+//! slice's arrays, so the two halves run on two cores even for an episode that is one row
+//! group. The row group reaches the file when it is ended ([`PartEncoder::end_row_group`]);
+//! until then it can be discarded ([`PartEncoder::discard_row_group`]) and the part holds
+//! nothing of it. Jobs keep their order (one queue); a failed write is the error of the next
 //! call that waits ([`PartEncoder::bytes_written`], [`PartEncoder::finish`]) or that finds
-//! the thread gone ([`PartEncoder::write`]), and nothing after it is written.
+//! the thread gone ([`PartEncoder::write_rows`]), and nothing after it is written.
 
 use std::fs::File;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
+use arrow::datatypes::SchemaRef;
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_writer::{ArrowColumnWriter, ArrowRowGroupWriterFactory, compute_leaves};
 use parquet::errors::ParquetError;
+use parquet::file::writer::SerializedFileWriter;
 
 use crate::fsio::WriteBehind;
 
-/// Row groups queued for the encoding thread beyond the one it works on: one, so that at most
-/// two (32 MiB of images) wait in memory, and the builder never waits unless the encoder is
-/// behind.
-const QUEUED_ROW_GROUPS: usize = 1;
+/// Jobs queued for the encoding thread beyond the one it works on: a few slices (a few MB of
+/// images each), so the builder never waits unless the encoder is behind.
+const QUEUED_JOBS: usize = 4;
 
 /// Unsynced bytes of a part after which its data is written back to disk in the background:
 /// the sync that closes a part of a long recording (about 0.1 s per 100 MB) then mostly
@@ -29,14 +34,26 @@ const QUEUED_ROW_GROUPS: usize = 1;
 const BACKGROUND_SYNC_BYTES: usize = 8 << 20;
 
 enum Job {
-    RowGroup(RecordBatch),
+    /// The next rows of the row group in progress (started by the first).
+    Rows(RecordBatch),
+    /// The row group in progress is complete: into the file with it.
+    EndRowGroup,
+    /// The row group in progress is dropped unwritten.
+    Discard,
     /// Answer with the bytes written once every row group before has been.
     BytesWritten(SyncSender<usize>),
 }
 
+/// The file writer, so far; what the encoding thread hands back when it ends.
+pub(super) type PartFile = SerializedFileWriter<WriteBehind>;
+
 /// The encoding thread's writer and what it did, handed back when the thread ends.
 struct Encoded {
-    writer: ArrowWriter<WriteBehind>,
+    writer: PartFile,
+    factory: ArrowRowGroupWriterFactory,
+    schema: SchemaRef,
+    /// The column writers of the row group in progress, fed a slice of rows at a time.
+    row_group: Option<Vec<ArrowColumnWriter>>,
     /// The first failed write; nothing was written after it.
     error: Option<ParquetError>,
     /// A write-back of the part running on a thread of its own, and the bytes written when it
@@ -47,6 +64,43 @@ struct Encoded {
 }
 
 impl Encoded {
+    /// Encodes `batch` into the row group in progress (starting one).
+    fn write_rows(&mut self, batch: &RecordBatch) -> Result<(), ParquetError> {
+        let writers = match self.row_group.as_mut() {
+            Some(writers) => writers,
+            None => {
+                let index = self.writer.flushed_row_groups().len();
+                self.row_group
+                    .insert(self.factory.create_column_writers(index)?)
+            }
+        };
+        let mut writers = writers.iter_mut();
+        for (field, column) in self.schema.fields().iter().zip(batch.columns()) {
+            for leaf in compute_leaves(field.as_ref(), column)? {
+                writers
+                    .next()
+                    .ok_or_else(|| {
+                        ParquetError::General("a batch with more columns than the part".into())
+                    })?
+                    .write(&leaf)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Appends the row group in progress to the file (as `ArrowWriter::flush` does).
+    fn end_row_group(&mut self) -> Result<(), ParquetError> {
+        let Some(writers) = self.row_group.take() else {
+            return Ok(());
+        };
+        let mut row_group = self.writer.next_row_group()?;
+        for writer in writers {
+            writer.close()?.append_to_row_group(&mut row_group)?;
+        }
+        row_group.close()?;
+        Ok(())
+    }
+
     /// Starts writing back what the part holds so far when [`BACKGROUND_SYNC_BYTES`] are
     /// unsynced and no write-back is running, so that closing the part only waits for the
     /// last row groups.
@@ -80,36 +134,67 @@ impl Encoded {
     }
 }
 
-/// A part's [`ArrowWriter`], writing on its own thread; see the module docs.
+/// A part's Parquet writer, writing on its own thread; see the module docs.
 pub(super) struct PartEncoder {
     jobs: Option<SyncSender<Job>>,
     thread: Option<JoinHandle<Encoded>>,
 }
 
 impl PartEncoder {
-    /// Starts the thread; `Err` when it cannot be started (the writer is then dropped).
-    pub(super) fn new(writer: ArrowWriter<WriteBehind>) -> std::io::Result<Self> {
-        let (jobs, queue) = sync_channel(QUEUED_ROW_GROUPS);
+    /// Starts the thread for `writer` (a new one, nothing buffered in it) of batches of
+    /// `schema`; `Err` when it cannot be started (the writer is then dropped).
+    pub(super) fn new(
+        writer: ArrowWriter<WriteBehind>,
+        schema: SchemaRef,
+    ) -> std::io::Result<Self> {
+        let (writer, factory) = writer
+            .into_serialized_writer()
+            .map_err(std::io::Error::other)?;
+        let (jobs, queue) = sync_channel(QUEUED_JOBS);
+        let state = Encoded {
+            writer,
+            factory,
+            schema,
+            row_group: None,
+            error: None,
+            syncing: None,
+            synced: 0,
+        };
         let thread = std::thread::Builder::new()
             .name("part-encode".into())
-            .spawn(move || encode(writer, queue))?;
+            .spawn(move || encode(state, queue))?;
         Ok(Self {
             jobs: Some(jobs),
             thread: Some(thread),
         })
     }
 
-    /// Queues `batch` as the part's next row group (waits while the queue is full).
-    pub(super) fn write(&mut self, batch: RecordBatch) -> Result<(), ParquetError> {
+    /// Queues `job` (waits while the queue is full).
+    fn send(&mut self, job: Job) -> Result<(), ParquetError> {
         let sent = self
             .jobs
             .as_ref()
-            .is_some_and(|jobs| jobs.send(Job::RowGroup(batch)).is_ok());
+            .is_some_and(|jobs| jobs.send(job).is_ok());
         if sent {
             return Ok(());
         }
         // The thread is gone: it stopped at an error (or panicked), which is the answer.
         Err(self.finish_writing().err().unwrap_or_else(gone))
+    }
+
+    /// Queues `batch` as the next rows of the part's row group in progress.
+    pub(super) fn write_rows(&mut self, batch: RecordBatch) -> Result<(), ParquetError> {
+        self.send(Job::Rows(batch))
+    }
+
+    /// Ends the row group in progress: it goes into the part's file.
+    pub(super) fn end_row_group(&mut self) -> Result<(), ParquetError> {
+        self.send(Job::EndRowGroup)
+    }
+
+    /// Drops the row group in progress unwritten.
+    pub(super) fn discard_row_group(&mut self) -> Result<(), ParquetError> {
+        self.send(Job::Discard)
     }
 
     /// The part's size once every queued row group is written, or the first failed write.
@@ -126,13 +211,13 @@ impl PartEncoder {
     }
 
     /// Writes what is queued, waits for the part's write-back and hands the writer back, or
-    /// the first failed write.
-    pub(super) fn finish(mut self) -> Result<ArrowWriter<WriteBehind>, ParquetError> {
+    /// the first failed write. A row group still in progress is not written.
+    pub(super) fn finish(mut self) -> Result<PartFile, ParquetError> {
         self.finish_writing()
     }
 
     /// Ends the queue, joins the thread and its write-back: the writer, or why it stopped.
-    fn finish_writing(&mut self) -> Result<ArrowWriter<WriteBehind>, ParquetError> {
+    fn finish_writing(&mut self) -> Result<PartFile, ParquetError> {
         self.jobs = None;
         let mut encoded = self
             .thread
@@ -157,30 +242,25 @@ fn gone() -> ParquetError {
     ParquetError::General("the part's encoding thread stopped".into())
 }
 
-/// The thread: write each row group, start write-backs, answer size questions.
-fn encode(writer: ArrowWriter<WriteBehind>, queue: Receiver<Job>) -> Encoded {
-    let mut state = Encoded {
-        writer,
-        error: None,
-        syncing: None,
-        synced: 0,
-    };
+/// The thread: encode slices of rows, write each row group, start write-backs, answer size
+/// questions.
+fn encode(mut state: Encoded, queue: Receiver<Job>) -> Encoded {
     for job in queue {
-        match job {
-            Job::RowGroup(batch) => {
-                let written = state
-                    .writer
-                    .write(&batch)
-                    .and_then(|()| state.writer.flush());
-                if let Err(e) = written {
-                    state.error = Some(e);
-                    break;
-                }
-                state.sync_behind();
+        let done = match job {
+            Job::Rows(batch) => state.write_rows(&batch),
+            Job::EndRowGroup => state.end_row_group().map(|()| state.sync_behind()),
+            Job::Discard => {
+                state.row_group = None;
+                Ok(())
             }
             Job::BytesWritten(answer) => {
                 let _ = answer.send(state.writer.bytes_written());
+                Ok(())
             }
+        };
+        if let Err(e) = done {
+            state.error = Some(e);
+            break;
         }
     }
     state
@@ -190,7 +270,7 @@ fn encode(writer: ArrowWriter<WriteBehind>, queue: Receiver<Job>) -> Encoded {
 mod tests {
     use std::sync::Arc;
 
-    use arrow::array::{ArrayRef, BinaryArray};
+    use arrow::array::{Array, ArrayRef, BinaryArray};
     use arrow::datatypes::{DataType, Field, Schema};
 
     use super::*;
@@ -205,7 +285,11 @@ mod tests {
     fn encoder(file: File) -> PartEncoder {
         let schema = batch(1, 1).schema();
         let out = WriteBehind::new(file, 1 << 16, "test-part-write").unwrap();
-        PartEncoder::new(ArrowWriter::try_new(out, schema, None).unwrap()).unwrap()
+        PartEncoder::new(
+            ArrowWriter::try_new(out, schema.clone(), None).unwrap(),
+            schema,
+        )
+        .unwrap()
     }
 
     #[test]
@@ -213,18 +297,46 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("p.parquet");
         let mut part = encoder(File::create(&path).unwrap());
-        for rows in [3, 1, 5] {
-            part.write(batch(rows, 1000)).unwrap();
+        // row groups of 3 (two slices), 1 and 5 rows, and one discarded
+        for slices in [&[2, 1][..], &[1], &[5]] {
+            for &rows in slices {
+                part.write_rows(batch(rows, 1000)).unwrap();
+            }
+            part.end_row_group().unwrap();
         }
-        assert!(part.bytes_written().unwrap() > 9000);
+        part.write_rows(batch(7, 1000)).unwrap();
+        part.discard_row_group().unwrap();
+        // 8 distinct values of 1000 bytes within their row groups
+        assert!(part.bytes_written().unwrap() > 8000);
         part.finish().unwrap().close().unwrap();
         let file = File::open(&path).unwrap();
-        let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-            .unwrap()
+        let builder =
+            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
+        let groups: Vec<i64> = builder
+            .metadata()
+            .row_groups()
+            .iter()
+            .map(|g| g.num_rows())
+            .collect();
+        assert_eq!(groups, [3, 1, 5]);
+        // the rows in order: each batch's value byte is its row number within its batch
+        let firsts: Vec<u8> = builder
             .build()
-            .unwrap();
-        let rows: Vec<usize> = reader.map(|b| b.unwrap().num_rows()).collect();
-        assert_eq!(rows.iter().sum::<usize>(), 9);
+            .unwrap()
+            .flat_map(|b| {
+                let b = b.unwrap();
+                let column = b
+                    .column(0)
+                    .as_any()
+                    .downcast_ref::<BinaryArray>()
+                    .unwrap()
+                    .clone();
+                (0..column.len())
+                    .map(move |i| column.value(i)[0])
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        assert_eq!(firsts, [0, 1, 0, 0, 0, 1, 2, 3, 4]);
     }
 
     #[test]
@@ -236,7 +348,10 @@ mod tests {
         let mut part = encoder(full);
         let mut failed = None;
         for _ in 0..50 {
-            if let Err(e) = part.write(batch(4, 100_000)) {
+            let written = part
+                .write_rows(batch(4, 100_000))
+                .and_then(|()| part.end_row_group());
+            if let Err(e) = written {
                 failed = Some(e);
                 break;
             }
