@@ -226,10 +226,7 @@ pub fn suggest_profile(
 
 /// Joint names of the first JointState message of `topic`.
 pub fn first_joint_names(recording: &mut dyn Recording, topic: &str) -> Vec<String> {
-    let Ok(mut iter) = recording.messages(&[topic.to_string()]) else {
-        return Vec::new();
-    };
-    match iter.next() {
+    match recording.first_message(topic) {
         Some(Ok(m)) => match m.message {
             Message::JointState(j) => j.name,
             _ => Vec::new(),

@@ -71,6 +71,8 @@ pub struct RawMessages {
     current: usize,
     input: Option<Box<dyn Read + Send>>,
     reader: Engine,
+    /// Whether compressed chunks may be decompressed ahead ([`Engine::Parallel`]).
+    parallel: bool,
     failed: bool,
 }
 
@@ -87,13 +89,16 @@ enum Engine {
 impl RawMessages {
     /// Open `path` for streaming.
     pub fn open(path: &Path) -> Result<Self> {
-        Self::open_files(vec![path.to_path_buf()], Compression::None)
+        Self::open_files(vec![path.to_path_buf()], Compression::None, true)
     }
 
-    fn open_files(files: Vec<PathBuf>, compression: Compression) -> Result<Self> {
+    /// `parallel`: whether compressed chunks may be decompressed ahead, in parallel (else one
+    /// at a time, as they are reached: for a read that stops after a message or two).
+    fn open_files(files: Vec<PathBuf>, compression: Compression, parallel: bool) -> Result<Self> {
         let mut raw = Self {
             files,
             compression,
+            parallel,
             salvage: None,
             last_log_time_ns: None,
             only: None,
@@ -132,7 +137,8 @@ impl RawMessages {
         let options = LinearReaderOptions::default().with_record_length_limit(limit);
         // Chunks are decompressed in parallel only where the file is whole (its summary
         // reads, so it cannot end inside a chunk) and they are compressed at all.
-        let parallel = self.compression != Compression::FileZstd
+        let parallel = self.parallel
+            && self.compression != Compression::FileZstd
             && chunk_window() > 1
             && read_summary(path)
                 .is_some_and(|s| s.chunk_indexes.iter().any(|c| !c.compression.is_empty()));
@@ -743,7 +749,12 @@ impl McapRecording {
     /// [`Recording::set_salvage`], a truncated file ends the stream after its last whole
     /// message (and [`Recording::truncation`] says where) instead of with an error.
     pub fn raw_messages(&self) -> Result<RawMessages> {
-        let raw = RawMessages::open_files(self.files.clone(), self.compression)?;
+        self.raw_messages_ahead(true)
+    }
+
+    /// [`McapRecording::raw_messages`], compressed chunks decompressed ahead in parallel or not.
+    fn raw_messages_ahead(&self, parallel: bool) -> Result<RawMessages> {
+        let raw = RawMessages::open_files(self.files.clone(), self.compression, parallel)?;
         if !self.salvage {
             return Ok(raw);
         }
@@ -937,13 +948,29 @@ impl Recording for McapRecording {
     }
 
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>> {
-        Ok(Box::new(DecodedMessages {
+        let raw = self.raw_messages()?;
+        Ok(Box::new(self.decoded(raw, topics)))
+    }
+
+    /// Without read-ahead: one chunk decompressed at a time, up to the message.
+    fn first_message(&mut self, topic: &str) -> Option<Result<TimedMessage>> {
+        match self.raw_messages_ahead(false) {
+            Ok(raw) => self.decoded(raw, &[topic.to_string()]).next(),
+            Err(e) => Some(Err(e)),
+        }
+    }
+}
+
+impl McapRecording {
+    /// The messages of `topics` among `raw`, decoded.
+    fn decoded(&self, raw: RawMessages, topics: &[String]) -> DecodedMessages {
+        DecodedMessages {
             path: self.path.clone(),
-            raw: self.raw_messages()?.only(topics.iter().cloned().collect()),
+            raw: raw.only(topics.iter().cloned().collect()),
             codecs: HashMap::new(),
             message_zstd: self.compression == Compression::MessageZstd,
             done: false,
-        }))
+        }
     }
 }
 

@@ -349,6 +349,16 @@ pub trait Recording: Send {
     /// type the decoder does not support give an error naming the topic when they are asked for.
     fn messages<'a>(&'a mut self, topics: &[String]) -> Result<MessageIter<'a>>;
 
+    /// The first message of `topic` (`None` when it has none), read as cheaply as the format
+    /// allows, without reading ahead: what choosing a profile looks at. By default the first
+    /// of [`Recording::messages`].
+    fn first_message(&mut self, topic: &str) -> Option<Result<TimedMessage>> {
+        match self.messages(&[topic.to_string()]) {
+            Ok(mut messages) => messages.next(),
+            Err(e) => Some(Err(e)),
+        }
+    }
+
     /// Whether a file that ends early (a recorder killed mid-write) yields its whole messages
     /// and then ends, instead of an error. Readers that cannot tell keep failing.
     fn set_salvage(&mut self, _salvage: bool) {}
