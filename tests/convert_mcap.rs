@@ -94,6 +94,34 @@ fn write_tmp(data: &[u8]) -> PathBuf {
 }
 
 #[test]
+fn the_first_message_of_a_topic_read_without_read_ahead_is_the_first_of_the_stream() {
+    // zstd-compressed chunks (read ahead in parallel by `messages`) and uncompressed ones
+    for name in [
+        "mcap_rs_ros1_compressed.mcap",
+        "rerun_supported_ros2_messages.mcap",
+    ] {
+        let mut rec = McapRecording::open(mcap_data(name)).unwrap();
+        let topics = rec.listed_topics().unwrap();
+        let mut decodable = 0;
+        for t in topics.iter().filter(|t| t.message_count > 0) {
+            let streamed = rec.messages(std::slice::from_ref(&t.topic)).unwrap().next();
+            let first = rec.first_message(&t.topic);
+            match (streamed, first) {
+                (Some(Ok(a)), Some(Ok(b))) => {
+                    assert_eq!(a, b, "{name} {}", t.topic);
+                    decodable += 1;
+                }
+                (Some(Err(_)), Some(Err(_))) => {} // a type the decoder does not read
+                (a, b) => panic!("{name} {}: {a:?} against {b:?}", t.topic),
+            }
+        }
+        assert!(decodable > 0, "{name}");
+    }
+    let mut rec = McapRecording::open(mcap_data("rerun_supported_ros2_messages.mcap")).unwrap();
+    assert!(rec.first_message("/no/such/topic").is_none());
+}
+
+#[test]
 fn rerun_ros2_messages_decode_to_the_values_python_reads() {
     let path = mcap_data("rerun_supported_ros2_messages.mcap");
     let py: serde_json::Value =
