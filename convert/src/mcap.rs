@@ -143,7 +143,7 @@ impl RawMessages {
             && read_summary(path)
                 .is_some_and(|s| s.chunk_indexes.iter().any(|c| !c.compression.is_empty()));
         self.reader = if parallel {
-            Engine::Parallel(ParallelChunks::new(options, limit))
+            Engine::Parallel(ParallelChunks::new(limit))
         } else {
             Engine::Linear(MessageReader::new_with_options(options))
         };
@@ -499,10 +499,14 @@ impl Drop for Decompressors {
 /// Messages of a whole MCAP file, its compressed chunks decompressed in parallel ahead of their
 /// consumer ([`chunk_window`] threads, [`Decompressors`], while the records of the chunk
 /// before are handed out), in file order, checked like [`MessageReader`] checks them
-/// (schemas and channels through the `mcap` crate's `ChannelAccumulator`; the summary section
-/// is read to the end magic, its records not re-checked).
+/// (schemas and channels through the `mcap` crate's `ChannelAccumulator`). The data section's
+/// records are read here, each into a buffer of its size (the `mcap` crate's reader
+/// zero-fills its buffer for every record and hands out a view that was then copied: three
+/// passes over every compressed byte, not one); reading ends at the data end record (the
+/// summary after it was read when the file was opened).
 struct ParallelChunks {
-    reader: LinearReader,
+    /// Whether the start magic was read.
+    started: bool,
     limit: usize,
     window: usize,
     channels: ChannelAccumulator<'static>,
@@ -515,15 +519,14 @@ struct ParallelChunks {
     /// How the file's read ended, once it has (`None` inside: at its end magic); reported
     /// after the records before it.
     end: Option<Option<Fail>>,
-    past_data_end: bool,
     done: bool,
 }
 
 impl ParallelChunks {
-    fn new(options: LinearReaderOptions, limit: usize) -> Self {
+    fn new(limit: usize) -> Self {
         let window = chunk_window();
         Self {
-            reader: LinearReader::new_with_options(options.with_emit_chunks(true)),
+            started: false,
             limit,
             window,
             decompressors: Decompressors::new(window),
@@ -532,7 +535,6 @@ impl ParallelChunks {
             in_flight: 0,
             ready: VecDeque::new(),
             end: None,
-            past_data_end: false,
             done: false,
         }
     }
@@ -591,38 +593,31 @@ impl ParallelChunks {
             && self.pending.len() < MAX_PENDING
             && self.end.is_none()
         {
-            match self.reader.next_event() {
-                None => self.end = Some(None),
-                Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
-                Some(Ok(LinearReadEvent::ReadRequest(n))) => {
-                    match input.read(self.reader.insert(n)) {
-                        Ok(read) => self.reader.notify_read(read),
-                        Err(e) => self.end = Some(Some(Fail::Io(e))),
-                    }
+            let record = if self.started {
+                next_record(input, self.limit).map(Some)
+            } else {
+                self.started = true;
+                start_magic(input).map(|()| None)
+            };
+            match record {
+                Err(fail) => self.end = Some(Some(fail)),
+                Ok(None) => {}
+                // The summary was read when the file was opened (a file without a data end
+                // record goes on to the summary's records, a footer ends it).
+                Ok(Some((op::DATA_END | op::FOOTER, _))) => self.end = Some(None),
+                Ok(Some((op::CHUNK, body))) => {
+                    let chunk = self.decompressors.submit(body, self.limit);
+                    self.pending.push_back(match chunk {
+                        Ok(result) => Pending::Chunk(result),
+                        Err(body) => Pending::Decoded(chunk_records(&body, self.limit)),
+                    });
+                    self.in_flight += 1;
                 }
-                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
-                    // The summary repeats schemas and channels: read to the end magic
-                    // without re-checking them.
-                    if self.past_data_end {
-                        continue;
-                    }
-                    match opcode {
-                        op::CHUNK => {
-                            let chunk = self.decompressors.submit(data.to_vec(), self.limit);
-                            self.pending.push_back(match chunk {
-                                Ok(result) => Pending::Chunk(result),
-                                Err(body) => Pending::Decoded(chunk_records(&body, self.limit)),
-                            });
-                            self.in_flight += 1;
-                        }
-                        op::DATA_END => self.past_data_end = true,
-                        _ => match data_record(opcode, data) {
-                            Some(Ok(record)) => self.pending.push_back(Pending::Record(record)),
-                            Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
-                            None => {}
-                        },
-                    }
-                }
+                Ok(Some((opcode, body))) => match data_record(opcode, &body) {
+                    Some(Ok(record)) => self.pending.push_back(Pending::Record(record)),
+                    Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
+                    None => {}
+                },
             }
         }
         while let Some(item) = self.pending.pop_front() {
@@ -652,6 +647,47 @@ impl ParallelChunks {
             return;
         }
     }
+}
+
+/// Reads and checks the start magic.
+fn start_magic(input: &mut dyn Read) -> std::result::Result<(), Fail> {
+    let mut magic = [0u8; 8];
+    match input.read_exact(&mut magic) {
+        Ok(()) if magic == mcap::MAGIC => Ok(()),
+        Ok(()) => Err(Fail::Mcap(mcap::McapError::BadMagic)),
+        Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+            Err(Fail::Mcap(mcap::McapError::UnexpectedEof))
+        }
+        Err(e) => Err(Fail::Io(e)),
+    }
+}
+
+/// The next record: its opcode and body, read into a buffer of the body's size. A record
+/// longer than `limit` (more than the file) or cut short is an error.
+fn next_record(input: &mut dyn Read, limit: usize) -> std::result::Result<(u8, Vec<u8>), Fail> {
+    let eof = |e: std::io::Error| {
+        if e.kind() == std::io::ErrorKind::UnexpectedEof {
+            Fail::Mcap(mcap::McapError::UnexpectedEof)
+        } else {
+            Fail::Io(e)
+        }
+    };
+    let mut head = [0u8; 9];
+    input.read_exact(&mut head).map_err(eof)?;
+    let opcode = head[0];
+    let mut le = [0u8; 8];
+    le.copy_from_slice(&head[1..]);
+    let len = u64::from_le_bytes(le);
+    let size = usize::try_from(len)
+        .ok()
+        .filter(|&n| n <= limit)
+        .ok_or(Fail::Mcap(mcap::McapError::RecordTooLarge { opcode, len }))?;
+    let mut body = Vec::with_capacity(size);
+    input.take(len).read_to_end(&mut body).map_err(Fail::Io)?;
+    if body.len() != size {
+        return Err(Fail::Mcap(mcap::McapError::UnexpectedEof));
+    }
+    Ok((opcode, body))
 }
 
 /// How a channel decodes: its kind and wire format, or why it cannot.
@@ -1064,5 +1100,54 @@ fn channel_topic(c: &mcap::Channel) -> TopicInfo {
             .unwrap_or_default(),
         encoding: c.message_encoding.clone(),
         ..TopicInfo::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+
+    #[test]
+    fn data_records_are_read_whole_and_bad_ones_refused() {
+        let mut bytes = mcap::MAGIC.to_vec();
+        bytes.extend(record(op::CHUNK, &[7; 100]));
+        bytes.extend(record(op::DATA_END, &[0; 4]));
+        let mut input = bytes.as_slice();
+        assert!(start_magic(&mut input).is_ok());
+        let (opcode, body) = next_record(&mut input, 1000).ok().unwrap();
+        assert_eq!((opcode, body), (op::CHUNK, vec![7; 100]));
+        assert_eq!(next_record(&mut input, 1000).ok().unwrap().0, op::DATA_END);
+        // at the end, and cut short
+        let eof = |r: std::result::Result<(u8, Vec<u8>), Fail>| {
+            matches!(r, Err(Fail::Mcap(mcap::McapError::UnexpectedEof)))
+        };
+        assert!(eof(next_record(&mut input, 1000)));
+        let cut = &record(op::CHUNK, &[7; 100])[..50];
+        assert!(eof(next_record(&mut &cut[..], 1000)));
+        // longer than the file can hold
+        let long = record(op::CHUNK, &[7; 100]);
+        assert!(matches!(
+            next_record(&mut long.as_slice(), 99),
+            Err(Fail::Mcap(mcap::McapError::RecordTooLarge {
+                opcode: op::CHUNK,
+                len: 100
+            }))
+        ));
+        // not an MCAP file
+        assert!(matches!(
+            start_magic(&mut &b"PK\x03\x04 not mcap"[..]),
+            Err(Fail::Mcap(mcap::McapError::BadMagic))
+        ));
+        assert!(matches!(
+            start_magic(&mut &b"\x89MC"[..]),
+            Err(Fail::Mcap(mcap::McapError::UnexpectedEof))
+        ));
     }
 }
