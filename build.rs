@@ -3,7 +3,8 @@
 fn main() {
     pyo3_build_config::add_libpython_rpath_link_args();
     println!("cargo:rerun-if-changed=build.rs");
-    if packed_relocations_load() {
+    println!("cargo:rerun-if-env-changed=TRACEKIT_NO_PACKED_RELOCS");
+    if std::env::var_os("TRACEKIT_NO_PACKED_RELOCS").is_none() && packed_relocations_load() {
         // The binary has some 140,000 relative relocations (it links Rerun, Arrow, ONNX
         // Runtime's bindings, ...), which the dynamic loader applies at every start: 9.6 ms of
         // a `tracekit --version`, 6.6 ms packed (DT_RELR), a tenth of a short conversion.
@@ -12,7 +13,9 @@ fn main() {
 }
 
 /// Whether a binary with packed relative relocations (DT_RELR) runs where it is built: a
-/// native build for GNU/Linux with glibc 2.36 or later (older ones refuse to load it).
+/// native build for GNU/Linux with glibc 2.36 or later (older ones refuse to load it). The
+/// answer is kept until `build.rs` changes: a target folder shared with an older system needs
+/// `TRACEKIT_NO_PACKED_RELOCS=1`.
 fn packed_relocations_load() -> bool {
     let var = |name: &str| std::env::var(name).unwrap_or_default();
     if var("CARGO_CFG_TARGET_OS") != "linux"

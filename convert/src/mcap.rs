@@ -507,7 +507,10 @@ impl Drop for Decompressors {
 struct ParallelChunks {
     /// Whether the start magic was read.
     started: bool,
+    /// The file's size: no record can be longer than what is left of it.
     limit: usize,
+    /// Bytes read so far.
+    read: usize,
     window: usize,
     channels: ChannelAccumulator<'static>,
     decompressors: Decompressors,
@@ -516,8 +519,8 @@ struct ParallelChunks {
     /// Chunks in `pending`.
     in_flight: usize,
     ready: VecDeque<DataRecord>,
-    /// How the file's read ended, once it has (`None` inside: at its end magic); reported
-    /// after the records before it.
+    /// How the file's read ended, once it has (`None` inside: at the data end record or the
+    /// footer); reported after the records before it.
     end: Option<Option<Fail>>,
     done: bool,
 }
@@ -528,6 +531,7 @@ impl ParallelChunks {
         Self {
             started: false,
             limit,
+            read: 0,
             window,
             decompressors: Decompressors::new(window),
             channels: ChannelAccumulator::default(),
@@ -594,9 +598,13 @@ impl ParallelChunks {
             && self.end.is_none()
         {
             let record = if self.started {
-                next_record(input, self.limit).map(Some)
+                next_record(input, self.limit, self.limit.saturating_sub(self.read)).map(|r| {
+                    self.read += 9 + r.1.len();
+                    Some(r)
+                })
             } else {
                 self.started = true;
+                self.read = mcap::MAGIC.len();
                 start_magic(input).map(|()| None)
             };
             match record {
@@ -663,8 +671,13 @@ fn start_magic(input: &mut dyn Read) -> std::result::Result<(), Fail> {
 }
 
 /// The next record: its opcode and body, read into a buffer of the body's size. A record
-/// longer than `limit` (more than the file) or cut short is an error.
-fn next_record(input: &mut dyn Read, limit: usize) -> std::result::Result<(u8, Vec<u8>), Fail> {
+/// longer than `limit` (more than the file) is an error, and so is one longer than the `left`
+/// bytes of the file that follow, or cut short, before anything is allocated for it.
+fn next_record(
+    input: &mut dyn Read,
+    limit: usize,
+    left: usize,
+) -> std::result::Result<(u8, Vec<u8>), Fail> {
     let eof = |e: std::io::Error| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             Fail::Mcap(mcap::McapError::UnexpectedEof)
@@ -682,7 +695,12 @@ fn next_record(input: &mut dyn Read, limit: usize) -> std::result::Result<(u8, V
         .ok()
         .filter(|&n| n <= limit)
         .ok_or(Fail::Mcap(mcap::McapError::RecordTooLarge { opcode, len }))?;
-    let mut body = Vec::with_capacity(size);
+    if size > left.saturating_sub(head.len()) {
+        return Err(Fail::Mcap(mcap::McapError::UnexpectedEof));
+    }
+    let mut body = Vec::new();
+    body.try_reserve_exact(size)
+        .map_err(|_| Fail::Mcap(mcap::McapError::RecordTooLarge { opcode, len }))?;
     input.take(len).read_to_end(&mut body).map_err(Fail::Io)?;
     if body.len() != size {
         return Err(Fail::Mcap(mcap::McapError::UnexpectedEof));
@@ -1121,20 +1139,25 @@ mod tests {
         bytes.extend(record(op::DATA_END, &[0; 4]));
         let mut input = bytes.as_slice();
         assert!(start_magic(&mut input).is_ok());
-        let (opcode, body) = next_record(&mut input, 1000).ok().unwrap();
+        let (opcode, body) = next_record(&mut input, 1000, 1000).ok().unwrap();
         assert_eq!((opcode, body), (op::CHUNK, vec![7; 100]));
-        assert_eq!(next_record(&mut input, 1000).ok().unwrap().0, op::DATA_END);
+        assert_eq!(
+            next_record(&mut input, 1000, 1000).ok().unwrap().0,
+            op::DATA_END
+        );
         // at the end, and cut short
         let eof = |r: std::result::Result<(u8, Vec<u8>), Fail>| {
             matches!(r, Err(Fail::Mcap(mcap::McapError::UnexpectedEof)))
         };
-        assert!(eof(next_record(&mut input, 1000)));
+        assert!(eof(next_record(&mut input, 1000, 1000)));
         let cut = &record(op::CHUNK, &[7; 100])[..50];
-        assert!(eof(next_record(&mut &cut[..], 1000)));
-        // longer than the file can hold
+        assert!(eof(next_record(&mut &cut[..], 1000, 1000)));
+        // longer than the file can hold, or than what is left of it
         let long = record(op::CHUNK, &[7; 100]);
+        assert!(eof(next_record(&mut long.as_slice(), 1000, 108)));
+        assert!(next_record(&mut long.as_slice(), 1000, 109).is_ok());
         assert!(matches!(
-            next_record(&mut long.as_slice(), 99),
+            next_record(&mut long.as_slice(), 99, 1000),
             Err(Fail::Mcap(mcap::McapError::RecordTooLarge {
                 opcode: op::CHUNK,
                 len: 100

@@ -153,10 +153,12 @@ struct OpenEpisode {
 /// Image bytes a streamed episode buffers before they are written as a row group.
 pub const STREAM_BUFFER_BYTES: usize = 16 * 1024 * 1024;
 
-/// Rows of a streamed episode handed to the part's encoder at a time, so that it encodes them
-/// while the next are gathered (a few MB of rig images). A multiple of
-/// [`format::IMAGE_ROWS_PER_PAGE`]: the Parquet writer cuts its pages per that many rows of
-/// each call, so the pages (and the file's bytes) are those of the whole row group in one call.
+/// Rows of an episode handed to the part's encoder at a time, so that it encodes them while
+/// the next are gathered (a few MB of rig images). Every row group is handed over in such
+/// slices (streamed, whole and copied episodes alike), so the same rows make the same pages.
+/// A multiple of [`format::IMAGE_ROWS_PER_PAGE`]: the Parquet writer checks a column's page
+/// size per that many values of each call, so the image pages (one value a row) are those of
+/// the whole row group in one call.
 const SLICE_ROWS: usize = 2 * format::IMAGE_ROWS_PER_PAGE;
 
 /// What a part's file buffers before a write to the kernel.
@@ -427,21 +429,21 @@ impl DatasetWriter {
 
     /// Gives up the episode begun with [`Self::begin_episode`]. When none of its rows reached
     /// the part yet this costs nothing; otherwise the open part cannot be kept (Parquet row
-    /// groups cannot be taken back): it is removed with the episodes written to it since it
-    /// was opened (a resumed run converts them again), and the writer starts a new part.
-    /// Returns whether the part was removed.
+    /// groups cannot be taken back), nor can a part whose writing failed: it is removed with
+    /// the episodes written to it since it was opened (a resumed run converts them again), and
+    /// the writer starts a new part. Returns whether the part was removed.
     pub fn abort_episode(&mut self) -> bool {
         let Some(current) = self.current.take() else {
             return false;
         };
-        // The row group in progress is only in the encoder's memory: dropped, it costs nothing
-        // (unless the encoder is gone, which the part does not survive either).
+        // The row group in progress is only in the encoder's memory: dropped, it costs nothing,
+        // once the encoder has answered that it took the discard and is still writing (a slice
+        // queued before it may have failed; the part does not survive that either).
         let kept = current.rows_written == 0
-            && (current.group_rows == 0
-                || self
-                    .part
-                    .as_mut()
-                    .is_some_and(|part| part.encoder.discard_row_group().is_ok()));
+            && self.part.as_mut().is_none_or(|part| {
+                let discarded = current.group_rows == 0 || part.encoder.discard_row_group().is_ok();
+                discarded && part.encoder.bytes_written().is_ok()
+            });
         if kept {
             self.next_global_index -= current.group_rows as i64;
             return false;
@@ -516,11 +518,22 @@ impl DatasetWriter {
         Ok(())
     }
 
-    /// Queues a batch of rows of the episode in progress as the part's next row group (a failed
-    /// write of an earlier one is the error here or at [`Self::end_episode`]).
+    /// Queues a batch of rows of the episode in progress as the part's next row groups, of at
+    /// most [`WriterOptions::rows_per_group`] rows, in slices (a failed write of an earlier one
+    /// is the error here or at [`Self::end_episode`]).
     fn write_row_group(&mut self, batch: RecordBatch) -> Result<()> {
-        self.send_batch(batch)?;
-        self.end_row_group()
+        let (rows, per_group) = (batch.num_rows(), self.options.rows_per_group.max(1));
+        let mut at = 0;
+        while at < rows {
+            let group_end = (at + per_group).min(rows);
+            while at < group_end {
+                let n = SLICE_ROWS.min(group_end - at);
+                self.send_batch(batch.slice(at, n))?;
+                at += n;
+            }
+            self.end_row_group()?;
+        }
+        Ok(())
     }
 
     /// Ends the row group in progress, if rows were handed over: it goes into the part.
@@ -724,9 +737,10 @@ impl DatasetWriter {
         let file = File::create(&tmp_path)
             .and_then(|file| WriteBehind::direct(file, PART_WRITE_BUFFER, "part-write"))
             .map_err(|e| Error::io("creating", &tmp_path, e))?;
+        // Row groups are cut here (`push_step`, `write_row_group`), not by the Parquet writer,
+        // whose row group writers the encoder drives itself.
         let mut props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::default()))
-            .set_max_row_group_row_count(Some(self.options.rows_per_group))
             // image pages of a megabyte or two, not a row group's whole column
             .set_write_batch_size(format::IMAGE_ROWS_PER_PAGE)
             .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")));
