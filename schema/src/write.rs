@@ -1022,3 +1022,78 @@ pub fn write_batches(path: &Path, schema: SchemaRef, batches: &[RecordBatch]) ->
         Ok(())
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(i: usize) -> Step {
+        Step {
+            timestamp: i as f64 / 30.0,
+            time_ns: i as i64,
+            images: Vec::new(),
+            state: [i as f32; STATE_DIM],
+            action: [0.5; ACTION_DIM],
+            joints: None,
+        }
+    }
+
+    fn info(source: &str) -> EpisodeInfo {
+        EpisodeInfo {
+            task: "stack the cups".into(),
+            group: String::new(),
+            success: true,
+            source: source.into(),
+            start_time_ns: 0,
+        }
+    }
+
+    /// The row groups of the dataset's first part, in rows.
+    fn row_groups(dir: &Path) -> Vec<i64> {
+        let file = File::open(dir.join(format::part_file(0))).unwrap();
+        let reader = parquet::file::reader::SerializedFileReader::new(file).unwrap();
+        use parquet::file::reader::FileReader;
+        reader
+            .metadata()
+            .row_groups()
+            .iter()
+            .map(|g| g.num_rows())
+            .collect()
+    }
+
+    #[test]
+    fn a_copied_row_group_is_cut_at_rows_per_group_like_a_written_one() {
+        let dirs = [tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap()];
+        let options = || WriterOptions::new().rows_per_group(8);
+        let steps: Vec<Step> = (0..20).map(step).collect();
+        // written whole
+        let mut w =
+            DatasetWriter::create(dirs[0].path(), DatasetMeta::new(30.0, vec![]), options())
+                .unwrap();
+        let i = info("a.mcap");
+        w.write_episode(&Episode {
+            task: i.task,
+            group: i.group,
+            success: i.success,
+            source: i.source,
+            start_time_ns: i.start_time_ns,
+            steps: steps.clone(),
+        })
+        .unwrap();
+        w.finish().unwrap();
+        // copied as one row group of 20 rows
+        let mut w =
+            DatasetWriter::create(dirs[1].path(), DatasetMeta::new(30.0, vec![]), options())
+                .unwrap();
+        let batch = w.steps_batch(&steps, 0, 0, 0, "a.mcap").unwrap();
+        w.copy_episode(info("a.mcap"), [Ok(batch)]).unwrap();
+        w.finish().unwrap();
+        for dir in &dirs {
+            assert_eq!(row_groups(dir.path()), [8, 8, 4]);
+        }
+        assert_eq!(
+            std::fs::read(dirs[0].path().join(format::part_file(0))).unwrap(),
+            std::fs::read(dirs[1].path().join(format::part_file(0))).unwrap()
+        );
+    }
+}
