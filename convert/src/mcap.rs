@@ -866,6 +866,17 @@ impl McapRecording {
 }
 
 impl McapRecording {
+    /// The messages of `topics` among `raw`, decoded.
+    fn decoded(&self, raw: RawMessages, topics: &[String]) -> DecodedMessages {
+        DecodedMessages {
+            path: self.path.clone(),
+            raw: raw.only(topics.iter().cloned().collect()),
+            codecs: HashMap::new(),
+            message_zstd: self.compression == Compression::MessageZstd,
+            done: false,
+        }
+    }
+
     /// Topics, types and message counts from the summaries (no time ranges), when every file
     /// has a summary listing its channels and their message counts.
     fn summary_topics(&self) -> Option<Vec<TopicInfo>> {
@@ -1011,19 +1022,6 @@ impl Recording for McapRecording {
         match self.raw_messages_ahead(false) {
             Ok(raw) => self.decoded(raw, &[topic.to_string()]).next(),
             Err(e) => Some(Err(e)),
-        }
-    }
-}
-
-impl McapRecording {
-    /// The messages of `topics` among `raw`, decoded.
-    fn decoded(&self, raw: RawMessages, topics: &[String]) -> DecodedMessages {
-        DecodedMessages {
-            path: self.path.clone(),
-            raw: raw.only(topics.iter().cloned().collect()),
-            codecs: HashMap::new(),
-            message_zstd: self.compression == Compression::MessageZstd,
-            done: false,
         }
     }
 }

@@ -809,6 +809,37 @@ fn image_bytes(message: &Result<TimedMessage>) -> usize {
     }
 }
 
+/// Items gathered into the batches a reading thread hands over (see [`PREFETCH_BATCH`]).
+struct Batcher<T> {
+    batch: Vec<T>,
+    bytes: usize,
+}
+
+impl<T> Batcher<T> {
+    fn new() -> Self {
+        Self {
+            batch: Vec::with_capacity(PREFETCH_BATCH),
+            bytes: 0,
+        }
+    }
+
+    /// Adds `item` of `bytes` of image data; the batch, when it is full or `close` is set.
+    fn push(&mut self, item: T, bytes: usize, close: bool) -> Option<Vec<T>> {
+        self.batch.push(item);
+        self.bytes += bytes;
+        let full = self.batch.len() == PREFETCH_BATCH || self.bytes >= PREFETCH_BATCH_BYTES;
+        (full || close).then(|| {
+            self.bytes = 0;
+            std::mem::replace(&mut self.batch, Vec::with_capacity(PREFETCH_BATCH))
+        })
+    }
+
+    /// What is left, if anything.
+    fn rest(self) -> Option<Vec<T>> {
+        (!self.batch.is_empty()).then_some(self.batch)
+    }
+}
+
 /// `consume` over `messages`, which are read on a thread of their own up to
 /// ([`PREFETCH_BATCHES`] + 1) batches ahead: reading (decompression, decoding) and what is done
 /// with the messages (collecting, placing images, writing steps) overlap on two cores, in the
@@ -821,27 +852,16 @@ fn prefetched<R>(
     std::thread::scope(|scope| {
         let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<Result<TimedMessage>>>(PREFETCH_BATCHES);
         scope.spawn(move || {
-            let mut batch = Vec::with_capacity(PREFETCH_BATCH);
-            let mut bytes = 0;
+            let mut batcher = Batcher::new();
             for m in messages {
-                let failed = m.is_err();
-                bytes += image_bytes(&m);
-                batch.push(m);
-                if (batch.len() == PREFETCH_BATCH || bytes >= PREFETCH_BATCH_BYTES || failed)
-                    && tx
-                        .send(std::mem::replace(
-                            &mut batch,
-                            Vec::with_capacity(PREFETCH_BATCH),
-                        ))
-                        .is_err()
+                let (bytes, failed) = (image_bytes(&m), m.is_err());
+                if let Some(batch) = batcher.push(m, bytes, failed)
+                    && tx.send(batch).is_err()
                 {
                     return;
                 }
-                if batch.is_empty() {
-                    bytes = 0;
-                }
             }
-            if !batch.is_empty() {
+            if let Some(batch) = batcher.rest() {
                 let _ = tx.send(batch);
             }
         });
@@ -968,8 +988,7 @@ impl StepStream {
             type Batch = std::io::Result<Vec<(usize, usize, Vec<u8>)>>;
             let (tx, rx) = std::sync::mpsc::sync_channel::<Batch>(PREFETCH_BATCHES);
             scope.spawn(move || {
-                let mut batch = Vec::with_capacity(PREFETCH_BATCH);
-                let mut bytes = 0;
+                let mut batcher = Batcher::new();
                 for wanted in wanted {
                     let Some((k, len)) = replay.next_frame() else {
                         break;
@@ -978,27 +997,22 @@ impl StepStream {
                         None => replay.skip(len).map(|()| None),
                         Some(ordinal) => replay.read(len).map(|bytes| Some((k, ordinal, bytes))),
                     };
-                    match read {
+                    let frame = match read {
                         Ok(None) => continue,
-                        Ok(Some(frame)) => {
-                            bytes += frame.2.len();
-                            batch.push(frame);
-                        }
+                        Ok(Some(frame)) => frame,
                         Err(e) => {
                             let _ = tx.send(Err(e));
                             return;
                         }
-                    }
-                    if batch.len() == PREFETCH_BATCH || bytes >= PREFETCH_BATCH_BYTES {
-                        bytes = 0;
-                        let full =
-                            std::mem::replace(&mut batch, Vec::with_capacity(PREFETCH_BATCH));
-                        if tx.send(Ok(full)).is_err() {
-                            return;
-                        }
+                    };
+                    let bytes = frame.2.len();
+                    if let Some(batch) = batcher.push(frame, bytes, false)
+                        && tx.send(Ok(batch)).is_err()
+                    {
+                        return;
                     }
                 }
-                if !batch.is_empty() {
+                if let Some(batch) = batcher.rest() {
                     let _ = tx.send(Ok(batch));
                 }
             });
@@ -1920,6 +1934,26 @@ mod tests {
                 orientation: [0.0, 0.0, 0.0, 1.0],
             },
         }
+    }
+
+    #[test]
+    fn batches_close_at_their_count_their_bytes_or_when_told() {
+        let mut b = Batcher::new();
+        let sizes: Vec<usize> = (0..PREFETCH_BATCH)
+            .filter_map(|i| b.push(i, 10, false).map(|batch| batch.len()))
+            .collect();
+        assert_eq!(sizes, [PREFETCH_BATCH], "small items: a batch per count");
+        assert_eq!(b.push(0, PREFETCH_BATCH_BYTES / 2, false), None);
+        assert_eq!(
+            b.push(1, PREFETCH_BATCH_BYTES / 2, false),
+            Some(vec![0, 1]),
+            "the bytes"
+        );
+        assert_eq!(b.push(2, 0, false), None, "the byte count starts again");
+        assert_eq!(b.push(3, 0, true), Some(vec![2, 3]), "told");
+        assert_eq!(b.push(4, 0, false), None);
+        assert_eq!(b.rest(), Some(vec![4]));
+        assert_eq!(Batcher::<u8>::new().rest(), None);
     }
 
     #[test]

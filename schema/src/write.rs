@@ -142,7 +142,8 @@ struct OpenEpisode {
     task_index: i64,
     /// Rows in the part's finished row groups.
     rows_written: usize,
-    /// Rows and image bytes handed to the encoder for the row group in progress.
+    /// Rows handed to the encoder for the row group in progress, and the image bytes of those
+    /// that came through [`DatasetWriter::push_step`] (what bounds a streamed row group).
     group_rows: usize,
     group_bytes: usize,
     /// Steps not handed to the encoder yet.
@@ -479,8 +480,12 @@ impl DatasetWriter {
             return Ok(());
         }
         let steps = std::mem::take(&mut current.buffer);
-        current.buffer_bytes = 0;
-        self.send_rows(&steps)
+        let bytes = std::mem::take(&mut current.buffer_bytes);
+        self.send_rows(&steps)?;
+        if let Some(current) = self.current.as_mut() {
+            current.group_bytes += bytes;
+        }
+        Ok(())
     }
 
     /// Writes `steps` of the episode in progress as one row group.
@@ -507,15 +512,7 @@ impl DatasetWriter {
             current.rows_written + current.group_rows,
             &current.info.source,
         )?;
-        self.send_batch(batch)?;
-        if let Some(current) = self.current.as_mut() {
-            current.group_bytes += steps
-                .iter()
-                .flat_map(|s| &s.images)
-                .map(|i| i.bytes.len())
-                .sum::<usize>();
-        }
-        Ok(())
+        self.send_batch(batch)
     }
 
     /// Queues a batch of rows of the episode in progress as the part's next row groups, of at
