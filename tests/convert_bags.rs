@@ -349,7 +349,7 @@ fn written_ros1_bags_read_back_in_rust_and_python() {
             message: Message::CompressedImage(CompressedImage {
                 header: header(t),
                 format: "jpeg".into(),
-                data: vec![0xff, 0xd8, 0xff, i as u8, 1, 2, 3],
+                data: vec![0xff, 0xd8, 0xff, i as u8, 1, 2, 3].into(),
             }),
         });
         msgs.push(TimedMessage {

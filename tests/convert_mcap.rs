@@ -491,7 +491,7 @@ fn write_recording(path: &Path, fault: Fault) {
                 &CompressedImage {
                     header: header(t, "cam_optical"),
                     format: "jpeg".into(),
-                    data: jpeg.clone(),
+                    data: jpeg.clone().into(),
                 },
             )
             .unwrap();
@@ -899,7 +899,7 @@ fn images_stream_in_whatever_order_the_file_holds_them() {
         let jpeg = CompressedImage {
             header: header(t, "cam"),
             format: "jpeg".into(),
-            data: frame_jpeg(k),
+            data: frame_jpeg(k).into(),
         };
         w.write("/cam/image/compressed", t as u64, &jpeg).unwrap();
         for half in 0..2 {
@@ -981,7 +981,7 @@ fn frames_kept_from_the_first_read_give_the_bytes_of_a_second_read() {
         let jpeg = CompressedImage {
             header: header(t, "cam"),
             format: "jpeg".into(),
-            data: frame_jpeg(k),
+            data: frame_jpeg(k).into(),
         };
         w.write("/cam/image/compressed", t as u64, &jpeg).unwrap();
     }
@@ -990,7 +990,7 @@ fn frames_kept_from_the_first_read_give_the_bytes_of_a_second_read() {
         let jpeg = CompressedImage {
             header: header(tw, "wrist"),
             format: "jpeg".into(),
-            data: frame_jpeg(1000 + n),
+            data: frame_jpeg(1000 + n).into(),
         };
         w.write("/wrist/image/compressed", tw as u64, &jpeg)
             .unwrap();

@@ -153,7 +153,7 @@ fn synthetic_messages(seconds: f64) -> Vec<TimedMessage> {
                 Message::CompressedImage(CompressedImage {
                     header: header(t, frame),
                     format: "jpeg".into(),
-                    data: images[(i % 30) as usize].clone(),
+                    data: images[(i % 30) as usize].clone().into(),
                 }),
             );
             if i % 30 == 0 {

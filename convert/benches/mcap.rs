@@ -119,7 +119,7 @@ fn write_recording(path: &Path, frames: usize, third: &[Vec<u8>], wrist: &[Vec<u
                     &CompressedImage {
                         header: header(tf, &format!("{cam}_optical")),
                         format: "jpeg".into(),
-                        data: imgs[k % imgs.len()].clone(),
+                        data: imgs[k % imgs.len()].clone().into(),
                     },
                 )
                 .unwrap();

@@ -6,6 +6,8 @@
 //! a u32 length that counts a trailing NUL. ROS 1: little endian, no alignment, strings without
 //! NUL, and a `seq` field in every `Header`.
 
+use bytes::Bytes;
+
 use crate::messages::{
     CameraInfo, CompressedImage, Header, Image, JointState, Message, MessageKind, PoseStamped,
     RawPose, StdString, TfMessage, TransformStamped,
@@ -286,7 +288,7 @@ pub fn decode_counted(
             Message::CompressedImage(CompressedImage {
                 header,
                 format,
-                data,
+                data: data.into(),
             })
         }
         MessageKind::Image => {
@@ -360,13 +362,9 @@ pub fn decode_counted(
     Ok((message, r.pos))
 }
 
-/// [`decode`] of a message whose bytes the caller owns: a CompressedImage keeps them, its
-/// payload moved to the front in place, instead of copying the payload into a new buffer.
-pub fn decode_owned(
-    kind: MessageKind,
-    wire: Wire,
-    mut data: Vec<u8>,
-) -> Result<Message, DecodeError> {
+/// [`decode`] of a message whose bytes the caller holds: a CompressedImage's payload is a view
+/// of them, not a copy.
+pub fn decode_owned(kind: MessageKind, wire: Wire, data: Bytes) -> Result<Message, DecodeError> {
     if kind != MessageKind::CompressedImage {
         return decode(kind, wire, &data);
     }
@@ -376,12 +374,10 @@ pub fn decode_owned(
         let format = r.string()?;
         (header, format, r.bytes_range()?)
     };
-    data.truncate(payload.end);
-    data.drain(..payload.start);
     Ok(Message::CompressedImage(CompressedImage {
         header,
         format,
-        data,
+        data: data.slice(payload),
     }))
 }
 
@@ -490,14 +486,19 @@ mod tests {
             panic!()
         };
         assert_eq!(c.data, vec![7, 8, 9]);
-        // decoded in place from owned bytes: the same message
-        let owned = decode_owned(MessageKind::CompressedImage, Wire::Ros1, w.buf.clone()).unwrap();
+        // decoded as a view of the message's bytes: the same message
+        let owned = decode_owned(
+            MessageKind::CompressedImage,
+            Wire::Ros1,
+            w.buf.clone().into(),
+        )
+        .unwrap();
         assert_eq!(owned, Message::CompressedImage(c));
         assert!(
             decode_owned(
                 MessageKind::CompressedImage,
                 Wire::Ros1,
-                w.buf[..used - 1].to_vec()
+                Bytes::copy_from_slice(&w.buf[..used - 1])
             )
             .is_err()
         );

@@ -20,6 +20,7 @@ use std::io::{BufReader, Read, Seek};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use bytes::Bytes;
 use mcap::read::ChannelAccumulator;
 use mcap::records::{MessageHeader, SchemaHeader, op};
 use mcap::sans_io::{
@@ -34,6 +35,10 @@ use crate::rosbag2::{BagMetadata, Compression};
 
 /// Read buffer size: large enough that chunk reads are a few system calls.
 const READ_BUFFER: usize = 1 << 20;
+
+/// Read buffer size where whole records are read ([`ParallelChunks`]): the small records come
+/// a buffer at a time, a chunk (larger) is read past the buffer, into its own.
+const RECORD_READ_BUFFER: usize = 64 << 10;
 
 /// The longest record a per-file compressed bag may hold (4 GiB: far above any image, below
 /// what a corrupt length field would ask for).
@@ -52,8 +57,8 @@ pub struct RawMessage {
     pub publish_time_ns: u64,
     /// Sequence number the writer gave it.
     pub sequence: u32,
-    /// The encoded message.
-    pub data: Vec<u8>,
+    /// The encoded message: a view of the chunk it was decompressed into, not a copy.
+    pub data: Bytes,
 }
 
 /// Streams every message of an MCAP file, or of the files of a split bag in order, in file
@@ -119,6 +124,13 @@ impl RawMessages {
         };
         let file = File::open(path).map_err(|e| Error::io(path, e))?;
         let size = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        // Chunks are decompressed in parallel only where the file is whole (its summary
+        // reads, so it cannot end inside a chunk) and they are compressed at all.
+        let parallel = self.parallel
+            && self.compression != Compression::FileZstd
+            && chunk_window() > 1
+            && read_summary(path)
+                .is_some_and(|s| s.chunk_indexes.iter().any(|c| !c.compression.is_empty()));
         let (input, limit): (Box<dyn Read + Send>, usize) = match self.compression {
             Compression::FileZstd => {
                 let decoder =
@@ -127,21 +139,23 @@ impl RawMessages {
                 // a corrupt length fails instead of asking for an unbounded buffer.
                 (Box::new(decoder), MAX_RECORD_BYTES)
             }
-            Compression::None | Compression::MessageZstd => (
-                Box::new(BufReader::with_capacity(READ_BUFFER, file)),
-                // No record can be longer than the file: a larger length is corruption,
-                // refused before anything is allocated for it.
-                usize::try_from(size).unwrap_or(usize::MAX).max(64),
-            ),
+            Compression::None | Compression::MessageZstd => {
+                // Whole records are read into buffers of their size when in parallel: a small
+                // buffer, so that a chunk's bytes go from the kernel into its buffer directly.
+                let capacity = if parallel {
+                    RECORD_READ_BUFFER
+                } else {
+                    READ_BUFFER
+                };
+                (
+                    Box::new(BufReader::with_capacity(capacity, file)),
+                    // No record can be longer than the file: a larger length is corruption,
+                    // refused before anything is allocated for it.
+                    usize::try_from(size).unwrap_or(usize::MAX).max(64),
+                )
+            }
         };
         let options = LinearReaderOptions::default().with_record_length_limit(limit);
-        // Chunks are decompressed in parallel only where the file is whole (its summary
-        // reads, so it cannot end inside a chunk) and they are compressed at all.
-        let parallel = self.parallel
-            && self.compression != Compression::FileZstd
-            && chunk_window() > 1
-            && read_summary(path)
-                .is_some_and(|s| s.chunk_indexes.iter().any(|c| !c.compression.is_empty()));
         self.reader = if parallel {
             Engine::Parallel(ParallelChunks::new(limit))
         } else {
@@ -206,7 +220,7 @@ impl RawMessages {
 
 impl RawMessages {
     /// The message as yielded, or `None` when its topic is not wanted.
-    fn take(&mut self, m: mcap::Message<'static>) -> Option<RawMessage> {
+    fn take(&mut self, m: Message) -> Option<RawMessage> {
         self.last_log_time_ns = Some(
             self.last_log_time_ns
                 .map_or(m.log_time, |l| l.max(m.log_time)),
@@ -224,7 +238,7 @@ impl RawMessages {
             log_time_ns: m.log_time,
             publish_time_ns: m.publish_time,
             sequence: m.sequence,
-            data: m.data.into_owned(),
+            data: m.data,
         })
     }
 
@@ -288,6 +302,13 @@ impl Iterator for RawMessages {
                     }
                 }
                 Some(Ok(MessageReadEvent::Message(m))) => {
+                    let m = Message {
+                        channel: m.channel,
+                        sequence: m.sequence,
+                        log_time: m.log_time,
+                        publish_time: m.publish_time,
+                        data: Bytes::from(m.data.into_owned()),
+                    };
                     if let Some(raw) = self.take(m) {
                         return Some(Ok(raw));
                     }
@@ -309,41 +330,59 @@ enum Fail {
     Io(std::io::Error),
 }
 
-/// A data-section record the message stream needs, owned.
+/// A message as a reader yields it: [`mcap::Message`] with its bytes shared, not copied.
+struct Message {
+    channel: Arc<mcap::Channel<'static>>,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+    data: Bytes,
+}
+
+/// A data-section record the message stream needs, owned (a message's bytes a view of the
+/// record or chunk it came in).
 enum DataRecord {
     Schema(SchemaHeader, Vec<u8>),
     Channel(mcap::records::Channel),
-    Message(MessageHeader, Vec<u8>),
+    Message(MessageHeader, Bytes),
 }
 
-/// The record of `opcode` if the message stream needs it (others: `None`).
+/// The record of `opcode` (its body `record`) if the message stream needs it (others: `None`).
 fn data_record(
     opcode: u8,
-    data: &[u8],
+    record: &Bytes,
 ) -> Option<std::result::Result<DataRecord, mcap::McapError>> {
     if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
         return None;
     }
-    Some(mcap::parse_record(opcode, data).map(|record| match record {
-        mcap::records::Record::Schema { header, data } => {
-            DataRecord::Schema(header, data.into_owned())
-        }
-        mcap::records::Record::Channel(c) => DataRecord::Channel(c),
-        mcap::records::Record::Message { header, data } => {
-            DataRecord::Message(header, data.into_owned())
-        }
-        _ => unreachable!("parse_record gives the record of its opcode"),
-    }))
+    Some(
+        mcap::parse_record(opcode, record).map(|parsed| match parsed {
+            mcap::records::Record::Schema { header, data } => {
+                DataRecord::Schema(header, data.into_owned())
+            }
+            mcap::records::Record::Channel(c) => DataRecord::Channel(c),
+            mcap::records::Record::Message { header, data } => {
+                let data = match data {
+                    // The message's bytes are the end of the record's: shared, not copied.
+                    Cow::Borrowed(view) => record.slice_ref(view),
+                    Cow::Owned(data) => Bytes::from(data),
+                };
+                DataRecord::Message(header, data)
+            }
+            _ => unreachable!("parse_record gives the record of its opcode"),
+        }),
+    )
 }
 
 /// The schema, channel and message records of one chunk record's body. zstd and uncompressed
 /// chunks are decompressed in one call into a buffer of their stated size and split into
 /// records here; other compressions go through the `mcap` crate's reader.
 fn chunk_records(
-    body: &[u8],
+    body: Bytes,
     limit: usize,
 ) -> std::result::Result<Vec<DataRecord>, mcap::McapError> {
-    let mcap::records::Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)? else {
+    let mcap::records::Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, &body)?
+    else {
         unreachable!("parse_record gives the record of its opcode")
     };
     // A chunk may decompress to more than the whole file; the bound is what a chunk can be.
@@ -351,13 +390,14 @@ fn chunk_records(
         .ok()
         .filter(|&n| n <= MAX_RECORD_BYTES)
         .ok_or(mcap::McapError::ChunkTooLarge(header.uncompressed_size))?;
-    let decompressed: Cow<'_, [u8]> = match header.compression.as_str() {
-        "" => data,
-        "zstd" => Cow::Owned(
+    let decompressed = match (header.compression.as_str(), data) {
+        ("", Cow::Borrowed(records)) => body.slice_ref(records),
+        ("", Cow::Owned(records)) => Bytes::from(records),
+        ("zstd", data) => Bytes::from(
             zstd::bulk::decompress(&data, size)
                 .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?,
         ),
-        _ => return linear_chunk_records(body, limit),
+        _ => return linear_chunk_records(&body, limit),
     };
     if decompressed.len() != size {
         return Err(mcap::McapError::DecompressionError(format!(
@@ -366,8 +406,9 @@ fn chunk_records(
         )));
     }
     let mut out = Vec::new();
-    let mut rest: &[u8] = &decompressed;
-    while !rest.is_empty() {
+    let mut at = 0;
+    while at < decompressed.len() {
+        let rest = &decompressed[at..];
         let (Some(&opcode), Some(len)) = (rest.first(), rest.get(1..9)) else {
             return Err(mcap::McapError::UnexpectedEoc);
         };
@@ -376,12 +417,12 @@ fn chunk_records(
         let end = usize::try_from(u64::from_le_bytes(le))
             .ok()
             .and_then(|n| n.checked_add(9))
+            .filter(|&end| end <= rest.len())
             .ok_or(mcap::McapError::UnexpectedEoc)?;
-        let record = rest.get(9..end).ok_or(mcap::McapError::UnexpectedEoc)?;
-        if let Some(record) = data_record(opcode, record) {
+        if let Some(record) = data_record(opcode, &decompressed.slice(at + 9..at + end)) {
             out.push(record?);
         }
-        rest = &rest[end..];
+        at += end;
     }
     Ok(out)
 }
@@ -406,7 +447,7 @@ fn linear_chunk_records(
                 reader.notify_read(read);
             }
             LinearReadEvent::Record { opcode, data } => {
-                if let Some(record) = data_record(opcode, data) {
+                if let Some(record) = data_record(opcode, &Bytes::copy_from_slice(data)) {
                     out.push(record?);
                 }
             }
@@ -459,7 +500,7 @@ impl Decompressors {
                             let Ok((body, limit, done)) = job else {
                                 return;
                             };
-                            let _ = done.send(chunk_records(&body, limit));
+                            let _ = done.send(chunk_records(Bytes::from(body), limit));
                         }
                     })
                     .ok()
@@ -543,10 +584,7 @@ impl ParallelChunks {
         }
     }
 
-    fn next(
-        &mut self,
-        input: &mut dyn Read,
-    ) -> Option<std::result::Result<mcap::Message<'static>, Fail>> {
+    fn next(&mut self, input: &mut dyn Read) -> Option<std::result::Result<Message, Fail>> {
         loop {
             if self.done {
                 return None;
@@ -574,12 +612,12 @@ impl ParallelChunks {
                             header.channel_id,
                         ))));
                     };
-                    return Some(Ok(mcap::Message {
+                    return Some(Ok(Message {
                         channel,
                         sequence: header.sequence,
                         log_time: header.log_time,
                         publish_time: header.publish_time,
-                        data: Cow::Owned(data),
+                        data,
                     }));
                 }
             };
@@ -617,11 +655,11 @@ impl ParallelChunks {
                     let chunk = self.decompressors.submit(body, self.limit);
                     self.pending.push_back(match chunk {
                         Ok(result) => Pending::Chunk(result),
-                        Err(body) => Pending::Decoded(chunk_records(&body, self.limit)),
+                        Err(body) => Pending::Decoded(chunk_records(Bytes::from(body), self.limit)),
                     });
                     self.in_flight += 1;
                 }
-                Ok(Some((opcode, body))) => match data_record(opcode, &body) {
+                Ok(Some((opcode, body))) => match data_record(opcode, &Bytes::from(body)) {
                     Some(Ok(record)) => self.pending.push_back(Pending::Record(record)),
                     Some(Err(e)) => self.end = Some(Some(Fail::Mcap(e))),
                     None => {}
@@ -1069,8 +1107,8 @@ impl Iterator for DecodedMessages {
             }
         };
         let data = if self.message_zstd {
-            match zstd::stream::decode_all(raw.data.as_slice()) {
-                Ok(d) => d,
+            match zstd::stream::decode_all(&raw.data[..]) {
+                Ok(d) => Bytes::from(d),
                 Err(e) => {
                     self.done = true;
                     return Some(Err(Error::Decompress {
@@ -1128,6 +1166,60 @@ mod tests {
         r.extend_from_slice(&(body.len() as u64).to_le_bytes());
         r.extend_from_slice(body);
         r
+    }
+
+    /// A chunk record's body holding `records`, compressed with `compression` ("" or "zstd").
+    fn chunk_body(records: &[u8], compression: &str) -> Vec<u8> {
+        let data = match compression {
+            "zstd" => zstd::bulk::compress(records, 3).unwrap(),
+            _ => records.to_vec(),
+        };
+        let mut body = Vec::new();
+        body.extend_from_slice(&0u64.to_le_bytes()); // start time
+        body.extend_from_slice(&0u64.to_le_bytes()); // end time
+        body.extend_from_slice(&(records.len() as u64).to_le_bytes());
+        body.extend_from_slice(&0u32.to_le_bytes()); // no CRC
+        body.extend_from_slice(&(compression.len() as u32).to_le_bytes());
+        body.extend_from_slice(compression.as_bytes());
+        body.extend_from_slice(&(data.len() as u64).to_le_bytes());
+        body.extend_from_slice(&data);
+        body
+    }
+
+    fn message_record(sequence: u32, data: &[u8]) -> Vec<u8> {
+        let mut body = 1u16.to_le_bytes().to_vec(); // channel
+        body.extend_from_slice(&sequence.to_le_bytes());
+        body.extend_from_slice(&u64::from(sequence).to_le_bytes()); // log time
+        body.extend_from_slice(&u64::from(sequence).to_le_bytes()); // publish time
+        body.extend_from_slice(data);
+        record(op::MESSAGE, &body)
+    }
+
+    #[test]
+    fn a_chunks_messages_are_views_of_its_buffer() {
+        let mut records = message_record(1, &[1; 5000]);
+        records.extend(message_record(2, &[2; 3000]));
+        for compression in ["", "zstd"] {
+            let body = Bytes::from(chunk_body(&records, compression));
+            let messages: Vec<Bytes> = chunk_records(body.clone(), 1 << 20)
+                .unwrap()
+                .into_iter()
+                .map(|r| match r {
+                    DataRecord::Message(_, data) => data,
+                    _ => panic!("only messages"),
+                })
+                .collect();
+            assert_eq!(messages, [vec![1; 5000], vec![2; 3000]]);
+            // the second message's bytes follow the first's in the same buffer, after the
+            // second record's opcode, length and header (9 + 22 bytes): nothing was copied
+            let after_first = messages[0].as_ptr() as usize + messages[0].len();
+            assert_eq!(messages[1].as_ptr() as usize, after_first + 9 + 22);
+            if compression.is_empty() {
+                // an uncompressed chunk's messages are views of the record read from the file
+                let within = body.as_ptr() as usize..body.as_ptr() as usize + body.len();
+                assert!(within.contains(&(messages[0].as_ptr() as usize)));
+            }
+        }
     }
 
     #[test]

@@ -25,6 +25,8 @@
 
 use std::path::Path;
 
+use bytes::Bytes;
+
 use crate::error::Result;
 
 /// `std_msgs/Header`: the sensor time and the coordinate frame of a message.
@@ -43,8 +45,8 @@ pub struct CompressedImage {
     pub header: Header,
     /// `"jpeg"`, `"png"`, or a ROS 2 image_transport string such as `"rgb8; jpeg compressed bgr8"`.
     pub format: String,
-    /// The encoded bytes.
-    pub data: Vec<u8>,
+    /// The encoded bytes (a view of the message they came in: cloning them copies nothing).
+    pub data: Bytes,
 }
 
 /// `sensor_msgs/Image`: raw pixels.

@@ -27,6 +27,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use bytes::Bytes;
 use rayon::prelude::*;
 use serde::Serialize;
 use tracekit_schema::format::{TRUNCATED_NOTE, source_key};
@@ -927,7 +928,7 @@ impl StepStream {
                 };
                 let stamp = m.stamp_ns();
                 match m.message {
-                    Message::CompressedImage(c) => self.place(k, users, c.data),
+                    Message::CompressedImage(c) => self.place(k, users, Vec::from(c.data)),
                     Message::Image(i) => {
                         raw.push((k, users, stamp, i));
                         if raw.len() >= RAW_BATCH {
@@ -1130,7 +1131,7 @@ struct Streams {
 }
 
 enum FrameImage {
-    Compressed { format: String, data: Vec<u8> },
+    Compressed { format: String, data: Bytes },
     Raw(Image),
 }
 

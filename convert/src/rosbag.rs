@@ -587,7 +587,7 @@ fn row_to_message(path: &Path, row: &Bound<'_, PyTuple>) -> PyResult<Result<Time
         "compressed_image" => Message::CompressedImage(CompressedImage {
             header: header(3)?,
             format: item(row, 5)?,
-            data: bytes_item(row, 6)?,
+            data: bytes_item(row, 6)?.into(),
         }),
         "camera_info" => Message::CameraInfo(CameraInfo {
             header: header(3)?,

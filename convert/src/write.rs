@@ -618,7 +618,7 @@ mod tests {
                 let m = CompressedImage {
                     header: header.clone(),
                     format: "jpeg".into(),
-                    data: vec![1, 2, 3, 4, 5],
+                    data: vec![1, 2, 3, 4, 5].into(),
                 };
                 (
                     MessageKind::CompressedImage,

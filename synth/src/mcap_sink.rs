@@ -149,7 +149,7 @@ impl<O: MessageOut> Sink for RosSink<O> {
                     frame_id: frame_id.to_string(),
                 },
                 format: "jpeg".into(),
-                data: jpeg.to_vec(),
+                data: jpeg.to_vec().into(),
             };
             self.out
                 .put(image_topic, stamp_ns, Message::CompressedImage(img))?;
