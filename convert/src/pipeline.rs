@@ -1135,6 +1135,20 @@ enum FrameImage {
     Raw(Image),
 }
 
+impl FrameImage {
+    /// The image with bytes of its own: a compressed frame's bytes are a view of the chunk
+    /// they were read in, which a frame kept for the whole conversion would hold in memory.
+    fn detached(self) -> Self {
+        match self {
+            Self::Compressed { format, data } => Self::Compressed {
+                format,
+                data: Bytes::copy_from_slice(&data),
+            },
+            raw => raw,
+        }
+    }
+}
+
 /// The first frame of a camera: its log order key, stamp and payload.
 struct FirstImage {
     key: (i64, usize),
@@ -1238,7 +1252,11 @@ fn collect(recording: &mut dyn Recording, profile: &Profile, spill: bool) -> Res
             };
             let key = (m.log_time_ns, seq);
             if s.first_image[k].as_ref().is_none_or(|f| key < f.key) {
-                s.first_image[k] = Some(FirstImage { key, stamp, image });
+                s.first_image[k] = Some(FirstImage {
+                    key,
+                    stamp,
+                    image: image.detached(),
+                });
             }
             logged.push((
                 m.log_time_ns,
@@ -1921,6 +1939,22 @@ fn calibration(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_kept_first_frame_does_not_hold_its_chunk() {
+        let chunk = Bytes::from(vec![7u8; 1 << 20]);
+        let frame = FrameImage::Compressed {
+            format: "jpeg".into(),
+            data: chunk.slice(1000..34_000),
+        };
+        let FrameImage::Compressed { data, .. } = frame.detached() else {
+            panic!("still compressed")
+        };
+        assert_eq!(data, chunk.slice(1000..34_000));
+        // its own buffer: the chunk's is freed once its other views are
+        let within = chunk.as_ptr() as usize..chunk.as_ptr() as usize + chunk.len();
+        assert!(!within.contains(&(data.as_ptr() as usize)));
+    }
     use crate::messages::Header;
 
     fn tf(parent: &str, child: &str, xyz: [f64; 3]) -> TransformStamped {
