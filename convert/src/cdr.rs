@@ -364,7 +364,7 @@ pub fn decode_counted(
 
 /// [`decode`] of a message whose bytes the caller holds: a CompressedImage's payload is a view
 /// of them, not a copy.
-pub fn decode_owned(kind: MessageKind, wire: Wire, data: Bytes) -> Result<Message, DecodeError> {
+pub fn decode_shared(kind: MessageKind, wire: Wire, data: Bytes) -> Result<Message, DecodeError> {
     if kind != MessageKind::CompressedImage {
         return decode(kind, wire, &data);
     }
@@ -487,7 +487,7 @@ mod tests {
         };
         assert_eq!(c.data, vec![7, 8, 9]);
         // decoded as a view of the message's bytes: the same message
-        let owned = decode_owned(
+        let owned = decode_shared(
             MessageKind::CompressedImage,
             Wire::Ros1,
             w.buf.clone().into(),
@@ -495,7 +495,7 @@ mod tests {
         .unwrap();
         assert_eq!(owned, Message::CompressedImage(c));
         assert!(
-            decode_owned(
+            decode_shared(
                 MessageKind::CompressedImage,
                 Wire::Ros1,
                 Bytes::copy_from_slice(&w.buf[..used - 1])

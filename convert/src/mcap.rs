@@ -1123,7 +1123,7 @@ impl Iterator for DecodedMessages {
         } else {
             raw.data
         };
-        Some(match cdr::decode_owned(kind, wire, data) {
+        Some(match cdr::decode_shared(kind, wire, data) {
             Ok(message) => Ok(TimedMessage {
                 topic: raw.channel.topic.clone(),
                 log_time_ns,

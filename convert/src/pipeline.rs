@@ -1939,6 +1939,21 @@ fn calibration(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::messages::Header;
+
+    fn tf(parent: &str, child: &str, xyz: [f64; 3]) -> TransformStamped {
+        TransformStamped {
+            header: Header {
+                stamp_ns: 0,
+                frame_id: parent.into(),
+            },
+            child_frame_id: child.into(),
+            transform: RawPose {
+                position: xyz,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+        }
+    }
 
     #[test]
     fn a_kept_first_frame_does_not_hold_its_chunk() {
@@ -1954,21 +1969,6 @@ mod tests {
         // its own buffer: the chunk's is freed once its other views are
         let within = chunk.as_ptr() as usize..chunk.as_ptr() as usize + chunk.len();
         assert!(!within.contains(&(data.as_ptr() as usize)));
-    }
-    use crate::messages::Header;
-
-    fn tf(parent: &str, child: &str, xyz: [f64; 3]) -> TransformStamped {
-        TransformStamped {
-            header: Header {
-                stamp_ns: 0,
-                frame_id: parent.into(),
-            },
-            child_frame_id: child.into(),
-            transform: RawPose {
-                position: xyz,
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-        }
     }
 
     #[test]
