@@ -309,34 +309,83 @@ mod tests {
         // 8 distinct values of 1000 bytes within their row groups
         assert!(part.bytes_written().unwrap() > 8000);
         part.finish().unwrap().close().unwrap();
-        let file = File::open(&path).unwrap();
+        let (groups, firsts) = read_back(&path);
+        assert_eq!(groups, [3, 1, 5]);
+        // the rows in order: each batch's value byte is its row number within its batch
+        assert_eq!(firsts, [0, 1, 0, 0, 0, 1, 2, 3, 4]);
+    }
+
+    /// The row group sizes of the part at `path`, and its values' first bytes in order.
+    fn read_back(path: &std::path::Path) -> (Vec<i64>, Vec<u8>) {
+        let file = File::open(path).unwrap();
         let builder =
             parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap();
-        let groups: Vec<i64> = builder
+        let groups = builder
             .metadata()
             .row_groups()
             .iter()
             .map(|g| g.num_rows())
             .collect();
-        assert_eq!(groups, [3, 1, 5]);
-        // the rows in order: each batch's value byte is its row number within its batch
-        let firsts: Vec<u8> = builder
-            .build()
-            .unwrap()
-            .flat_map(|b| {
-                let b = b.unwrap();
-                let column = b
-                    .column(0)
-                    .as_any()
-                    .downcast_ref::<BinaryArray>()
-                    .unwrap()
-                    .clone();
-                (0..column.len())
-                    .map(move |i| column.value(i)[0])
-                    .collect::<Vec<_>>()
-            })
-            .collect();
-        assert_eq!(firsts, [0, 1, 0, 0, 0, 1, 2, 3, 4]);
+        let mut firsts = Vec::new();
+        for b in builder.build().unwrap() {
+            let b = b.unwrap();
+            let column = b.column(0).as_any().downcast_ref::<BinaryArray>().unwrap();
+            firsts.extend((0..column.len()).map(|i| column.value(i)[0]));
+        }
+        (groups, firsts)
+    }
+
+    #[test]
+    fn many_row_groups_keep_their_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.parquet");
+        let mut part = encoder(File::create(&path).unwrap());
+        // 25 row groups of 1..=25 rows in 1-3 slices, with discarded ones between some of them
+        let mut expected = Vec::new();
+        for g in 1..=25_usize {
+            if g % 7 == 0 {
+                part.write_rows(batch(3, 10)).unwrap();
+                part.discard_row_group().unwrap();
+            }
+            let (mut left, mut first) = (g, 0);
+            while left > 0 {
+                let n = left.min(1 + g % 3);
+                // a slice's value byte is its row's number within the row group
+                let values = (first..first + n).map(|i| vec![i as u8; 10_000]);
+                let column: ArrayRef = Arc::new(BinaryArray::from_iter_values(values));
+                let b = RecordBatch::try_new(batch(1, 1).schema(), vec![column]).unwrap();
+                part.write_rows(b).unwrap();
+                (left, first) = (left - n, first + n);
+            }
+            part.end_row_group().unwrap();
+            expected.extend((0..g).map(|i| i as u8));
+        }
+        part.bytes_written().unwrap();
+        // ending nothing writes nothing
+        part.end_row_group().unwrap();
+        part.finish().unwrap().close().unwrap();
+        let (groups, firsts) = read_back(&path);
+        assert_eq!(groups, (1..=25).collect::<Vec<i64>>());
+        assert_eq!(firsts, expected);
+    }
+
+    #[test]
+    fn a_failed_slice_before_a_discard_is_found_by_bytes_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut part = encoder(File::create(dir.path().join("p.parquet")).unwrap());
+        part.write_rows(batch(2, 10)).unwrap();
+        part.end_row_group().unwrap();
+        // a batch of another type cannot be encoded into the part's binary column; it is
+        // queued, and discarded, before the encoder reaches it
+        let wrong: ArrayRef = Arc::new(arrow::array::Int64Array::from(vec![1, 2]));
+        let schema = Schema::new(vec![Field::new("b", DataType::Int64, false)]);
+        let wrong = RecordBatch::try_new(Arc::new(schema), vec![wrong]).unwrap();
+        for _ in 0..3 {
+            let _ = part.write_rows(wrong.clone());
+        }
+        let _ = part.discard_row_group();
+        assert!(part.bytes_written().is_err());
+        assert!(part.finish().is_err());
     }
 
     #[test]
