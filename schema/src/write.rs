@@ -43,7 +43,7 @@ use crate::data::{Episode, EpisodeRecord, Step, TaskRecord};
 use crate::error::{DatasetProblem, EpisodeProblem};
 use crate::format::{self, ACTION_DIM, IMAGE_BYTES, STATE_DIM};
 use crate::fsio::WriteBehind;
-use crate::meta::DatasetMeta;
+use crate::meta::{CameraRole, DatasetMeta};
 use crate::read::{read_episodes, read_tasks};
 use crate::{Error, Result};
 
@@ -164,6 +164,11 @@ const SLICE_ROWS: usize = 2 * format::IMAGE_ROWS_PER_PAGE;
 
 /// What a part's file buffers before a write to the kernel.
 const PART_WRITE_BUFFER: usize = 1 << 20;
+
+/// The largest dictionary page of a dictionary-encoded image column: a streamed row group's
+/// images, and then some, so a row group's distinct frames all fit; past it the rest of the
+/// row group's column is stored plainly.
+const IMAGE_DICTIONARY_BYTES: usize = 2 * STREAM_BUFFER_BYTES;
 
 /// Streams episodes into a dataset directory; see the module docs.
 pub struct DatasetWriter {
@@ -741,11 +746,17 @@ impl DatasetWriter {
             // image pages of a megabyte or two, not a row group's whole column
             .set_write_batch_size(format::IMAGE_ROWS_PER_PAGE)
             .set_created_by(format!("tracekit {}", env!("CARGO_PKG_VERSION")));
-        for camera in self.meta.camera_names() {
-            let path = ColumnPath::new(vec![format::image_column(&camera), IMAGE_BYTES.into()]);
+        for camera in &self.meta.cameras {
+            let path =
+                ColumnPath::new(vec![format::image_column(&camera.name), IMAGE_BYTES.into()]);
+            // A camera slower than the steps has its frames in several steps: a dictionary
+            // stores each once (a 15 Hz wrist beside 30 Hz steps: a third smaller part, and
+            // fewer bytes to write). The third view's frames are the steps, each its own.
+            let repeats = camera.role != CameraRole::ThirdView;
             props = props
                 .set_column_compression(path.clone(), Compression::UNCOMPRESSED)
-                .set_column_dictionary_enabled(path.clone(), false)
+                .set_column_dictionary_enabled(path.clone(), repeats)
+                .set_column_dictionary_page_size_limit(path.clone(), IMAGE_DICTIONARY_BYTES)
                 .set_column_statistics_enabled(path, EnabledStatistics::None);
         }
         let encoder = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
@@ -1092,5 +1103,83 @@ mod tests {
             std::fs::read(dirs[0].path().join(format::part_file(0))).unwrap(),
             std::fs::read(dirs[1].path().join(format::part_file(0))).unwrap()
         );
+    }
+
+    #[test]
+    fn a_slower_cameras_repeated_frames_are_stored_once() {
+        use parquet::file::reader::FileReader;
+        let cameras = [
+            ("third_view", CameraRole::ThirdView),
+            ("wrist", CameraRole::Wrist),
+        ]
+        .map(|(name, role)| crate::meta::CameraMeta {
+            name: name.into(),
+            role,
+            width: 64,
+            height: 48,
+            encoding: "jpeg".into(),
+            calibration: None,
+        });
+        let meta = DatasetMeta::new(30.0, cameras.to_vec());
+        // 40 steps: a new third-view frame each, a wrist frame every other step
+        let frame = |seed: usize, n: usize| crate::data::EncodedImage {
+            bytes: (0..n).map(|j| (seed * 31 + j * 7) as u8).collect(),
+            path: None,
+        };
+        let steps: Vec<Step> = (0..40)
+            .map(|i| Step {
+                images: vec![frame(i, 3000), frame(1000 + i / 2, 2000)],
+                ..step(i)
+            })
+            .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = DatasetWriter::create(dir.path(), meta, WriterOptions::new()).unwrap();
+        w.begin_episode(info("a.mcap")).unwrap();
+        for s in steps.clone() {
+            w.push_step(s).unwrap();
+        }
+        w.end_episode().unwrap();
+        w.finish().unwrap();
+
+        let file = File::open(dir.path().join(format::part_file(0))).unwrap();
+        let reader = parquet::file::reader::SerializedFileReader::new(file).unwrap();
+        let group = reader.metadata().row_group(0);
+        let chunk = |camera: &str| {
+            let path = format!("{}.{IMAGE_BYTES}", format::image_column(camera));
+            group
+                .columns()
+                .iter()
+                .find(|c| c.column_path().string() == path)
+                .unwrap()
+                .clone()
+        };
+        let (third, wrist) = (chunk("third_view"), chunk("wrist"));
+        let dictionary = |c: &parquet::file::metadata::ColumnChunkMetaData| {
+            c.encodings()
+                .any(|e| e == parquet::basic::Encoding::RLE_DICTIONARY)
+        };
+        assert!(!dictionary(&third) && dictionary(&wrist));
+        // 20 distinct wrist frames of 2000 bytes; plainly, 40 of them would take 80 000
+        assert!(
+            third.compressed_size() > 40 * 3000,
+            "{}",
+            third.compressed_size()
+        );
+        assert!(
+            wrist.compressed_size() < 20 * 2000 + 2000,
+            "{}",
+            wrist.compressed_size()
+        );
+        let read = crate::read::DatasetReader::open(dir.path())
+            .unwrap()
+            .read_steps(0, &crate::read::StepProjection::all())
+            .unwrap();
+        assert_eq!(read.len(), steps.len());
+        for (r, s) in read.iter().zip(&steps) {
+            let bytes = |images: &[crate::data::EncodedImage]| {
+                images.iter().map(|i| i.bytes.clone()).collect::<Vec<_>>()
+            };
+            assert_eq!(bytes(&r.images), bytes(&s.images));
+        }
     }
 }
