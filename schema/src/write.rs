@@ -735,9 +735,12 @@ impl DatasetWriter {
         let tmp_path = crate::fsio::temp_path(&self.dir.join(&final_rel));
         // Image row groups are megabytes: hand them to the kernel in large pieces, not in the
         // Parquet writer's own 8 KiB (tens of thousands of system calls per part), and on a
-        // thread of its own while the next row group is encoded.
+        // thread of its own while the next row group is encoded. Through the page cache, not
+        // past it (`WriteBehind::direct`): on a disk slower than the encoding, the kernel's
+        // write-back (started every few MB by the encoder) kept it busier than our one direct
+        // write at a time, 0.68 s against 0.79 s for the rig bench's 10x bare MCAP.
         let file = File::create(&tmp_path)
-            .and_then(|file| WriteBehind::direct(file, PART_WRITE_BUFFER, "part-write"))
+            .and_then(|file| WriteBehind::new(file, PART_WRITE_BUFFER, "part-write"))
             .map_err(|e| Error::io("creating", &tmp_path, e))?;
         // Row groups are cut here (`push_step`, `write_row_group`), not by the Parquet writer,
         // whose row group writers the encoder drives itself.
