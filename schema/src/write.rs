@@ -738,7 +738,8 @@ impl DatasetWriter {
         // thread of its own while the next row group is encoded. Through the page cache, not
         // past it (`WriteBehind::direct`): on a disk slower than the encoding, the kernel's
         // write-back (started every few MB by the encoder) kept it busier than our one direct
-        // write at a time, 0.68 s against 0.79 s for the rig bench's 10x bare MCAP.
+        // write at a time: 0.46 s against 0.58 s for the rig bench's 10x bare MCAP (best of
+        // 8 alternating runs).
         let file = File::create(&tmp_path)
             .and_then(|file| WriteBehind::new(file, PART_WRITE_BUFFER, "part-write"))
             .map_err(|e| Error::io("creating", &tmp_path, e))?;

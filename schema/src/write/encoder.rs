@@ -375,16 +375,21 @@ mod tests {
         let mut part = encoder(File::create(dir.path().join("p.parquet")).unwrap());
         part.write_rows(batch(2, 10)).unwrap();
         part.end_row_group().unwrap();
-        // a batch of another type cannot be encoded into the part's binary column; it is
-        // queued, and discarded, before the encoder reaches it
+        // a batch of another type cannot be encoded into the part's binary column; the row
+        // group it starts is discarded, whether or not the encoder has reached it by then
         let wrong: ArrayRef = Arc::new(arrow::array::Int64Array::from(vec![1, 2]));
         let schema = Schema::new(vec![Field::new("b", DataType::Int64, false)]);
         let wrong = RecordBatch::try_new(Arc::new(schema), vec![wrong]).unwrap();
+        let mut errors = Vec::new();
         for _ in 0..3 {
-            let _ = part.write_rows(wrong.clone());
+            errors.extend(part.write_rows(wrong.clone()).err());
         }
-        let _ = part.discard_row_group();
-        assert!(part.bytes_written().is_err());
+        errors.extend(part.discard_row_group().err());
+        // bytes_written fails in any case; the first call that found the thread stopped
+        // carries the encoder's own error (so it did not panic)
+        errors.push(part.bytes_written().unwrap_err());
+        let first = errors[0].to_string();
+        assert!(first.contains("Incompatible type"), "{first}");
         assert!(part.finish().is_err());
     }
 
