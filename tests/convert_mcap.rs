@@ -764,6 +764,70 @@ fn several_inputs_skip_the_bad_ones_resume_and_give_the_same_bytes() {
     assert!(!ff.join("dataset.json").exists());
 }
 
+/// Parts are not synced unless `--sync`: a power cut can leave a renamed part shorter than the
+/// tables say. The next run finds it, warns, and converts its episodes again, to the bytes an
+/// uninterrupted run writes.
+#[test]
+fn a_part_a_power_cut_left_short_is_converted_again() {
+    let tmp = tempfile::tempdir().unwrap();
+    let inputs: Vec<PathBuf> = ["a", "b", "c"]
+        .iter()
+        .map(|n| tmp.path().join(format!("{n}.mcap")))
+        .collect();
+    for input in &inputs {
+        write_recording(input, Fault::default());
+    }
+    let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+    let tables = |dir: &Path| {
+        let mut files = Vec::new();
+        files_with(&dir.join("steps"), "parquet", &mut files);
+        files.sort();
+        files.push(dir.join("episodes.parquet"));
+        files.push(dir.join("tasks.parquet"));
+        files
+            .iter()
+            .map(|f| {
+                (
+                    f.strip_prefix(dir).unwrap().to_owned(),
+                    std::fs::read(f).unwrap(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let synced = tmp.path().join("synced");
+    let out = convert(&inputs, &synced, &["--sync"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let cut = tmp.path().join("cut");
+    let out = convert(&inputs, &cut, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        tables(&cut),
+        tables(&synced),
+        "--sync writes the same bytes"
+    );
+
+    let part = cut.join("steps/part-00000.parquet");
+    let len = std::fs::metadata(&part).unwrap().len();
+    std::fs::File::options()
+        .write(true)
+        .open(&part)
+        .unwrap()
+        .set_len(len / 3)
+        .unwrap();
+    let out = convert(&inputs, &cut, &["--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("steps/part-00000.parquet is not whole") && err.contains("converted again"),
+        "{err}"
+    );
+    let s: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(s["summary"]["episodes_written"], 3, "{s}");
+    assert_eq!(s["summary"]["skipped_existing"], 0, "{s}");
+    assert_eq!(tables(&cut), tables(&synced));
+    assert_eq!(read_dataset(&cut)["steps"], read_dataset(&synced)["steps"]);
+}
+
 // ---------- synthetic recordings with ground truth ----------
 
 const PY_TRUTH: &str = include_str!("py/steps_against_synth_truth.py");

@@ -143,6 +143,7 @@ pub struct ConvertOptions {
     window: usize,
     salvage: bool,
     spill: bool,
+    sync: bool,
 }
 
 impl Default for ConvertOptions {
@@ -169,6 +170,7 @@ impl ConvertOptions {
             window: 2 * rayon::current_num_threads().max(1),
             salvage: true,
             spill: true,
+            sync: false,
         }
     }
     /// Use this profile for every input (default: the synth profile, or a suggested one).
@@ -238,6 +240,13 @@ impl ConvertOptions {
     /// the same; see [`crate::spill`] for the disk it takes.
     pub fn spill(mut self, spill: bool) -> Self {
         self.spill = spill;
+        self
+    }
+    /// Sync each step part to disk before it is renamed into place (default off: the
+    /// metadata files are synced, and a resumed run converts again a part a power cut left
+    /// short; see [`WriterOptions::sync`]).
+    pub fn sync(mut self, sync: bool) -> Self {
+        self.sync = sync;
         self
     }
     /// How many inputs are converted in parallel before their episodes are written.
@@ -450,8 +459,12 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
             path: out.to_path_buf(),
             source,
         })?;
-        reader
-            .episodes()
+        // Episodes in a part a power cut left short are converted again (the writer drops
+        // them when it resumes the dataset).
+        let episodes = reader.episodes();
+        let whole = tracekit_schema::first_part_not_whole(out, episodes)
+            .map_or(episodes.len(), |torn| torn.kept);
+        episodes[..whole]
             .iter()
             .map(|e| source_key(&e.source).to_string())
             .collect()
@@ -708,7 +721,7 @@ impl Target<'_> {
             meta.provenance.command = self.options.command.clone();
             meta.provenance.sources = self.sources.to_vec();
             meta.joint_names = built.joint_names.clone();
-            let mut wopts = WriterOptions::new().resume(true);
+            let mut wopts = WriterOptions::new().resume(true).sync(self.options.sync);
             if let Some(b) = self.options.part_size_bytes {
                 wopts = wopts.part_size_bytes(b);
             }

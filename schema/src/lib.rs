@@ -76,6 +76,6 @@ pub use rng::{BitGenerator, Pcg32, Rng, SplitMix64};
 pub use sharding::{PlanDiff, SHARD_JSON, SHARD_PLAN_FORMAT, Shard, ShardPlan};
 pub use validate::{ValidateOptions, validate};
 pub use write::{
-    DatasetWriter, EpisodeInfo, STREAM_BUFFER_BYTES, WriteSummary, WriterOptions, fixed_f32,
-    image_array, write_batch, write_batches,
+    DatasetWriter, EpisodeInfo, PartNotWhole, STREAM_BUFFER_BYTES, WriteSummary, WriterOptions,
+    first_part_not_whole, fixed_f32, image_array, write_batch, write_batches,
 };

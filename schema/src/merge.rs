@@ -313,7 +313,10 @@ impl Merge {
         meta: DatasetMeta,
         progress: &dyn Progress,
     ) -> Result<(usize, u64)> {
-        let options = WriterOptions::new().part_size_bytes(plan.part_size_bytes);
+        // Synced: the shards, the only other copy of these steps, are removed after.
+        let options = WriterOptions::new()
+            .part_size_bytes(plan.part_size_bytes)
+            .sync(true);
         let mut writer = DatasetWriter::create(staging, meta, options)?;
         let mut carried = match &self.annotations {
             Some(head) => Some(CarriedAnnotations {

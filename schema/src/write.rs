@@ -57,6 +57,7 @@ pub struct WriterOptions {
     part_size_bytes: u64,
     rows_per_group: usize,
     resume: bool,
+    sync: bool,
 }
 
 impl Default for WriterOptions {
@@ -65,12 +66,13 @@ impl Default for WriterOptions {
             part_size_bytes: 256 * 1024 * 1024,
             rows_per_group: 4096,
             resume: false,
+            sync: false,
         }
     }
 }
 
 impl WriterOptions {
-    /// Parts of 256 MiB, row groups of 4096 rows, no resume.
+    /// Parts of 256 MiB, row groups of 4096 rows, no resume, parts not synced.
     pub fn new() -> Self {
         Self::default()
     }
@@ -91,6 +93,17 @@ impl WriterOptions {
     /// Continue an existing dataset in the directory instead of refusing it.
     pub fn resume(mut self, resume: bool) -> Self {
         self.resume = resume;
+        self
+    }
+    /// Sync each step part to disk before it is renamed into place (default off).
+    ///
+    /// The metadata files are always synced before they are renamed. An unsynced part is
+    /// complete for every reader once renamed, but a power cut (not a killed process) can
+    /// leave it shorter than its record; resuming checks every part's footer and row count,
+    /// and converts such a part's episodes, and those after it, again. A part that is the
+    /// only copy of its steps (a merge, which then removes the shards) should be synced.
+    pub fn sync(mut self, sync: bool) -> Self {
+        self.sync = sync;
         self
     }
 }
@@ -256,6 +269,7 @@ impl DatasetWriter {
         if tasks_path.exists() {
             self.tasks = read_tasks(&tasks_path)?;
         }
+        self.keep_whole_parts();
         for t in &self.tasks {
             self.task_lookup.insert(t.task.clone(), t.task_index);
         }
@@ -274,15 +288,48 @@ impl DatasetWriter {
             let entry = entry.map_err(|e| Error::io("listing", &steps_dir, e))?;
             let name = entry.file_name().to_string_lossy().into_owned();
             let rel = format!("{}/{name}", format::STEPS_DIR);
-            if let Some(n) = part_number(&name) {
-                self.next_part = self.next_part.max(n + 1);
-            }
-            if !referenced.contains(&rel) {
+            // A part removed here gives its number to the next one, so that a run that
+            // converts its episodes again writes the parts an uninterrupted run would have.
+            let kept = referenced.contains(&rel) || {
                 tracing::debug!(file = %rel, "removing an unfinished part");
-                let _ = std::fs::remove_file(entry.path());
+                std::fs::remove_file(entry.path()).is_err()
+            };
+            if let Some(n) = part_number(&name).filter(|_| kept) {
+                self.next_part = self.next_part.max(n + 1);
             }
         }
         Ok(())
+    }
+
+    /// Drops the episodes of the first part that is not whole ([`first_part_not_whole`]),
+    /// and of every part after it, so that this run converts them again; tasks first used by
+    /// a dropped episode go too. The parts no episode references are then removed by the
+    /// caller.
+    fn keep_whole_parts(&mut self) {
+        let Some(torn) = first_part_not_whole(&self.dir, &self.episodes) else {
+            return;
+        };
+        let dropped = &self.episodes[torn.kept..];
+        let own = dropped.iter().filter(|e| e.steps_file == torn.file).count();
+        let after = match dropped.len() - own {
+            0 => String::new(),
+            n => format!(" and the {n} in the parts after it"),
+        };
+        tracing::warn!(
+            "{}: {} is not whole ({}): its {own} episodes{after} are converted again",
+            self.dir.display(),
+            torn.file,
+            torn.problem,
+        );
+        self.episodes.truncate(torn.kept);
+        // A task is added when an episode first uses it, so the kept ones are a prefix.
+        let tasks = self
+            .episodes
+            .iter()
+            .map(|e| e.task_index + 1)
+            .max()
+            .unwrap_or(0);
+        self.tasks.retain(|t| t.task_index < tasks);
     }
 
     /// Whether an episode from this source is already in the dataset.
@@ -668,6 +715,11 @@ impl DatasetWriter {
             std::fs::copy(file, &tmp).map_err(|e| Error::io("copying", file, e))?;
             crate::fsio::commit(&tmp, &target)?;
         }
+        if self.options.sync {
+            File::open(&target)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| Error::io("syncing", &target, e))?;
+        }
         for (info, length) in episodes {
             let task_index = self.task_index(&info.task, &info.group);
             self.episodes.push(EpisodeRecord {
@@ -766,7 +818,7 @@ impl DatasetWriter {
         let encoder = ArrowWriter::try_new(file, self.schema.clone(), Some(props.build()))
             .map_err(|e| Error::parquet(&tmp_path, e))
             .and_then(|writer| {
-                PartEncoder::new(writer, self.schema.clone())
+                PartEncoder::new(writer, self.schema.clone(), self.options.sync)
                     .map_err(|e| Error::io("starting a thread for", &tmp_path, e))
             });
         let encoder = match encoder {
@@ -811,7 +863,10 @@ impl DatasetWriter {
                     .map_err(|e| Error::parquet(tmp, e))?
                     .into_file()
                     .map_err(|e| Error::io("writing", tmp, e))?;
-                file.sync_all().map_err(|e| Error::io("syncing", tmp, e))
+                if self.options.sync {
+                    file.sync_all().map_err(|e| Error::io("syncing", tmp, e))?;
+                }
+                Ok(())
             });
         if let Err(e) = written {
             // A part that could not be finished is no data: nothing may mistake it for some.
@@ -938,6 +993,53 @@ impl Drop for DatasetWriter {
             let _ = std::fs::remove_file(&part.tmp_path);
         }
     }
+}
+
+/// The first step part of a dataset that is not whole, found by [`first_part_not_whole`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PartNotWhole {
+    /// The part, relative to the dataset (`steps/part-NNNNN.parquet`).
+    pub file: String,
+    /// What is wrong with it.
+    pub problem: String,
+    /// How many episodes come before its first: those a resumed run keeps.
+    pub kept: usize,
+}
+
+/// The first part of `episodes` (a dataset's, in order) whose footer cannot be read (missing,
+/// or shorter than written: parts are not synced unless [`WriterOptions::sync`], and a power
+/// cut can lose what had not reached the disk) or whose rows are not its episodes'; `None`
+/// when every part is whole. A resumed run keeps the episodes before it, so that they stay
+/// numbered `0..n` with their steps in order, and converts the others again.
+pub fn first_part_not_whole(dir: &Path, episodes: &[EpisodeRecord]) -> Option<PartNotWhole> {
+    let mut parts: Vec<(usize, &str, i64)> = Vec::new();
+    for (i, e) in episodes.iter().enumerate() {
+        match parts.last_mut() {
+            Some((_, file, rows)) if *file == e.steps_file => *rows += e.length,
+            _ => parts.push((i, &e.steps_file, e.length)),
+        }
+    }
+    parts.into_iter().find_map(|(first, file, rows)| {
+        let problem = match part_rows(&dir.join(file)) {
+            Ok(n) if n == rows => return None,
+            Ok(n) => format!("it holds {n} rows, its episodes {rows}"),
+            Err(e) => e,
+        };
+        Some(PartNotWhole {
+            file: file.to_string(),
+            problem,
+            kept: first,
+        })
+    })
+}
+
+/// The rows a part's footer records, or why it cannot be read.
+fn part_rows(path: &Path) -> std::result::Result<i64, String> {
+    let file = File::open(path).map_err(|e| e.to_string())?;
+    let metadata = parquet::file::metadata::ParquetMetaDataReader::new()
+        .parse_and_finish(&file)
+        .map_err(|e| e.to_string())?;
+    Ok(metadata.file_metadata().num_rows())
 }
 
 fn part_number(name: &str) -> Option<usize> {
@@ -1071,6 +1173,101 @@ mod tests {
             .iter()
             .map(|g| g.num_rows())
             .collect()
+    }
+
+    /// Episodes `sources` of `10 + 2 * i` steps, tasks t0 t1 t0 t2 ..., one part each.
+    fn write_one_part_each(dir: &Path, sources: &[&str], options: WriterOptions) {
+        let mut w = DatasetWriter::create(
+            dir,
+            DatasetMeta::new(30.0, vec![]),
+            options.part_size_bytes(1),
+        )
+        .unwrap();
+        for (i, source) in sources.iter().enumerate() {
+            if w.has_source(source) {
+                continue;
+            }
+            let task = ["t0", "t1", "t0", "t2", "t1"][i % 5];
+            w.write_episode(&Episode {
+                task: task.into(),
+                group: String::new(),
+                success: true,
+                source: source.to_string(),
+                start_time_ns: 0,
+                steps: (0..10 + 2 * i).map(step).collect(),
+            })
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+
+    /// The bytes of a dataset's tables and parts (not `dataset.json`, whose provenance a
+    /// resumed run extends), by file name.
+    fn tables(dir: &Path) -> Vec<(String, Vec<u8>)> {
+        let mut files: Vec<(String, Vec<u8>)> = [format::TASKS_FILE, format::EPISODES_FILE]
+            .iter()
+            .map(|f| (f.to_string(), std::fs::read(dir.join(f)).unwrap()))
+            .collect();
+        let mut parts: Vec<_> = std::fs::read_dir(dir.join(format::STEPS_DIR))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        parts.sort();
+        for p in parts {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            files.push((name, std::fs::read(p).unwrap()));
+        }
+        files
+    }
+
+    #[test]
+    fn a_part_that_is_not_whole_is_written_again_with_the_parts_after_it() {
+        let sources = ["a.mcap", "b.mcap", "c.mcap", "d.mcap", "e.mcap"];
+        let whole = tempfile::tempdir().unwrap();
+        // the reference, uninterrupted, with every part synced (same bytes either way)
+        write_one_part_each(whole.path(), &sources, WriterOptions::new().sync(true));
+        let part = |dir: &Path, i: usize| dir.join(format::part_file(i));
+        // what happened, to which part, how (the part, the last part)
+        type Damage = fn(&Path, &Path);
+        let damages: [(&str, usize, Damage); 4] = [
+            ("cut in half", 1, |p, _| {
+                let len = std::fs::metadata(p).unwrap().len();
+                File::options()
+                    .write(true)
+                    .open(p)
+                    .unwrap()
+                    .set_len(len / 2)
+                    .unwrap();
+            }),
+            ("empty", 1, |p, _| File::create(p).map(drop).unwrap()),
+            ("another part's rows", 2, |p, other| {
+                std::fs::copy(other, p).map(drop).unwrap()
+            }),
+            ("missing", 3, |p, _| std::fs::remove_file(p).unwrap()),
+        ];
+        for (what, damaged, damage) in damages {
+            let dir = tempfile::tempdir().unwrap();
+            write_one_part_each(dir.path(), &sources, WriterOptions::new());
+            assert_eq!(tables(dir.path()), tables(whole.path()), "{what}");
+            damage(&part(dir.path(), damaged), &part(dir.path(), 4));
+            let w = DatasetWriter::create(
+                dir.path(),
+                DatasetMeta::new(30.0, vec![]),
+                WriterOptions::new().resume(true),
+            )
+            .unwrap();
+            for (i, source) in sources.iter().enumerate() {
+                assert_eq!(w.has_source(source), i < damaged, "{what}: {source}");
+            }
+            // t0 t1 t0 t2: the tasks of the episodes kept
+            assert_eq!(w.tasks.len(), [0, 1, 2, 2][damaged], "{what}");
+            drop(w);
+            for i in damaged..sources.len() {
+                assert!(!part(dir.path(), i).exists(), "{what}: part {i}");
+            }
+            write_one_part_each(dir.path(), &sources, WriterOptions::new().resume(true));
+            assert_eq!(tables(dir.path()), tables(whole.path()), "{what}");
+        }
     }
 
     #[test]

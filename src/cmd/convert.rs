@@ -58,6 +58,11 @@ pub struct Args {
     /// JPEG quality for `--image-codec jpeg`.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: u8,
+    /// Sync each steps part to disk before renaming it into place, so that it survives a
+    /// power cut. Without it the dataset's tables are still synced, and a run resumed after
+    /// a power cut finds a part cut short and converts its episodes again.
+    #[arg(long)]
+    sync: bool,
     /// Start a new steps part file after this many MiB.
     #[arg(long, default_value_t = 256)]
     part_size_mb: u64,
@@ -97,6 +102,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .allow_gaps(args.allow_gaps)
         .fail_fast(args.fail_fast)
         .salvage(!args.no_salvage)
+        .sync(args.sync)
         .image_codec(codec)
         .part_size_bytes(args.part_size_mb.max(1) * 1024 * 1024)
         .command(command);

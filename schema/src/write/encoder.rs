@@ -61,6 +61,8 @@ struct Encoded {
     syncing: Option<(JoinHandle<std::io::Result<()>>, usize)>,
     /// Bytes a finished write-back covered.
     synced: usize,
+    /// Whether write-backs are started at all (the part is synced when it closes).
+    sync_behind: bool,
 }
 
 impl Encoded {
@@ -105,6 +107,9 @@ impl Encoded {
     /// unsynced and no write-back is running, so that closing the part only waits for the
     /// last row groups.
     fn sync_behind(&mut self) {
+        if !self.sync_behind {
+            return;
+        }
         if let Some((handle, at)) = self.syncing.take_if(|(handle, _)| handle.is_finished())
             && matches!(handle.join(), Ok(Ok(())))
         {
@@ -142,10 +147,12 @@ pub(super) struct PartEncoder {
 
 impl PartEncoder {
     /// Starts the thread for `writer` (a new one, nothing buffered in it) of batches of
-    /// `schema`; `Err` when it cannot be started (the writer is then dropped).
+    /// `schema`, writing back in the background when `sync_behind` (for a part that is synced
+    /// when it closes); `Err` when it cannot be started (the writer is then dropped).
     pub(super) fn new(
         writer: ArrowWriter<WriteBehind>,
         schema: SchemaRef,
+        sync_behind: bool,
     ) -> std::io::Result<Self> {
         let (writer, factory) = writer
             .into_serialized_writer()
@@ -159,6 +166,7 @@ impl PartEncoder {
             error: None,
             syncing: None,
             synced: 0,
+            sync_behind,
         };
         let thread = std::thread::Builder::new()
             .name("part-encode".into())
@@ -288,6 +296,7 @@ mod tests {
         PartEncoder::new(
             ArrowWriter::try_new(out, schema.clone(), None).unwrap(),
             schema,
+            true,
         )
         .unwrap()
     }
