@@ -463,6 +463,10 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
         // them when it resumes the dataset).
         let episodes = reader.episodes();
         let whole = tracekit_schema::first_part_not_whole(out, episodes)
+            .map_err(|source| Error::Schema {
+                path: out.to_path_buf(),
+                source,
+            })?
             .map_or(episodes.len(), |torn| torn.kept);
         episodes[..whole]
             .iter()

@@ -269,7 +269,7 @@ impl DatasetWriter {
         if tasks_path.exists() {
             self.tasks = read_tasks(&tasks_path)?;
         }
-        self.keep_whole_parts();
+        self.keep_whole_parts()?;
         for t in &self.tasks {
             self.task_lookup.insert(t.task.clone(), t.task_index);
         }
@@ -305,18 +305,21 @@ impl DatasetWriter {
     /// and of every part after it, so that this run converts them again; tasks first used by
     /// a dropped episode go too. The parts no episode references are then removed by the
     /// caller.
-    fn keep_whole_parts(&mut self) {
-        let Some(torn) = first_part_not_whole(&self.dir, &self.episodes) else {
-            return;
+    fn keep_whole_parts(&mut self) -> Result<()> {
+        let Some(torn) = first_part_not_whole(&self.dir, &self.episodes)? else {
+            return Ok(());
         };
         let dropped = &self.episodes[torn.kept..];
-        let own = dropped.iter().filter(|e| e.steps_file == torn.file).count();
-        let after = match dropped.len() - own {
+        let own = match dropped.iter().filter(|e| e.steps_file == torn.file).count() {
+            1 => "episode".to_string(),
+            n => format!("{n} episodes"),
+        };
+        let after = match dropped.iter().filter(|e| e.steps_file != torn.file).count() {
             0 => String::new(),
             n => format!(" and the {n} in the parts after it"),
         };
         tracing::warn!(
-            "{}: {} is not whole ({}): its {own} episodes{after} are converted again",
+            "{}: {} is not whole ({}); dropped, to be converted again: its {own}{after}",
             self.dir.display(),
             torn.file,
             torn.problem,
@@ -330,6 +333,7 @@ impl DatasetWriter {
             .max()
             .unwrap_or(0);
         self.tasks.retain(|t| t.task_index < tasks);
+        Ok(())
     }
 
     /// Whether an episode from this source is already in the dataset.
@@ -1006,40 +1010,73 @@ pub struct PartNotWhole {
     pub kept: usize,
 }
 
-/// The first part of `episodes` (a dataset's, in order) whose footer cannot be read (missing,
-/// or shorter than written: parts are not synced unless [`WriterOptions::sync`], and a power
-/// cut can lose what had not reached the disk) or whose rows are not its episodes'; `None`
+/// The first part of `episodes` (a dataset's, in order) that is missing, has no whole footer
+/// (shorter than written: parts are not synced unless [`WriterOptions::sync`], and a power cut
+/// can lose what had not reached the disk) or holds other rows than its episodes'; `None`
 /// when every part is whole. A resumed run keeps the episodes before it, so that they stay
-/// numbered `0..n` with their steps in order, and converts the others again.
-pub fn first_part_not_whole(dir: &Path, episodes: &[EpisodeRecord]) -> Option<PartNotWhole> {
-    let mut parts: Vec<(usize, &str, i64)> = Vec::new();
+/// numbered `0..n` with their steps in order, and converts the others again. A part that
+/// cannot be read for another reason (permissions, an I/O error) is an error: nothing is
+/// dropped for it.
+pub fn first_part_not_whole(
+    dir: &Path,
+    episodes: &[EpisodeRecord],
+) -> Result<Option<PartNotWhole>> {
+    // Each part's rows and first episode, in the order of their first episodes.
+    let mut parts: Vec<(&str, i64, usize)> = Vec::new();
+    let mut index: HashMap<&str, usize> = HashMap::new();
     for (i, e) in episodes.iter().enumerate() {
-        match parts.last_mut() {
-            Some((_, file, rows)) if *file == e.steps_file => *rows += e.length,
-            _ => parts.push((i, &e.steps_file, e.length)),
-        }
+        let at = *index.entry(&e.steps_file).or_insert_with(|| {
+            parts.push((&e.steps_file, 0, i));
+            parts.len() - 1
+        });
+        parts[at].1 += e.length;
     }
-    parts.into_iter().find_map(|(first, file, rows)| {
-        let problem = match part_rows(&dir.join(file)) {
-            Ok(n) if n == rows => return None,
+    for (file, rows, first) in parts {
+        let path = dir.join(file);
+        let problem = match part_rows(&path).map_err(|e| Error::io("reading", &path, e))? {
+            Ok(n) if n == rows => continue,
             Ok(n) => format!("it holds {n} rows, its episodes {rows}"),
-            Err(e) => e,
+            Err(problem) => problem,
         };
-        Some(PartNotWhole {
+        return Ok(Some(PartNotWhole {
             file: file.to_string(),
             problem,
             kept: first,
-        })
-    })
+        }));
+    }
+    Ok(None)
 }
 
-/// The rows a part's footer records, or why it cannot be read.
-fn part_rows(path: &Path) -> std::result::Result<i64, String> {
-    let file = File::open(path).map_err(|e| e.to_string())?;
-    let metadata = parquet::file::metadata::ParquetMetaDataReader::new()
-        .parse_and_finish(&file)
-        .map_err(|e| e.to_string())?;
-    Ok(metadata.file_metadata().num_rows())
+/// The rows a part's footer records, or what is wrong with it (`Ok(Err(..))`: missing, no
+/// whole footer); `Err` when it cannot be read.
+fn part_rows(path: &Path) -> std::io::Result<std::result::Result<i64, String>> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut file = match File::open(path) {
+        Ok(file) => file,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Err("missing".into())),
+        Err(e) => return Err(e),
+    };
+    let len = file.metadata()?.len();
+    let mut tail = [0u8; 8];
+    if len < tail.len() as u64 {
+        return Ok(Err(format!("{len} bytes, no footer")));
+    }
+    file.seek(SeekFrom::End(-8))?;
+    file.read_exact(&mut tail)?;
+    let [a, b, c, d, magic @ ..] = tail;
+    let footer = u64::from(u32::from_le_bytes([a, b, c, d]));
+    if magic != *b"PAR1" || footer + 8 > len {
+        return Ok(Err(format!("{len} bytes, no whole footer at the end")));
+    }
+    let mut metadata = vec![0; footer as usize];
+    file.seek(SeekFrom::Start(len - 8 - footer))?;
+    file.read_exact(&mut metadata)?;
+    Ok(
+        match parquet::file::metadata::ParquetMetaDataReader::decode_metadata(&metadata) {
+            Ok(m) => Ok(m.file_metadata().num_rows()),
+            Err(e) => Err(format!("{len} bytes, a footer that does not decode: {e}")),
+        },
+    )
 }
 
 fn part_number(name: &str) -> Option<usize> {
@@ -1268,6 +1305,29 @@ mod tests {
             write_one_part_each(dir.path(), &sources, WriterOptions::new().resume(true));
             assert_eq!(tables(dir.path()), tables(whole.path()), "{what}");
         }
+    }
+
+    #[test]
+    fn a_part_that_cannot_be_read_stops_the_resume_and_drops_nothing() {
+        let sources = ["a.mcap", "b.mcap", "c.mcap"];
+        let dir = tempfile::tempdir().unwrap();
+        write_one_part_each(dir.path(), &sources, WriterOptions::new());
+        let before = tables(dir.path());
+        // a folder where part 1 was: it opens, but reading it fails (EISDIR)
+        let part = dir.path().join(format::part_file(1));
+        let saved = dir.path().join("saved.parquet");
+        std::fs::rename(&part, &saved).unwrap();
+        std::fs::create_dir(&part).unwrap();
+        let resumed = DatasetWriter::create(
+            dir.path(),
+            DatasetMeta::new(30.0, vec![]),
+            WriterOptions::new().resume(true),
+        );
+        let err = resumed.err().unwrap().to_string();
+        assert!(err.contains("part-00001.parquet"), "{err}");
+        std::fs::remove_dir(&part).unwrap();
+        std::fs::rename(&saved, &part).unwrap();
+        assert_eq!(tables(dir.path()), before);
     }
 
     #[test]
