@@ -807,13 +807,19 @@ fn a_part_a_power_cut_left_short_is_converted_again() {
     );
 
     let part = cut.join("steps/part-00000.parquet");
-    let len = std::fs::metadata(&part).unwrap().len();
-    std::fs::File::options()
-        .write(true)
-        .open(&part)
-        .unwrap()
-        .set_len(len / 3)
-        .unwrap();
+    common::cut_short(&part, 3);
+    // A run without one of the recordings to convert again refuses, and changes nothing.
+    let before = tables(&cut);
+    let out = convert(&inputs[..2], &cut, &[]);
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains("steps/part-00000.parquet is not whole")
+            && err.contains("1 of their recordings are not among this run's inputs")
+            && err.contains("c.mcap"),
+        "{err}"
+    );
+    assert_eq!(tables(&cut), before);
     let out = convert(&inputs, &cut, &["--json"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let err = stderr(&out);

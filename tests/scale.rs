@@ -167,6 +167,21 @@ fn shards_merge_into_the_bytes_of_one_process_convert() {
     );
     std::fs::write(&plan_path, &plan).unwrap();
 
+    // A shard's part that a power cut left short (parts are not synced) is named; running the
+    // shard again converts its episodes again.
+    let part = ds.join("shards/convert-00003-of-00004/steps/part-00000.parquet");
+    common::cut_short(&part, 2);
+    let before = files(&ds);
+    let err = run_err(&["convert", "--merge", s(&ds)]);
+    assert!(
+        err.contains("shard 3/4")
+            && err.contains("steps/part-00000.parquet is not whole")
+            && err.contains("run the shard again (--shard 3/4)"),
+        "{err}"
+    );
+    assert_eq!(files(&ds), before, "a refused merge changes nothing");
+    run_ok(&strs(&with(&["--shard", "3/4"])));
+
     let out = run_ok(&["convert", "--merge", s(&ds), "--json"]);
     let summary: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(summary["merge"]["episodes"], 7, "{out}");

@@ -210,6 +210,27 @@ pub enum Error {
         problem: ProfileProblem,
     },
 
+    /// A part of the dataset being resumed is not whole (a power cut), and some of the
+    /// episodes that must be converted again come from recordings this run leaves out.
+    #[error(
+        "{}: {file} is not whole ({problem}): its episodes and those after it must be converted \
+         again, but {} of their recordings are not among this run's inputs ({}); run the \
+         command that wrote them again, with every recording it had",
+        out.display(),
+        missing.len(),
+        list_some(missing)
+    )]
+    PartNotWhole {
+        /// The dataset.
+        out: PathBuf,
+        /// The part, relative to the dataset.
+        file: String,
+        /// What is wrong with it.
+        problem: String,
+        /// The sources left out.
+        missing: Vec<String>,
+    },
+
     /// No reader accepts this input.
     #[error("{}: not a recording tracekit can read ({problem})", path.display())]
     UnknownInput {
@@ -837,4 +858,18 @@ pub enum LiberoWriteProblem {
     /// The HDF5 writer failed.
     #[error("encoding HDF5: {0}")]
     Encode(#[source] Box<hdf5_pure::Error>),
+}
+
+/// The first three of `items`, and how many more.
+fn list_some(items: &[String]) -> String {
+    let mut text = items
+        .iter()
+        .take(3)
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .join(", ");
+    if items.len() > 3 {
+        text.push_str(&format!(" and {} more", items.len() - 3));
+    }
+    text
 }

@@ -454,24 +454,9 @@ struct Plan {
 /// images into the writer.
 pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Result<ConvertSummary> {
     let files = expand_inputs(inputs, &options.readers)?;
+    let sources: Vec<String> = files.iter().map(|p| source_name(p)).collect();
     let existing: HashSet<String> = if out.join("dataset.json").exists() {
-        let reader = DatasetReader::open(out).map_err(|source| Error::Schema {
-            path: out.to_path_buf(),
-            source,
-        })?;
-        // Episodes in a part a power cut left short are converted again (the writer drops
-        // them when it resumes the dataset).
-        let episodes = reader.episodes();
-        let whole = tracekit_schema::first_part_not_whole(out, episodes)
-            .map_err(|source| Error::Schema {
-                path: out.to_path_buf(),
-                source,
-            })?
-            .map_or(episodes.len(), |torn| torn.kept);
-        episodes[..whole]
-            .iter()
-            .map(|e| source_key(&e.source).to_string())
-            .collect()
+        existing_sources(out, &sources)?
     } else {
         HashSet::new()
     };
@@ -480,7 +465,6 @@ pub fn convert(inputs: &[PathBuf], out: &Path, options: &ConvertOptions) -> Resu
         inputs: files.len(),
         ..ConvertSummary::default()
     };
-    let sources: Vec<String> = files.iter().map(|p| source_name(p)).collect();
     let mut writer: Option<DatasetWriter> = None;
 
     type Window = Vec<(usize, Result<(Prepared, InputStats)>)>;
@@ -548,6 +532,51 @@ fn record_failure(summary: &mut ConvertSummary, path: &Path, e: Error) {
         error: e.to_string(),
         cause: Arc::new(e),
     });
+}
+
+/// The sources of the dataset at `out` that a run of `inputs` (their sources) skips: all of
+/// its episodes', but those of the first part a power cut left short and of the parts after it,
+/// which the writer drops when it resumes the dataset and this run converts again. Every one of
+/// them must then be among the inputs, or the run would lose them.
+fn existing_sources(out: &Path, inputs: &[String]) -> Result<HashSet<String>> {
+    let schema = |source| Error::Schema {
+        path: out.to_path_buf(),
+        source,
+    };
+    let reader = DatasetReader::open(out).map_err(schema)?;
+    let episodes = reader.episodes();
+    let torn = tracekit_schema::first_part_not_whole(out, episodes).map_err(schema)?;
+    if let Some(torn) = &torn {
+        let inputs: HashSet<&str> = inputs.iter().map(String::as_str).collect();
+        // An HDF5 demo's source is its file's, then `#demo_N`.
+        let is_input = |source: &str| {
+            inputs.contains(source)
+                || source
+                    .char_indices()
+                    .filter(|&(_, c)| c == '#')
+                    .any(|(at, _)| inputs.contains(&source[..at]))
+        };
+        let mut missing: Vec<String> = Vec::new();
+        for e in &episodes[torn.kept..] {
+            let source = source_key(&e.source);
+            if !is_input(source) && !missing.iter().any(|m| m == source) {
+                missing.push(source.to_string());
+            }
+        }
+        if !missing.is_empty() {
+            return Err(Error::PartNotWhole {
+                out: out.to_path_buf(),
+                file: torn.file.clone(),
+                problem: torn.problem.clone(),
+                missing,
+            });
+        }
+    }
+    let whole = torn.map_or(episodes.len(), |torn| torn.kept);
+    Ok(episodes[..whole]
+        .iter()
+        .map(|e| source_key(&e.source).to_string())
+        .collect())
 }
 
 /// The first pass over one input.

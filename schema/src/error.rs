@@ -642,6 +642,25 @@ pub enum MergeProblem {
         /// The run's shard count.
         count: usize,
     },
+    /// A shard's part is not whole (a power cut after the shard finished): the shard is to
+    /// be run again, which converts its episodes again.
+    #[error(
+        "shard {shard} ({}): {file} is not whole ({problem}); run the shard again \
+         (--shard {}/{}), then merge",
+        shard_dir.display(),
+        shard.index,
+        shard.count
+    )]
+    PartNotWhole {
+        /// The shard.
+        shard: crate::sharding::Shard,
+        /// The shard's folder.
+        shard_dir: PathBuf,
+        /// The part, relative to the shard's folder.
+        file: String,
+        /// What is wrong with it.
+        problem: String,
+    },
     /// A shard folder has no `shard.json`.
     #[error(
         "shard {shard} ({}) has no {}: it was not made by a sharded convert, or it has not started",

@@ -242,6 +242,20 @@ impl Merge {
                     first: first.shard,
                 }));
             }
+            if let Some(reader) = dir
+                .join(DATASET_JSON)
+                .exists()
+                .then(|| DatasetReader::open(&dir))
+                .transpose()?
+                && let Some(torn) = crate::write::first_part_not_whole(&dir, reader.episodes())?
+            {
+                return Err(err(MergeProblem::PartNotWhole {
+                    shard,
+                    shard_dir: dir,
+                    file: torn.file,
+                    problem: torn.problem,
+                }));
+            }
             let mut data = ShardData::open(shard, dir, dataset)?;
             data.failures = this.failures.clone();
             shards.push(data);

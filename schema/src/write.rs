@@ -7,7 +7,9 @@
 //! and renamed into place when it reaches [`WriterOptions::part_size_bytes`] or at
 //! [`DatasetWriter::finish`]; then `episodes.parquet`, `tasks.parquet` and `dataset.json` are
 //! rewritten (each atomically), so at every moment the directory is a valid dataset of the
-//! episodes in closed parts. A writer dropped before `finish` removes its temporary part.
+//! episodes in closed parts, whatever happens to the process. Parts are not synced unless
+//! [`WriterOptions::sync`]: after a power cut a part may be short, which resuming finds
+//! ([`first_part_not_whole`]). A writer dropped before `finish` removes its temporary part.
 //!
 //! ```no_run
 //! # use tracekit_schema::*;
@@ -1056,7 +1058,11 @@ fn part_rows(path: &Path) -> std::io::Result<std::result::Result<i64, String>> {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Err("missing".into())),
         Err(e) => return Err(e),
     };
-    let len = file.metadata()?.len();
+    let metadata = file.metadata()?;
+    if !metadata.is_file() {
+        return Err(std::io::Error::other("not a file"));
+    }
+    let len = metadata.len();
     let mut tail = [0u8; 8];
     if len < tail.len() as u64 {
         return Ok(Err(format!("{len} bytes, no footer")));

@@ -58,9 +58,9 @@ pub struct Args {
     /// JPEG quality for `--image-codec jpeg`.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     jpeg_quality: u8,
-    /// Sync each steps part to disk before renaming it into place, so that it survives a
-    /// power cut. Without it the dataset's tables are still synced, and a run resumed after
-    /// a power cut finds a part cut short and converts its episodes again.
+    /// Sync each steps part to disk before renaming it into place. Without it the dataset's
+    /// tables are still synced, and a run resumed after a power cut finds a part cut short
+    /// and converts its episodes again.
     #[arg(long)]
     sync: bool,
     /// Start a new steps part file after this many MiB.

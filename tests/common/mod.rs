@@ -89,3 +89,15 @@ pub fn encode_jpeg(img: &image::RgbImage, quality: u8) -> Vec<u8> {
         .unwrap();
     out
 }
+
+/// Cuts the file at `path` to `1 / divisor` of its length (what a power cut can leave of a
+/// file that was not synced).
+pub fn cut_short(path: &std::path::Path, divisor: u64) {
+    let len = std::fs::metadata(path).unwrap().len();
+    std::fs::File::options()
+        .write(true)
+        .open(path)
+        .unwrap()
+        .set_len(len / divisor)
+        .unwrap();
+}
