@@ -30,7 +30,7 @@ use std::sync::Arc;
 use bytes::Bytes;
 use rayon::prelude::*;
 use serde::Serialize;
-use tracekit_schema::format::{TRUNCATED_NOTE, source_key};
+use tracekit_schema::format::{TRUNCATED_NOTE, input_names, source_key};
 use tracekit_schema::{
     Camera, CameraMeta, CameraRole, CameraTiming, DatasetMeta, DatasetReader, DatasetWriter,
     Distortion, EncodedImage, EpisodeInfo, Pose, Progress, StampedPose, Step, WriteSummary,
@@ -548,18 +548,11 @@ fn existing_sources(out: &Path, inputs: &[String]) -> Result<HashSet<String>> {
     let torn = tracekit_schema::first_part_not_whole(out, episodes).map_err(schema)?;
     if let Some(torn) = &torn {
         let inputs: HashSet<&str> = inputs.iter().map(String::as_str).collect();
-        // An HDF5 demo's source is its file's, then `#demo_N`.
-        let is_input = |source: &str| {
-            inputs.contains(source)
-                || source
-                    .char_indices()
-                    .filter(|&(_, c)| c == '#')
-                    .any(|(at, _)| inputs.contains(&source[..at]))
-        };
         let mut missing: Vec<String> = Vec::new();
         for e in &episodes[torn.kept..] {
             let source = source_key(&e.source);
-            if !is_input(source) && !missing.iter().any(|m| m == source) {
+            let is_input = input_names(source).any(|name| inputs.contains(name));
+            if !is_input && !missing.iter().any(|m| m == source) {
                 missing.push(source.to_string());
             }
         }

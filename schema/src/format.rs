@@ -118,6 +118,19 @@ pub fn source_key(source: &str) -> &str {
     source.find(TRUNCATED_NOTE).map_or(source, |i| &source[..i])
 }
 
+/// The names of the input an episode's `source` may come from, longest first: its
+/// [`source_key`], then that key up to each `#` (a demo of an HDF5 file is the file's name,
+/// `#`, the demo; a file's own name may hold `#` too).
+pub fn input_names(source: &str) -> impl Iterator<Item = &str> {
+    let key = source_key(source);
+    std::iter::once(key).chain(
+        key.char_indices()
+            .rev()
+            .filter(|&(_, c)| c == '#')
+            .map(move |(at, _)| &key[..at]),
+    )
+}
+
 /// The step column holding a camera's encoded images: `observation.images.<camera>`.
 pub fn image_column(camera: &str) -> String {
     format!("{IMAGE_PREFIX}{camera}")

@@ -242,21 +242,18 @@ impl Merge {
                     first: first.shard,
                 }));
             }
-            if let Some(reader) = dir
-                .join(DATASET_JSON)
-                .exists()
-                .then(|| DatasetReader::open(&dir))
-                .transpose()?
-                && let Some(torn) = crate::write::first_part_not_whole(&dir, reader.episodes())?
+            let mut data = ShardData::open(shard, dir, dataset)?;
+            if let Some(reader) = &data.reader
+                && let Some(torn) =
+                    crate::write::first_part_not_whole(&data.dir, reader.episodes())?
             {
                 return Err(err(MergeProblem::PartNotWhole {
                     shard,
-                    shard_dir: dir,
+                    shard_dir: data.dir,
                     file: torn.file,
                     problem: torn.problem,
                 }));
             }
-            let mut data = ShardData::open(shard, dir, dataset)?;
             data.failures = this.failures.clone();
             shards.push(data);
             plan.get_or_insert(this);
@@ -688,15 +685,7 @@ fn merged_order(plan: &ShardPlan, shards: &[ShardData], dataset: &Path) -> Resul
 /// `#` and the episode's part of it (a demo of an HDF5 file), either with the converter's notes
 /// (a salvaged recording's truncation) after it.
 fn input_of(source: &str, position: &HashMap<&str, usize>) -> Option<usize> {
-    let source = crate::format::source_key(source);
-    if let Some(&i) = position.get(source) {
-        return Some(i);
-    }
-    source
-        .char_indices()
-        .rev()
-        .filter(|&(_, c)| c == '#')
-        .find_map(|(at, _)| position.get(&source[..at]).copied())
+    crate::format::input_names(source).find_map(|name| position.get(name).copied())
 }
 
 /// `dataset.json` of the merged dataset; see the module docs.
